@@ -1,0 +1,123 @@
+"""COLMAP sparse models (binary or text) through pycolmap, converted to and from cameras.
+
+Job process only: pycolmap is imported inside the functions, never inside Blender.
+COLMAP's image coordinates put the centre of the top-left pixel at (0.5, 0.5), and
+``cam_from_world`` is in OpenCV axes, exactly the internal convention.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..cameras import Camera, intrinsics
+from ..errors import TesseraError
+from .atomic import atomic_dir
+from .transforms import Frame
+
+
+@dataclass
+class SparseModel:
+    """Cameras and sparse points of a COLMAP model."""
+
+    frames: list[Frame]  # registered images, in image-id order
+    points: np.ndarray  # [P, 3] world positions
+    colors: np.ndarray  # [P, 3] uint8 RGB
+
+
+def _camera_params(cam) -> tuple[np.ndarray, np.ndarray]:
+    """(K, dist[5]) of a pycolmap camera; raises for models that are not pinhole/OpenCV."""
+    p = np.asarray(cam.params, dtype=np.float64)
+    name = cam.model.name
+    dist = np.zeros(5)
+    if name == "SIMPLE_PINHOLE":
+        return intrinsics(p[0], p[0], p[1], p[2]), dist
+    if name == "PINHOLE":
+        return intrinsics(*p[:4]), dist
+    if name == "SIMPLE_RADIAL":
+        dist[0] = p[3]
+        return intrinsics(p[0], p[0], p[1], p[2]), dist
+    if name == "RADIAL":
+        dist[:2] = p[3:5]
+        return intrinsics(p[0], p[0], p[1], p[2]), dist
+    if name == "OPENCV":
+        dist[:4] = p[4:8]
+        return intrinsics(*p[:4]), dist
+    if name == "FULL_OPENCV" and not np.any(p[9:]):
+        dist[:4], dist[4] = p[4:8], p[8]
+        return intrinsics(*p[:4]), dist
+    raise TesseraError(f"camera {cam.camera_id}: model {name} not supported (pinhole/OpenCV only)")
+
+
+def read_colmap(model_dir: str | os.PathLike, images_dir: str | os.PathLike | None = None) -> SparseModel:
+    """Read a COLMAP model folder (cameras/images/points3D, .bin or .txt)."""
+    import pycolmap
+
+    model_dir = Path(model_dir)
+    if not any((model_dir / f"cameras{s}").is_file() for s in (".bin", ".txt")):
+        raise TesseraError("not a COLMAP model (no cameras.bin or cameras.txt)", model_dir)
+    try:
+        rec = pycolmap.Reconstruction(str(model_dir))
+    except Exception as e:  # pycolmap raises plain exceptions for corrupt models
+        raise TesseraError(f"cannot read COLMAP model: {e}", model_dir) from None
+    images_dir = Path(images_dir) if images_dir is not None else model_dir
+    frames = []
+    for image_id in sorted(rec.images):
+        im = rec.images[image_id]
+        if not im.has_pose:
+            continue
+        cam = rec.cameras[im.camera_id]
+        try:
+            K, dist = _camera_params(cam)
+        except TesseraError as e:
+            raise TesseraError(str(e), model_dir) from None
+        T = np.vstack([im.cam_from_world().matrix(), [0, 0, 0, 1]])
+        frames.append(Frame((images_dir / im.name).resolve(), Camera(cam.width, cam.height, K, T, dist)))
+    pts = list(rec.points3D.values())
+    points = np.array([p.xyz for p in pts], dtype=np.float64).reshape(-1, 3)
+    colors = np.array([p.color for p in pts], dtype=np.uint8).reshape(-1, 3)
+    return SparseModel(frames, points, colors)
+
+
+def _colmap_camera(c: Camera, camera_id: int):
+    import pycolmap
+
+    if not c.has_distortion:
+        model, params = "PINHOLE", [c.fx, c.fy, c.cx, c.cy]
+    elif c.dist[4] == 0:
+        model, params = "OPENCV", [c.fx, c.fy, c.cx, c.cy, *c.dist[:4]]
+    else:
+        model, params = "FULL_OPENCV", [c.fx, c.fy, c.cx, c.cy, *c.dist, 0, 0, 0]
+    return pycolmap.Camera(model=model, width=c.width, height=c.height, params=params,
+                           camera_id=camera_id)
+
+
+def build_reconstruction(model: SparseModel, images_dir: Path):
+    """A ``pycolmap.Reconstruction`` holding ``model``; image names relative to ``images_dir``."""
+    import pycolmap
+
+    rec = pycolmap.Reconstruction()
+    camera_ids: dict[tuple, int] = {}
+    for image_id, f in enumerate(model.frames, start=1):
+        c = f.camera
+        key = (c.width, c.height, *c.K.ravel(), *c.dist)
+        if key not in camera_ids:
+            camera_ids[key] = len(camera_ids) + 1
+            rec.add_camera_with_trivial_rig(_colmap_camera(c, camera_ids[key]))
+        name = os.path.relpath(f.image_path, images_dir).replace(os.sep, "/")
+        im = pycolmap.Image(name=name, camera_id=camera_ids[key], image_id=image_id)
+        rec.add_image_with_trivial_frame(im, pycolmap.Rigid3d(c.cam_from_world[:3, :4]))
+    for xyz, rgb in zip(model.points, model.colors):
+        rec.add_point3D(np.asarray(xyz, np.float64), pycolmap.Track(), np.asarray(rgb, np.uint8))
+    return rec
+
+
+def write_colmap(model_dir: str | os.PathLike, model: SparseModel, images_dir: str | os.PathLike,
+                 text: bool = False) -> None:
+    """Write ``model`` as a COLMAP model folder (binary, or text), replacing it atomically."""
+    rec = build_reconstruction(model, Path(images_dir).resolve())
+    with atomic_dir(model_dir) as tmp:
+        (rec.write_text if text else rec.write_binary)(str(tmp))
