@@ -76,7 +76,7 @@ def read_colmap(model_dir: str | os.PathLike, images_dir: str | os.PathLike | No
             raise TesseraError(str(e), model_dir) from None
         T = np.vstack([im.cam_from_world().matrix(), [0, 0, 0, 1]])
         frames.append(Frame((images_dir / im.name).resolve(), Camera(cam.width, cam.height, K, T, dist)))
-    pts = list(rec.points3D.values())
+    pts = [rec.points3D[i] for i in sorted(rec.points3D)]
     points = np.array([p.xyz for p in pts], dtype=np.float64).reshape(-1, 3)
     colors = np.array([p.color for p in pts], dtype=np.uint8).reshape(-1, 3)
     return SparseModel(frames, points, colors)

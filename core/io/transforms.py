@@ -92,8 +92,8 @@ def read_transforms_file(path: Path, split: str | None) -> list[Frame]:
         if image is None:
             raise TesseraError(f"{where}: image {fr['file_path']!r} not found", path)
         c2w = _matrix(fr["transform_matrix"], f"{where} transform_matrix", path)
-        camera = Camera(*_frame_intrinsics(meta, fr, image, f"{where}", path),
-                        cam_from_world=cam_from_world_from_opengl(c2w))
+        w, h, K, dist = _frame_intrinsics(meta, fr, image, where, path)
+        camera = Camera(w, h, K, cam_from_world_from_opengl(c2w), dist)
         frames.append(Frame(image.resolve(), camera, fr.get("split", split or "train")))
     return frames
 
