@@ -1,0 +1,1 @@
+"""3D Gaussian splatting in PyTorch: projection, SH colour, tile rasterizer, trainer."""

@@ -1,0 +1,99 @@
+"""``rasterize``: Gaussians + pinhole camera(s) → image, alpha, depth and screen-space data.
+
+The public entry point of the splatting engine. On CUDA tensors with gsplat installed it
+calls gsplat; on CPU it projects and shades in torch and composites with the backend
+chosen (``numba`` kernels by default, ``torch`` reference twin, ``dense`` naive).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .composite import composite
+from .project import project
+from .sh import sh_to_color
+from .tiles import TILE, bin_gaussians
+
+
+@dataclass
+class RenderOutput:
+    rgb: Tensor  # [H, W, 3] (or [C, H, W, 3] for a batch)
+    alpha: Tensor  # [H, W]
+    depth: Tensor  # [H, W] expected depth: Σ w z / alpha (0 where alpha = 0)
+    means2d: Tensor  # [N, 2] screen positions; .grad holds the view-space gradient after backward
+    radii: Tensor  # [N, 2] int footprint half-extent in pixels, 0 where not visible
+    visible: Tensor  # [N] bool
+    depths: Tensor  # [N] camera-space z of the means
+
+
+def default_backend() -> str:
+    try:
+        import numba  # noqa: F401
+
+        return "numba"
+    except ImportError:
+        return "torch"
+
+
+def _check(means, quats, log_scales, opacity_logits, sh):
+    n = means.shape[0]
+    for name, t, shape in [("means", means, (n, 3)), ("quats", quats, (n, 4)),
+                           ("log_scales", log_scales, (n, 3)), ("opacity_logits", opacity_logits, (n,))]:
+        if tuple(t.shape) != shape:
+            raise ValueError(f"{name}.shape={tuple(t.shape)}, expected {shape}")
+    if sh.ndim != 3 or sh.shape[0] != n or sh.shape[2] != 3:
+        raise ValueError(f"sh.shape={tuple(sh.shape)}, expected (N, K, 3)")
+
+
+def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: Tensor, sh: Tensor,
+              K: Tensor, cam_from_world: Tensor, width: int, height: int,
+              background: Tensor | None = None, sh_degree: int | None = None,
+              backend: str | None = None, tile: int = TILE) -> RenderOutput:
+    """Render N Gaussians (``means [N, 3]``, wxyz ``quats [N, 4]``, ``log_scales [N, 3]``,
+    ``opacity_logits [N]``, ``sh [N, K, 3]``) through one camera (``K [3, 3]``,
+    ``cam_from_world [4, 4]``) or a batch (``[C, 3, 3]``, ``[C, 4, 4]``)."""
+    _check(means, quats, log_scales, opacity_logits, sh)
+    if K.ndim == 3:
+        outs = [rasterize(means, quats, log_scales, opacity_logits, sh, k, v, width, height,
+                          background, sh_degree, backend, tile) for k, v in zip(K, cam_from_world)]
+        return RenderOutput(*(torch.stack([getattr(o, f) for o in outs]) for f in RenderOutput.__dataclass_fields__))
+    if background is None:
+        background = torch.zeros(3, dtype=means.dtype)
+    degree = sh_degree if sh_degree is not None else int(round(sh.shape[1] ** 0.5)) - 1
+    backend = backend or ("gsplat" if means.is_cuda else default_backend())
+    if backend == "gsplat":
+        return _rasterize_gsplat(means, quats, log_scales, opacity_logits, sh, K, cam_from_world,
+                                 width, height, background, degree)
+    proj = project(means, quats, log_scales, K, cam_from_world, width, height)
+    means2d = proj.means2d
+    if means2d.requires_grad:
+        means2d.retain_grad()
+    campos = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
+    colors = torch.clamp_min(sh_to_color(degree, means - campos, sh) + 0.5, 0.0)
+    opacities = torch.sigmoid(opacity_logits)
+    bins = bin_gaussians(means2d.detach(), proj.radii, proj.depths.detach(), width, height, tile)
+    rgb, alpha, dsum = composite(means2d, proj.conics, colors, opacities, proj.depths, background,
+                                 bins, width, height, backend)
+    depth = torch.where(alpha > 0, dsum / alpha.clamp(min=1e-10), torch.zeros_like(dsum))
+    return RenderOutput(rgb, alpha, depth, means2d, proj.radii, proj.visible, proj.depths)
+
+
+def _rasterize_gsplat(means, quats, log_scales, opacity_logits, sh, K, cam_from_world, width, height,
+                      background, degree) -> RenderOutput:
+    """gsplat's CUDA rasterizer, same semantics (``packed=False``, expected depth)."""
+    import gsplat
+
+    rgbd, alpha, info = gsplat.rasterization(
+        means, quats, torch.exp(log_scales), torch.sigmoid(opacity_logits), sh,
+        cam_from_world[None], K[None], width, height, sh_degree=degree,
+        backgrounds=background[None], render_mode="RGB+ED", packed=False)
+    means2d = info["means2d"]
+    if means2d.requires_grad:
+        means2d.retain_grad()
+    radii = info["radii"][0]
+    radii = radii if radii.ndim == 2 else radii[:, None].expand(-1, 2)
+    return RenderOutput(rgbd[0, ..., :3], alpha[0, ..., 0], rgbd[0, ..., 3], means2d[0], radii,
+                        (radii > 0).all(-1), info["depths"][0])

@@ -1,0 +1,49 @@
+"""Tile binning: every visible Gaussian listed in each 16×16 tile its footprint box touches,
+each tile's list sorted front to back by depth."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+TILE = 16
+
+
+@dataclass
+class TileBins:
+    ids: Tensor  # [M] int64 Gaussian index of each (tile, Gaussian) entry, by tile then depth
+    offsets: Tensor  # [T + 1] int64: tile t's entries are ids[offsets[t]:offsets[t + 1]]
+    tiles_x: int
+    tiles_y: int
+    tile: int
+
+    @property
+    def num_tiles(self) -> int:
+        return self.tiles_x * self.tiles_y
+
+
+@torch.no_grad()
+def bin_gaussians(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: int,
+                  tile: int = TILE) -> TileBins:
+    """Bin Gaussians with ``radii [N, 2] > 0`` into tiles; sort each tile's list by depth."""
+    tiles_x, tiles_y = (width + tile - 1) // tile, (height + tile - 1) // tile
+    vis = torch.nonzero((radii > 0).all(-1)).squeeze(1)
+    vis = vis[torch.argsort(depths[vis], stable=True)]  # front to back
+    m, r = means2d[vis].double(), radii[vis].double()
+    x0 = torch.clamp(torch.floor((m[:, 0] - r[:, 0]) / tile), 0, tiles_x).long()
+    x1 = torch.clamp(torch.ceil((m[:, 0] + r[:, 0]) / tile), 0, tiles_x).long()
+    y0 = torch.clamp(torch.floor((m[:, 1] - r[:, 1]) / tile), 0, tiles_y).long()
+    y1 = torch.clamp(torch.ceil((m[:, 1] + r[:, 1]) / tile), 0, tiles_y).long()
+    w = x1 - x0
+    counts = w * (y1 - y0)
+    entry_of = torch.repeat_interleave(torch.arange(len(vis)), counts)  # [M] index into vis
+    first = torch.cumsum(counts, 0) - counts
+    local = torch.arange(len(entry_of)) - first[entry_of]
+    tile_id = (y0[entry_of] + local // w[entry_of]) * tiles_x + x0[entry_of] + local % w[entry_of]
+    order = torch.argsort(tile_id, stable=True)  # stable: keeps the depth order within a tile
+    ids = vis[entry_of[order]]
+    offsets = torch.zeros(tiles_x * tiles_y + 1, dtype=torch.long)
+    offsets[1:] = torch.cumsum(torch.bincount(tile_id, minlength=tiles_x * tiles_y), 0)
+    return TileBins(ids, offsets, tiles_x, tiles_y, tile)
