@@ -1,0 +1,140 @@
+"""Rasterizer: brute-force compositing reference, backend agreement, gradcheck, semantics."""
+
+import numpy as np
+import pytest
+import torch
+
+from core.splat.composite import composite
+from core.splat.project import project
+from core.splat.render import rasterize
+from core.splat.sh import sh_to_color
+from core.splat.tiles import bin_gaussians
+from tests.core.splat.conftest import camera, scene_tensors
+
+
+def brute_force(means2d, conics, colors, opac, depths, radii, bg, width, height):
+    """Every visible Gaussian for every pixel, globally depth-sorted, no tiles (numpy float64)."""
+    vis = np.nonzero((radii > 0).all(1))[0]
+    order = vis[np.argsort(depths[vis], kind="stable")]
+    rgb, alpha_img = np.zeros((height, width, 3)), np.zeros((height, width))
+    for y in range(height):
+        for x in range(width):
+            T, c = 1.0, np.zeros(3)
+            for i in order:
+                d = np.array([x + 0.5, y + 0.5]) - means2d[i]
+                a, b, cc = conics[i]
+                power = -0.5 * (a * d[0] ** 2 + cc * d[1] ** 2) - b * d[0] * d[1]
+                if power > 0:
+                    continue
+                al = min(0.99, opac[i] * np.exp(power))
+                if al < 1 / 255:
+                    continue
+                if T * (1 - al) < 1e-4:
+                    break
+                c += colors[i] * al * T
+                T *= 1 - al
+            rgb[y, x] = c + T * bg
+            alpha_img[y, x] = 1 - T
+    return rgb, alpha_img
+
+
+def screen_space(params, K, V, w, h):
+    means, quats, log_scales, op_logits, sh = params
+    proj = project(means, quats, log_scales, K, V, w, h)
+    campos = -V[:3, :3].T @ V[:3, 3]
+    colors = torch.clamp_min(sh_to_color(1, means - campos, sh) + 0.5, 0)
+    return proj, colors, torch.sigmoid(op_logits)
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch", "dense"])
+def test_matches_brute_force(backend):
+    # 2×2 tiles and large central Gaussians: every visible Gaussian's 3σ box covers every
+    # tile, so tiling must change nothing against the brute force
+    params = scene_tensors(n=30, log_scale=(-1.6, -1.2), extent=0.15)
+    w, h = 32, 30
+    K, V = camera(w, h)
+    proj, colors, opac = screen_space(params, K, V, w, h)
+    bg = torch.tensor([0.2, 0.5, 0.9], dtype=torch.float64)
+    bins = bin_gaussians(proj.means2d.detach(), proj.radii, proj.depths.detach(), w, h)
+    n_vis = int(proj.visible.sum())
+    assert n_vis == 30 and (bins.offsets.diff() == n_vis).all() and bins.num_tiles == 4
+    rgb, alpha, _ = composite(proj.means2d, proj.conics, colors, opac, proj.depths, bg, bins, w, h, backend)
+    ref_rgb, ref_alpha = brute_force(*(t.detach().numpy() for t in (proj.means2d, proj.conics, colors, opac,
+                                                                    proj.depths, proj.radii)),
+                                     bg.numpy(), w, h)
+    assert ref_alpha.max() > 0.99 and ref_alpha.min() < 0.8  # early termination and edges both occur
+    np.testing.assert_allclose(rgb.detach().numpy(), ref_rgb, atol=1e-5)
+    np.testing.assert_allclose(alpha.detach().numpy(), ref_alpha, atol=1e-5)
+
+
+def test_backends_agree_forward_and_backward():
+    params = scene_tensors(n=200, degree=2)
+    K, V = camera(48, 40)
+    weights = torch.rand(40, 48, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    results = {}
+    for backend in ("numba", "torch", "dense"):
+        for p in params:
+            p.grad = None
+        out = rasterize(*params, K, V, 48, 40, background=torch.ones(3, dtype=torch.float64), backend=backend)
+        ((out.rgb * weights).sum() + out.alpha.sum() + 0.1 * out.depth.sum()).backward()
+        results[backend] = [out.rgb, out.alpha, out.depth, out.means2d.grad] + [p.grad for p in params]
+    for backend in ("numba", "torch"):
+        for a, b in zip(results[backend], results["dense"]):
+            np.testing.assert_allclose(a.detach().numpy(), b.detach().numpy(), atol=1e-10, rtol=1e-8)
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_gradcheck(backend):
+    params = scene_tensors(n=12, degree=2, seed=3, log_scale=(-1.8, -1.2))
+    K, V = camera(20, 18)
+    bg = torch.tensor([0.3, 0.3, 0.3], dtype=torch.float64)
+    w = torch.rand(18, 20, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+
+    def f(means, quats, log_scales, opacity_logits, sh):
+        out = rasterize(means, quats, log_scales, opacity_logits, sh, K, V, 20, 18, bg, backend=backend)
+        return (out.rgb * w).sum(), out.alpha.sum(), out.depth.sum()
+
+    assert torch.autograd.gradcheck(f, tuple(params), eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
+def test_semantics_cull_and_alpha_cap():
+    means = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 5.0]], dtype=torch.float64)  # 2nd behind the camera
+    quats = torch.tensor([[1.0, 0, 0, 0]] * 2, dtype=torch.float64)
+    log_scales = torch.full((2, 3), -0.5, dtype=torch.float64)
+    opacity_logits = torch.full((2,), 20.0, dtype=torch.float64)  # opacity ≈ 1
+    sh = torch.zeros(2, 1, 3, dtype=torch.float64)
+    # principal point on the centre of pixel (16, 16): the mean lands exactly there
+    K = torch.tensor([[20.0, 0, 16.5], [0, 20, 16.5], [0, 0, 1]], dtype=torch.float64)
+    V = torch.eye(4, dtype=torch.float64)
+    V[2, 3] = 3.0  # camera at z = -3 looking along +z
+    means[1, 2] = -4.0  # depth -1: behind the camera, culled
+    out = rasterize(means, quats, log_scales, opacity_logits, sh, K, V, 32, 32)
+    assert out.visible.tolist() == [True, False]
+    assert abs(float(out.alpha[16, 16]) - 0.99) < 1e-9  # α capped at 0.99
+    assert abs(float(out.depth[16, 16]) - 3.0) < 0.05
+    assert float(out.alpha[0, 0]) < float(out.alpha[16, 16])
+
+
+def test_batch_of_cameras():
+    params = scene_tensors(n=50)
+    (K1, V1), (K2, V2) = camera(), camera(eye=(-2.0, 1.5, 0.5))
+    batch = rasterize(*params, torch.stack([K1, K2]), torch.stack([V1, V2]), 40, 32)
+    single = rasterize(*params, K2, V2, 40, 32)
+    assert batch.rgb.shape == (2, 32, 40, 3)
+    torch.testing.assert_close(batch.rgb[1], single.rgb)
+
+
+def test_means2d_gradient_is_exposed():
+    params = scene_tensors(n=50)
+    out = rasterize(*params, *camera(), 40, 32)
+    out.rgb.sum().backward()
+    g = out.means2d.grad
+    assert g.shape == (50, 2) and torch.isfinite(g).all()
+    assert (g[~out.visible] == 0).all() and g[out.visible].abs().sum() > 0
+
+
+def test_shape_errors():
+    params = scene_tensors(n=5)
+    params[1] = params[1][:, :3]
+    with pytest.raises(ValueError, match=r"quats.shape=\(5, 3\), expected \(5, 4\)"):
+        rasterize(*params, *camera(), 40, 32)
