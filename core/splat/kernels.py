@@ -25,45 +25,83 @@ ALPHA_MAX = 0.99
 T_MIN = 1e-4
 
 
+@njit(inline="always")
+def _footprint(k, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end):
+    """Pixel box [px0, px1) × [py0, py1) inside the tile where entry k can reach α ≥ 1/255.
+
+    α ≥ 1/255 needs dᵀ·conic·d ≤ 2 ln(255·o): an ellipse whose bounding box has half-sizes
+    sqrt(2 ln(255·o)·Σ_xx), sqrt(2 ln(255·o)·Σ_yy). Visiting only those pixels is exactly
+    the reference's visit of every tile pixel (the others are skipped by the α rule anyway).
+    """
+    o = op[k]
+    if o < ALPHA_MIN:
+        return 0, 0, 0, 0
+    det = ca[k] * cc[k] - cb[k] * cb[k]
+    ext = 2.0 * math.log(o / ALPHA_MIN) * (1.0 + 1e-4)  # margin for rounding
+    hx = math.sqrt(ext * cc[k] / det) + 1e-3
+    hy = math.sqrt(ext * ca[k] / det) + 1e-3
+    px0 = max(x0, int(math.ceil(mx[k] - hx - 0.5)))
+    px1 = min(x_end, int(math.floor(mx[k] + hx - 0.5)) + 1)
+    py0 = max(y0, int(math.ceil(my[k] - hy - 0.5)))
+    py1 = min(y_end, int(math.floor(my[k] + hy - 0.5)) + 1)
+    return px0, px1, py0, py1
+
+
 @njit(parallel=True, cache=True, fastmath=False)
 def forward(offsets, mx, my, ca, cb, cc, op, col, dep, bg, width, height, tile, tiles_x,
             out_rgb, out_T, out_last, out_depth):
-    """Composite every tile. ``entry`` arrays are [M]; outputs [H, W(, 3)]."""
+    """Composite every tile. Entry arrays are [M]; outputs [H, W(, 3)].
+
+    Entry-major inside a tile: each entry visits only the pixels of its α ≥ 1/255 box,
+    front to back, with per-pixel transmittance, so small Gaussians cost little.
+    """
     n_tiles = offsets.shape[0] - 1
     for t in prange(n_tiles):
         start, end = offsets[t], offsets[t + 1]
-        x0 = (t % tiles_x) * tile
-        y0 = (t // tiles_x) * tile
-        for py in range(y0, min(y0 + tile, height)):
-            for px in range(x0, min(x0 + tile, width)):
-                fx, fy = px + 0.5, py + 0.5
-                T = 1.0
-                r = g = b = d = 0.0
-                last = start
-                for k in range(start, end):
-                    dx, dy = fx - mx[k], fy - my[k]
+        x0, y0 = (t % tiles_x) * tile, (t // tiles_x) * tile
+        x_end, y_end = min(x0 + tile, width), min(y0 + tile, height)
+        for py in range(y0, y_end):
+            for px in range(x0, x_end):
+                out_T[py, px] = 1.0
+                out_last[py, px] = start
+                out_rgb[py, px, 0] = out_rgb[py, px, 1] = out_rgb[py, px, 2] = 0.0
+                out_depth[py, px] = 0.0
+        done = np.zeros((tile, tile), np.bool_)
+        n_live = (x_end - x0) * (y_end - y0)
+        for k in range(start, end):
+            px0, px1, py0, py1 = _footprint(k, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end)
+            for py in range(py0, py1):
+                for px in range(px0, px1):
+                    if done[py - y0, px - x0]:
+                        continue
+                    dx, dy = px + 0.5 - mx[k], py + 0.5 - my[k]
                     power = -0.5 * (ca[k] * dx * dx + cc[k] * dy * dy) - cb[k] * dx * dy
                     if power > 0.0:
                         continue
                     alpha = min(ALPHA_MAX, op[k] * math.exp(power))
                     if alpha < ALPHA_MIN:
                         continue
+                    T = out_T[py, px]
                     test_T = T * (1.0 - alpha)
                     if test_T < T_MIN:
-                        break
+                        done[py - y0, px - x0] = True
+                        n_live -= 1
+                        continue
                     w = alpha * T
-                    r += col[k, 0] * w
-                    g += col[k, 1] * w
-                    b += col[k, 2] * w
-                    d += dep[k] * w
-                    T = test_T
-                    last = k + 1
-                out_rgb[py, px, 0] = r + T * bg[0]
-                out_rgb[py, px, 1] = g + T * bg[1]
-                out_rgb[py, px, 2] = b + T * bg[2]
-                out_T[py, px] = T
-                out_last[py, px] = last
-                out_depth[py, px] = d
+                    out_rgb[py, px, 0] += col[k, 0] * w
+                    out_rgb[py, px, 1] += col[k, 1] * w
+                    out_rgb[py, px, 2] += col[k, 2] * w
+                    out_depth[py, px] += dep[k] * w
+                    out_T[py, px] = test_T
+                    out_last[py, px] = k + 1
+            if n_live == 0:
+                break
+        for py in range(y0, y_end):
+            for px in range(x0, x_end):
+                T = out_T[py, px]
+                out_rgb[py, px, 0] += T * bg[0]
+                out_rgb[py, px, 1] += T * bg[1]
+                out_rgb[py, px, 2] += T * bg[2]
 
 
 @njit(parallel=True, cache=True, fastmath=False)
@@ -74,22 +112,26 @@ def backward(offsets, mx, my, ca, cb, cc, op, col, dep, bg, width, height, tile,
     accumulated into the zero-initialised outputs, back to front per pixel."""
     n_tiles = offsets.shape[0] - 1
     for t in prange(n_tiles):
-        start = offsets[t]
-        x0 = (t % tiles_x) * tile
-        y0 = (t // tiles_x) * tile
-        for py in range(y0, min(y0 + tile, height)):
-            for px in range(x0, min(x0 + tile, width)):
-                fx, fy = px + 0.5, py + 0.5
-                T_final = out_T[py, px]
-                gr, gg, gb = g_rgb[py, px, 0], g_rgb[py, px, 1], g_rgb[py, px, 2]
-                gd = g_depth[py, px]
-                # d(rgb)/dα and d(alpha)/dα share the factor T_final / (1 - α)
-                g_tail = g_alpha[py, px] - (bg[0] * gr + bg[1] * gg + bg[2] * gb)
-                g_tail *= T_final
-                acc = 0.0  # Σ_{j behind} (c_j·g + z_j·gd) w_j / T_behind, built back to front
-                T = T_final
-                for k in range(out_last[py, px] - 1, start - 1, -1):
-                    dx, dy = fx - mx[k], fy - my[k]
+        start, end = offsets[t], offsets[t + 1]
+        x0, y0 = (t % tiles_x) * tile, (t // tiles_x) * tile
+        x_end, y_end = min(x0 + tile, width), min(y0 + tile, height)
+        T = np.empty((tile, tile), out_T.dtype)  # transmittance in front of the current entry
+        acc = np.zeros((tile, tile), out_T.dtype)  # Σ behind (c·g + z·gd) w / T_behind
+        tail = np.empty((tile, tile), out_T.dtype)  # T_final (g_alpha − bg·g_rgb)
+        last_k = start
+        for py in range(y0, y_end):
+            for px in range(x0, x_end):
+                T[py - y0, px - x0] = out_T[py, px]
+                bg_g = bg[0] * g_rgb[py, px, 0] + bg[1] * g_rgb[py, px, 1] + bg[2] * g_rgb[py, px, 2]
+                tail[py - y0, px - x0] = out_T[py, px] * (g_alpha[py, px] - bg_g)
+                last_k = max(last_k, out_last[py, px])
+        for k in range(last_k - 1, start - 1, -1):
+            px0, px1, py0, py1 = _footprint(k, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end)
+            for py in range(py0, py1):
+                for px in range(px0, px1):
+                    if k >= out_last[py, px]:
+                        continue
+                    dx, dy = px + 0.5 - mx[k], py + 0.5 - my[k]
                     power = -0.5 * (ca[k] * dx * dx + cc[k] * dy * dy) - cb[k] * dx * dy
                     if power > 0.0:
                         continue
@@ -97,16 +139,19 @@ def backward(offsets, mx, my, ca, cb, cc, op, col, dep, bg, width, height, tile,
                     alpha = min(ALPHA_MAX, op[k] * G)
                     if alpha < ALPHA_MIN:
                         continue
+                    ly, lx = py - y0, px - x0
                     one_minus = 1.0 - alpha
-                    T = T / one_minus  # transmittance in front of entry k
-                    w = alpha * T
+                    Tk = T[ly, lx] / one_minus
+                    T[ly, lx] = Tk
+                    w = alpha * Tk
+                    gr, gg, gb, gd = g_rgb[py, px, 0], g_rgb[py, px, 1], g_rgb[py, px, 2], g_depth[py, px]
                     g_col[k, 0] += w * gr
                     g_col[k, 1] += w * gg
                     g_col[k, 2] += w * gb
                     g_dep[k] += w * gd
                     own = col[k, 0] * gr + col[k, 1] * gg + col[k, 2] * gb + dep[k] * gd
-                    dL_dalpha = T * (own - acc) + g_tail / one_minus
-                    acc = alpha * own + one_minus * acc
+                    dL_dalpha = Tk * (own - acc[ly, lx]) + tail[ly, lx] / one_minus
+                    acc[ly, lx] = alpha * own + one_minus * acc[ly, lx]
                     if op[k] * G > ALPHA_MAX:
                         continue  # clamped: no gradient through α
                     g_op[k] += G * dL_dalpha
