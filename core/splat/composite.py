@@ -44,27 +44,32 @@ class _NumbaComposite(torch.autograd.Function):
     def forward(ctx, means2d, conics, colors, opacities, depths, bg, bins: TileBins, width, height):
         from . import kernels
 
-        e = [t.detach().contiguous().numpy() for t in _gather(bins, means2d, conics, colors, opacities, depths)]
-        args = (bins.offsets.numpy(), e[0][:, 0].copy(), e[0][:, 1].copy(), e[1][:, 0].copy(),
-                e[1][:, 1].copy(), e[1][:, 2].copy(), e[3], e[2], e[4], bg.detach().numpy(),
-                width, height, bins.tile, bins.tiles_x)
-        rgb, T, last, dsum = kernels.empty_outputs(height, width, e[0].dtype)
+        m, c = means2d.detach().numpy(), conics.detach().numpy()
+        args = (bins.offsets.numpy(), bins.ids.numpy(), m[:, 0].copy(), m[:, 1].copy(), c[:, 0].copy(),
+                c[:, 1].copy(), c[:, 2].copy(), opacities.detach().contiguous().numpy(),
+                colors.detach().contiguous().numpy(), depths.detach().contiguous().numpy(),
+                bg.detach().to(means2d.dtype).numpy(), width, height, bins.tile, bins.tiles_x)
+        rgb, T, last, dsum = kernels.empty_outputs(height, width, m.dtype)
         kernels.forward(*args, rgb, T, last, dsum)
-        ctx.args, ctx.T, ctx.last, ctx.bins, ctx.n = args, T, last, bins, means2d.shape[0]
+        ctx.args, ctx.T, ctx.last, ctx.n = args, T, last, means2d.shape[0]
         return torch.from_numpy(rgb), torch.from_numpy(1.0 - T), torch.from_numpy(dsum)
 
     @staticmethod
     def backward(ctx, g_rgb, g_alpha, g_dsum):
         from . import kernels
 
-        m, dt = ctx.bins.ids.shape[0], ctx.args[1].dtype
-        g_mean, g_conic, g_col = np.zeros((m, 2), dt), np.zeros((m, 3), dt), np.zeros((m, 3), dt)
-        g_op, g_dep = np.zeros(m, dt), np.zeros(m, dt)
-        kernels.backward(*ctx.args, ctx.T, ctx.last, g_rgb.contiguous().numpy(),
-                         g_alpha.contiguous().numpy(), g_dsum.contiguous().numpy(),
-                         g_mean, g_conic, g_op, g_col, g_dep)
-        grads = _scatter(ctx.bins, ctx.n, *(torch.from_numpy(a) for a in (g_mean, g_conic, g_col, g_op, g_dep)))
-        gm, gc, gcol, gop, gdep = grads
+        ids, dt, n = ctx.args[1], ctx.args[2].dtype, ctx.n
+        m = ids.shape[0]
+        entry = [np.zeros((m, k), dt) for k in (2, 3, 1, 3, 1)]
+        kernels.backward(*ctx.args, ctx.T, ctx.last, g_rgb.contiguous().numpy().astype(dt, copy=False),
+                         g_alpha.contiguous().numpy().astype(dt, copy=False),
+                         g_dsum.contiguous().numpy().astype(dt, copy=False),
+                         entry[0], entry[1], entry[2][:, 0], entry[3], entry[4][:, 0])
+        full = [np.zeros((n, e.shape[1]), dt) for e in entry]
+        for e, f in zip(entry, full):
+            kernels.scatter(ids, e, f)
+        gm, gc, gop, gcol, gdep = (torch.from_numpy(f) for f in full)
+        gop, gdep = gop[:, 0], gdep[:, 0]
         return gm, gc, gcol, gop, gdep, None, None, None, None
 
 

@@ -1,8 +1,9 @@
 """Compiled CPU kernels (numba) of tile compositing: forward and its hand-written backward.
 
-Inputs are gathered per (tile, Gaussian) entry, in tile-then-depth order, so each tile
-reads one contiguous slice and each entry's gradient is written by exactly one thread
-(no atomics); the caller scatters entry gradients back to Gaussians.
+Gaussian attributes are [N] arrays; ``ids [M]`` lists the (tile, Gaussian) entries in
+tile-then-depth order and ``offsets [T + 1]`` delimits each tile's slice. Each entry's
+gradient is written by exactly one thread (no atomics) and then summed into its
+Gaussian by ``scatter``.
 
 Per pixel p (centre at +0.5), front to back over its tile's entries i:
     power_i = -½(a dx² + c dy²) - b dx dy,   dx = p_x - μ_x, dy = p_y - μ_y
@@ -27,6 +28,7 @@ T_MIN = 1e-4
 
 @njit(inline="always")
 def _footprint(k, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end):
+    # k is a Gaussian index here
     """Pixel box [px0, px1) × [py0, py1) inside the tile where entry k can reach α ≥ 1/255.
 
     α ≥ 1/255 needs dᵀ·conic·d ≤ 2 ln(255·o): an ellipse whose bounding box has half-sizes
@@ -48,7 +50,7 @@ def _footprint(k, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end):
 
 
 @njit(parallel=True, cache=True, fastmath=False)
-def forward(offsets, mx, my, ca, cb, cc, op, col, dep, bg, width, height, tile, tiles_x,
+def forward(offsets, ids, mx, my, ca, cb, cc, op, col, dep, bg, width, height, tile, tiles_x,
             out_rgb, out_T, out_last, out_depth):
     """Composite every tile. Entry arrays are [M]; outputs [H, W(, 3)].
 
@@ -68,7 +70,8 @@ def forward(offsets, mx, my, ca, cb, cc, op, col, dep, bg, width, height, tile, 
                 out_depth[py, px] = 0.0
         done = np.zeros((tile, tile), np.bool_)
         n_live = (x_end - x0) * (y_end - y0)
-        for k in range(start, end):
+        for e in range(start, end):
+            k = ids[e]
             px0, px1, py0, py1 = _footprint(k, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end)
             for py in range(py0, py1):
                 for px in range(px0, px1):
@@ -93,7 +96,7 @@ def forward(offsets, mx, my, ca, cb, cc, op, col, dep, bg, width, height, tile, 
                     out_rgb[py, px, 2] += col[k, 2] * w
                     out_depth[py, px] += dep[k] * w
                     out_T[py, px] = test_T
-                    out_last[py, px] = k + 1
+                    out_last[py, px] = e + 1
             if n_live == 0:
                 break
         for py in range(y0, y_end):
@@ -105,11 +108,13 @@ def forward(offsets, mx, my, ca, cb, cc, op, col, dep, bg, width, height, tile, 
 
 
 @njit(parallel=True, cache=True, fastmath=False)
-def backward(offsets, mx, my, ca, cb, cc, op, col, dep, bg, width, height, tile, tiles_x,
+def backward(offsets, ids, mx, my, ca, cb, cc, op, col, dep, bg, width, height, tile, tiles_x,
              out_T, out_last, g_rgb, g_alpha, g_depth,
              g_mean, g_conic, g_op, g_col, g_dep):
-    """Gradients per entry (``g_mean [M, 2]``, ``g_conic [M, 3]``, ``g_op``, ``g_col``, ``g_dep``),
-    accumulated into the zero-initialised outputs, back to front per pixel."""
+    """Gradients per entry e (``g_mean [M, 2]``, ``g_conic [M, 3]``, ``g_op``, ``g_col``, ``g_dep``),
+    accumulated into the zero-initialised outputs, back to front per pixel. Each entry
+    belongs to one tile, so no two threads write the same row; ``scatter`` sums entries
+    into Gaussians."""
     n_tiles = offsets.shape[0] - 1
     for t in prange(n_tiles):
         start, end = offsets[t], offsets[t + 1]
@@ -125,11 +130,12 @@ def backward(offsets, mx, my, ca, cb, cc, op, col, dep, bg, width, height, tile,
                 bg_g = bg[0] * g_rgb[py, px, 0] + bg[1] * g_rgb[py, px, 1] + bg[2] * g_rgb[py, px, 2]
                 tail[py - y0, px - x0] = out_T[py, px] * (g_alpha[py, px] - bg_g)
                 last_k = max(last_k, out_last[py, px])
-        for k in range(last_k - 1, start - 1, -1):
+        for e in range(last_k - 1, start - 1, -1):
+            k = ids[e]
             px0, px1, py0, py1 = _footprint(k, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end)
             for py in range(py0, py1):
                 for px in range(px0, px1):
-                    if k >= out_last[py, px]:
+                    if e >= out_last[py, px]:
                         continue
                     dx, dy = px + 0.5 - mx[k], py + 0.5 - my[k]
                     power = -0.5 * (ca[k] * dx * dx + cc[k] * dy * dy) - cb[k] * dx * dy
@@ -145,22 +151,64 @@ def backward(offsets, mx, my, ca, cb, cc, op, col, dep, bg, width, height, tile,
                     T[ly, lx] = Tk
                     w = alpha * Tk
                     gr, gg, gb, gd = g_rgb[py, px, 0], g_rgb[py, px, 1], g_rgb[py, px, 2], g_depth[py, px]
-                    g_col[k, 0] += w * gr
-                    g_col[k, 1] += w * gg
-                    g_col[k, 2] += w * gb
-                    g_dep[k] += w * gd
+                    g_col[e, 0] += w * gr
+                    g_col[e, 1] += w * gg
+                    g_col[e, 2] += w * gb
+                    g_dep[e] += w * gd
                     own = col[k, 0] * gr + col[k, 1] * gg + col[k, 2] * gb + dep[k] * gd
                     dL_dalpha = Tk * (own - acc[ly, lx]) + tail[ly, lx] / one_minus
                     acc[ly, lx] = alpha * own + one_minus * acc[ly, lx]
                     if op[k] * G > ALPHA_MAX:
                         continue  # clamped: no gradient through α
-                    g_op[k] += G * dL_dalpha
+                    g_op[e] += G * dL_dalpha
                     dL_dpower = alpha * dL_dalpha
-                    g_mean[k, 0] += dL_dpower * (ca[k] * dx + cb[k] * dy)
-                    g_mean[k, 1] += dL_dpower * (cb[k] * dx + cc[k] * dy)
-                    g_conic[k, 0] += -0.5 * dL_dpower * dx * dx
-                    g_conic[k, 1] += -dL_dpower * dx * dy
-                    g_conic[k, 2] += -0.5 * dL_dpower * dy * dy
+                    g_mean[e, 0] += dL_dpower * (ca[k] * dx + cb[k] * dy)
+                    g_mean[e, 1] += dL_dpower * (cb[k] * dx + cc[k] * dy)
+                    g_conic[e, 0] += -0.5 * dL_dpower * dx * dx
+                    g_conic[e, 1] += -dL_dpower * dx * dy
+                    g_conic[e, 2] += -0.5 * dL_dpower * dy * dy
+
+
+@njit(cache=True)
+def scatter(ids, entry, out):
+    """out[ids[e], :] += entry[e, :] for every entry; ``entry [M, D]``, ``out [N, D]``."""
+    for e in range(ids.shape[0]):
+        i = ids[e]
+        for j in range(entry.shape[1]):
+            out[i, j] += entry[e, j]
+
+
+@njit(cache=True)
+def bin_tiles(order, mx, my, rx, ry, width, height, tile):
+    """Tile bins of the Gaussians ``order`` (visible, front to back): (ids [M], offsets [T+1]).
+
+    A Gaussian is listed in every tile its box [μ − r, μ + r] touches; counting sort by
+    tile keeps the depth order inside each tile.
+    """
+    tiles_x, tiles_y = (width + tile - 1) // tile, (height + tile - 1) // tile
+    n = order.shape[0]
+    rect = np.empty((n, 4), np.int64)
+    counts = np.zeros(tiles_x * tiles_y + 1, np.int64)
+    for j in range(n):
+        i = order[j]
+        x0 = min(max(int(math.floor((mx[i] - rx[i]) / tile)), 0), tiles_x)
+        x1 = min(max(int(math.ceil((mx[i] + rx[i]) / tile)), 0), tiles_x)
+        y0 = min(max(int(math.floor((my[i] - ry[i]) / tile)), 0), tiles_y)
+        y1 = min(max(int(math.ceil((my[i] + ry[i]) / tile)), 0), tiles_y)
+        rect[j, 0], rect[j, 1], rect[j, 2], rect[j, 3] = x0, x1, y0, y1
+        for ty in range(y0, y1):
+            for tx in range(x0, x1):
+                counts[ty * tiles_x + tx + 1] += 1
+    offsets = np.cumsum(counts)
+    cursor = offsets[:-1].copy()
+    ids = np.empty(offsets[-1], np.int64)
+    for j in range(n):
+        for ty in range(rect[j, 2], rect[j, 3]):
+            for tx in range(rect[j, 0], rect[j, 1]):
+                t = ty * tiles_x + tx
+                ids[cursor[t]] = order[j]
+                cursor[t] += 1
+    return ids, offsets
 
 
 def set_threads(n: int | None) -> None:

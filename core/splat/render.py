@@ -17,6 +17,9 @@ from .project import project
 from .sh import sh_to_color
 from .tiles import TILE, bin_gaussians
 
+NEAR, FAR = 0.01, 1e10  # camera-space depth range of visible Gaussians
+RADIUS_SIGMA = 3.0  # tile footprint: the box of the 3σ ellipse
+
 
 @dataclass
 class RenderOutput:
@@ -67,18 +70,30 @@ def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: 
     if backend == "gsplat":
         return _rasterize_gsplat(means, quats, log_scales, opacity_logits, sh, K, cam_from_world,
                                  width, height, background, degree)
-    proj = project(means, quats, log_scales, K, cam_from_world, width, height)
-    means2d = proj.means2d
+    means2d, conics, colors, opacities, depths, radii = _screen_space(
+        means, quats, log_scales, opacity_logits, sh, K, cam_from_world, width, height, degree, backend)
     if means2d.requires_grad:
         means2d.retain_grad()
-    campos = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
-    colors = torch.clamp_min(sh_to_color(degree, means - campos, sh) + 0.5, 0.0)
-    opacities = torch.sigmoid(opacity_logits)
-    bins = bin_gaussians(means2d.detach(), proj.radii, proj.depths.detach(), width, height, tile)
-    rgb, alpha, dsum = composite(means2d, proj.conics, colors, opacities, proj.depths, background,
+    bins = bin_gaussians(means2d.detach(), radii, depths.detach(), width, height, tile,
+                         compiled=backend == "numba")
+    rgb, alpha, dsum = composite(means2d, conics, colors, opacities, depths, background,
                                  bins, width, height, backend)
     depth = torch.where(alpha > 0, dsum / alpha.clamp(min=1e-10), torch.zeros_like(dsum))
-    return RenderOutput(rgb, alpha, depth, means2d, proj.radii, proj.visible, proj.depths)
+    return RenderOutput(rgb, alpha, depth, means2d, radii, (radii > 0).all(-1), depths)
+
+
+def _screen_space(means, quats, log_scales, opacity_logits, sh, K, cam_from_world, width, height,
+                  degree, backend):
+    """(means2d, conics, colors, opacities, depths, radii): fused numba kernel, or torch."""
+    if backend == "numba":
+        from .preprocess import Preprocess
+
+        return Preprocess.apply(means, quats, log_scales, opacity_logits, sh, K, cam_from_world,
+                                width, height, degree, NEAR, FAR, RADIUS_SIGMA)
+    proj = project(means, quats, log_scales, K, cam_from_world, width, height, NEAR, FAR, RADIUS_SIGMA)
+    campos = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
+    colors = torch.clamp_min(sh_to_color(degree, means - campos, sh) + 0.5, 0.0)
+    return proj.means2d, proj.conics, colors, torch.sigmoid(opacity_logits), proj.depths, proj.radii
 
 
 def _rasterize_gsplat(means, quats, log_scales, opacity_logits, sh, K, cam_from_world, width, height,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -26,9 +27,14 @@ class TileBins:
 
 @torch.no_grad()
 def bin_gaussians(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: int,
-                  tile: int = TILE) -> TileBins:
-    """Bin Gaussians with ``radii [N, 2] > 0`` into tiles; sort each tile's list by depth."""
+                  tile: int = TILE, compiled: bool = True) -> TileBins:
+    """Bin Gaussians with ``radii [N, 2] > 0`` into tiles; sort each tile's list by depth.
+
+    ``compiled`` uses the numba counting sort; otherwise plain torch (the reference).
+    """
     tiles_x, tiles_y = (width + tile - 1) // tile, (height + tile - 1) // tile
+    if compiled:
+        return _bin_compiled(means2d, radii, depths, width, height, tile, tiles_x, tiles_y)
     vis = torch.nonzero((radii > 0).all(-1)).squeeze(1)
     vis = vis[torch.argsort(depths[vis], stable=True)]  # front to back
     m, r = means2d[vis].double(), radii[vis].double()
@@ -47,3 +53,14 @@ def bin_gaussians(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, he
     offsets = torch.zeros(tiles_x * tiles_y + 1, dtype=torch.long)
     offsets[1:] = torch.cumsum(torch.bincount(tile_id, minlength=tiles_x * tiles_y), 0)
     return TileBins(ids, offsets, tiles_x, tiles_y, tile)
+
+
+def _bin_compiled(means2d, radii, depths, width, height, tile, tiles_x, tiles_y) -> TileBins:
+    from .kernels import bin_tiles
+
+    vis = torch.nonzero((radii > 0).all(-1)).squeeze(1).numpy()
+    order = vis[np.argsort(depths.numpy()[vis])]  # deterministic; ties are measure-zero
+    m, r = means2d.double().numpy(), radii.double().numpy()
+    ids, offsets = bin_tiles(order, m[:, 0].copy(), m[:, 1].copy(), r[:, 0].copy(), r[:, 1].copy(),
+                             width, height, tile)
+    return TileBins(torch.from_numpy(ids), torch.from_numpy(offsets), tiles_x, tiles_y, tile)

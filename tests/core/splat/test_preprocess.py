@@ -1,0 +1,57 @@
+"""The fused numba preprocessing and binning against their plain-torch twins."""
+
+import pytest
+import torch
+
+from core.splat.preprocess import Preprocess
+from core.splat.project import project
+from core.splat.sh import sh_to_color
+from core.splat.tiles import bin_gaussians
+from tests.core.splat.conftest import camera, scene_tensors
+
+
+def torch_twin(params, K, V, w, h, degree):
+    means, quats, log_scales, logits, sh = params
+    pr = project(means, quats, log_scales, K, V, w, h)
+    campos = -V[:3, :3].T @ V[:3, 3]
+    colors = torch.clamp_min(sh_to_color(degree, means - campos, sh) + 0.5, 0)
+    return [pr.means2d, pr.conics, colors, torch.sigmoid(logits), pr.depths], pr.radii
+
+
+@pytest.mark.parametrize("degree", [0, 1, 2, 3])
+def test_preprocess_matches_torch(degree):
+    params = scene_tensors(n=300, degree=degree, seed=degree, extent=2.0)  # some culled, some clamped
+    K, V = camera(40, 32)
+    gen = torch.Generator().manual_seed(5)
+    results = []
+    for impl in ("torch", "numba"):
+        for p in params:
+            p.grad = None
+        if impl == "torch":
+            outs, radii = torch_twin(params, K, V, 40, 32, degree)
+        else:
+            *outs, radii = Preprocess.apply(*params, K, V, 40, 32, degree, 0.01, 1e10, 3.0)
+        vis = (radii > 0).all(-1)
+        gen.manual_seed(5)
+        ups = [torch.randn(o.shape, generator=gen, dtype=o.dtype) for o in outs]
+        # means2d and conics are only defined (and used) for visible Gaussians
+        loss = sum((o * u)[vis].sum() for o, u in zip(outs[:2], ups[:2]))
+        loss = loss + sum((o * u).sum() for o, u in zip(outs[2:], ups[2:]))
+        loss.backward()
+        results.append(([o.detach()[vis] for o in outs[:2]] + [o.detach() for o in outs[2:]], radii,
+                        [p.grad.clone() for p in params]))
+    (o_t, r_t, g_t), (o_n, r_n, g_n) = results
+    assert torch.equal(r_t, r_n) and (r_t == 0).any() and (r_t > 0).any()
+    for a, b in zip(o_t + g_t, o_n + g_n):
+        torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-12)
+
+
+def test_compiled_binning_matches_torch():
+    params = scene_tensors(n=400, seed=2, extent=1.0)
+    K, V = camera(70, 50)
+    outs, radii = torch_twin(params, K, V, 70, 50, 1)
+    m2d, depths = outs[0].detach(), outs[4].detach()
+    a = bin_gaussians(m2d, radii, depths, 70, 50, compiled=False)
+    b = bin_gaussians(m2d, radii, depths, 70, 50, compiled=True)
+    assert torch.equal(a.offsets, b.offsets) and torch.equal(a.ids, b.ids)
+    assert a.num_tiles == 5 * 4 and len(a.ids) > 400
