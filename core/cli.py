@@ -25,12 +25,44 @@ def _demo(args) -> int:
     return main(args.out)
 
 
+def _train(args) -> int:
+    from .config import dataclass_from_args
+    from .splat.trainer import TrainConfig, train
+
+    cfg = dataclass_from_args(TrainConfig, args)
+    trainer = train(cfg)
+    metrics = trainer.evaluate()
+    if metrics and not cfg.progress_json:
+        print(f"held-out PSNR {metrics['psnr']:.2f} dB, SSIM {metrics['ssim']:.4f} ({metrics['views']} views)")
+    print(f"wrote {Path(cfg.out) / 'gaussians.ply'}", file=sys.stderr)
+    return 0
+
+
+def _eval(args) -> int:
+    from .config import dataclass_from_args
+    from .splat.evaluate import EvalConfig, evaluate_file
+
+    report = evaluate_file(dataclass_from_args(EvalConfig, args))
+    print(f"PSNR {report['psnr']:.2f} dB  SSIM {report['ssim']:.4f}  on {len(report['views'])} held-out views")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m core", description="Tessera reconstruction tools")
     sub = parser.add_subparsers(dest="verb", required=True)
     p = sub.add_parser("info", help="summarise a PLY/.splat file, scene folder or COLMAP model")
     p.add_argument("path", type=Path)
     p.set_defaults(func=_info)
+    from .config import add_dataclass_arguments
+    from .splat.evaluate import EvalConfig
+    from .splat.trainer import TrainConfig
+
+    p = sub.add_parser("train", help="train 3D Gaussians on a scene folder")
+    add_dataclass_arguments(p, TrainConfig)
+    p.set_defaults(func=_train)
+    p = sub.add_parser("eval", help="held-out PSNR/SSIM of trained Gaussians, renders and report")
+    add_dataclass_arguments(p, EvalConfig)
+    p.set_defaults(func=_eval)
     p = sub.add_parser("demo", help="run the pipeline on an embedded demo scene")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.set_defaults(func=_demo)

@@ -13,15 +13,19 @@ import typing
 from pathlib import Path
 
 
-def add_dataclass_arguments(parser: argparse.ArgumentParser, cls) -> None:
-    """Add one ``--field-name`` option per field of dataclass ``cls``."""
+def add_dataclass_arguments(parser: argparse.ArgumentParser, cls, prefix: str = "") -> None:
+    """Add one ``--field-name`` option per field of dataclass ``cls`` (nested dataclasses
+    become ``--outer-inner`` options)."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         typ = hints[f.name]
-        opt = "--" + f.name.replace("_", "-")
+        if dataclasses.is_dataclass(typ):
+            add_dataclass_arguments(parser, typ, prefix + f.name + "_")
+            continue
+        opt = "--" + (prefix + f.name).replace("_", "-")
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         default = None if required else (f.default if f.default is not dataclasses.MISSING else f.default_factory())
-        kw = dict(help=f.metadata.get("help", ""), dest=f.name)
+        kw = dict(help=f.metadata.get("help", ""), dest=prefix + f.name)
         origin = typing.get_origin(typ)
         if origin is typing.Union or str(origin) == "<class 'types.UnionType'>":
             typ = next(a for a in typing.get_args(typ) if a is not type(None))
@@ -34,11 +38,31 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls) -> None:
             parser.add_argument(opt, type=conv, default=default, required=required, **kw)
 
 
-def dataclass_from_args(cls, args: argparse.Namespace):
+def dataclass_from_args(cls, args: argparse.Namespace, prefix: str = ""):
     """Build ``cls`` from the parsed options that ``add_dataclass_arguments`` added."""
-    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
+    hints = typing.get_type_hints(cls)
+    values = {}
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[f.name]):
+            values[f.name] = dataclass_from_args(hints[f.name], args, prefix + f.name + "_")
+        else:
+            values[f.name] = getattr(args, prefix + f.name)
+    return cls(**values)
+
+
+def to_jsonable(obj):
+    """A dataclass (nested) as plain JSON values (paths as strings)."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, enum.Enum):
+        return obj.value
+    return obj
 
 
 def field(default=dataclasses.MISSING, help: str = "", **kw):
-    """``dataclasses.field`` with a help line."""
+    """``dataclasses.field`` with a help line (a dataclass default becomes a factory)."""
+    if dataclasses.is_dataclass(default) and isinstance(default, type):
+        return dataclasses.field(default_factory=default, metadata={"help": help}, **kw)
     return dataclasses.field(default=default, metadata={"help": help}, **kw)

@@ -1,0 +1,78 @@
+"""Training views from a scene folder: images as tensors, cameras at the chosen downscale."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..cameras import Camera
+from ..errors import TesseraError
+from ..io.scene import Scene
+
+
+@dataclass
+class View:
+    name: str
+    camera: Camera  # at the training resolution
+    image: torch.Tensor  # [H, W, 3] float32 in [0, 1], composited on the background
+    alpha: torch.Tensor | None  # [H, W] when the image had an alpha channel
+
+    @property
+    def K(self) -> torch.Tensor:
+        return torch.tensor(self.camera.K, dtype=torch.float32)
+
+    @property
+    def cam_from_world(self) -> torch.Tensor:
+        return torch.tensor(self.camera.cam_from_world, dtype=torch.float32)
+
+
+def load_image(path, size: tuple[int, int], background: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """RGB float [H, W, 3] resized to ``size`` (W, H), RGBA composited on ``background``."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        im = Image.open(path)
+        im.load()
+    except (OSError, UnidentifiedImageError) as e:
+        raise TesseraError(f"cannot read image: {e}", path) from None
+    im = im.convert("RGBA") if im.mode in ("RGBA", "LA", "P") else im.convert("RGB")
+    if im.size != tuple(size):
+        im = im.resize(size, Image.LANCZOS)
+    a = np.asarray(im, dtype=np.float32) / 255.0
+    if a.shape[2] == 4:
+        rgb, alpha = a[..., :3], a[..., 3]
+        return rgb * alpha[..., None] + background * (1 - alpha[..., None]), alpha
+    return a, None
+
+
+def load_views(scene: Scene, split_names: set[str] | None, downscale: float, background: np.ndarray,
+               frames=None) -> list[View]:
+    """Views of ``frames`` (default: the scene's frames in ``split_names``)."""
+    frames = frames if frames is not None else [f for f in scene.frames if split_names is None or f.split in split_names]
+    views = []
+    for f in frames:
+        cam = f.camera.scaled(1.0 / downscale) if downscale != 1 else f.camera
+        if cam.has_distortion:
+            raise TesseraError("distorted camera: undistort the images first (the SfM step does)", f.image_path)
+        rgb, alpha = load_image(f.image_path, (cam.width, cam.height), background)
+        views.append(View(f.image_path.stem, cam, torch.from_numpy(rgb),
+                          None if alpha is None else torch.from_numpy(alpha)))
+    return views
+
+
+def split_train_test(scene: Scene, test_every: int = 8):
+    """(train frames, test frames): the scene's own test split, or every ``test_every``-th frame."""
+    test = scene.split("test")
+    if test:
+        return [f for f in scene.frames if f.split == "train"], test
+    frames = scene.frames
+    return ([f for i, f in enumerate(frames) if i % test_every != 0],
+            [f for i, f in enumerate(frames) if i % test_every == 0])
+
+
+def scene_extent(cameras: list[Camera]) -> float:
+    """The reference's scene scale: 1.1 × the largest camera distance from their centroid."""
+    c = np.array([cam.center for cam in cameras])
+    return float(1.1 * np.linalg.norm(c - c.mean(0), axis=1).max()) or 1.0

@@ -1,0 +1,140 @@
+"""Adaptive density control of the 3DGS reference: clone, split, prune, reset opacity.
+
+A strategy with explicit state and two hooks: ``pre_backward`` keeps the screen-space
+gradient of the render; ``post_backward`` accumulates statistics and, at the refine
+steps, edits the Gaussian set through ``ops`` (optimizer state stays row-aligned).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from ..config import field
+from . import ops
+from .project import quat_to_rotmat
+
+
+@dataclass
+class DensifyConfig:
+    """Schedule and thresholds (defaults: the reference's)."""
+
+    refine_start: int = field(500, "first step that densifies")
+    refine_stop: int = field(15_000, "last step that densifies")
+    refine_every: int = field(100, "steps between densifications")
+    reset_every: int = field(3000, "steps between opacity resets")
+    grow_grad2d: float = field(0.0002, "mean view-space gradient (NDC units) that grows a Gaussian")
+    grow_scale3d: float = field(0.01, "largest scale (× scene extent) that clones rather than splits")
+    prune_opacity: float = field(0.005, "opacity below which a Gaussian is pruned")
+    prune_scale3d: float = field(0.1, "largest scale (× scene extent) kept after a reset")
+    prune_scale2d: float = field(0.15, "largest screen radius (× image size) kept after a reset")
+    max_gaussians: int = field(3_000_000, "never grow beyond this many Gaussians")
+
+
+@dataclass
+class DensifyState:
+    grad2d: torch.Tensor  # [N] sum of view-space gradient norms
+    count: torch.Tensor  # [N] views in which each Gaussian was visible
+    radii: torch.Tensor  # [N] largest screen radius seen, as a fraction of the image size
+
+    @staticmethod
+    def zeros(n: int) -> "DensifyState":
+        return DensifyState(torch.zeros(n), torch.zeros(n), torch.zeros(n))
+
+    def state_dict(self) -> dict:
+        return dict(grad2d=self.grad2d, count=self.count, radii=self.radii)
+
+
+class DefaultStrategy:
+    def __init__(self, cfg: DensifyConfig, scene_extent: float, n: int):
+        self.cfg, self.extent = cfg, scene_extent
+        self.state = DensifyState.zeros(n)
+
+    def pre_backward(self, out) -> None:
+        """Keep the gradient of the screen-space means (``out.means2d``) for statistics."""
+        if out.means2d.requires_grad:
+            out.means2d.retain_grad()
+
+    @torch.no_grad()
+    def post_backward(self, step: int, params, optimizers, out, width: int, height: int) -> dict:
+        """Accumulate statistics; refine, prune and reset on schedule. Returns counts."""
+        cfg = self.cfg
+        if step < cfg.refine_stop:
+            self._accumulate(out, width, height)
+        report = {}
+        if cfg.refine_start < step <= cfg.refine_stop and step % cfg.refine_every == 0:
+            report = self._refine(step, params, optimizers)
+            self.state = DensifyState.zeros(len(params["means"]))
+        if step <= cfg.refine_stop and step % cfg.reset_every == 0 and step > 0:
+            self._reset_opacity(params, optimizers)
+        return report
+
+    def _accumulate(self, out, width, height):
+        g = out.means2d.grad
+        if g is None:
+            return
+        vis = out.visible
+        scale = torch.tensor([width / 2.0, height / 2.0])  # pixels → NDC units, as the reference
+        self.state.grad2d[vis] += (g[vis] * scale).norm(dim=-1)
+        self.state.count[vis] += 1
+        r = out.radii.max(dim=-1).values.float() / float(max(width, height))
+        self.state.radii = torch.maximum(self.state.radii, r)
+
+    def _refine(self, step, params, optimizers) -> dict:
+        """Prune first (statistics index the current set), then clone small and split large
+        Gaussians whose mean view-space gradient is high."""
+        cfg, st = self.cfg, self.state
+        grad = st.grad2d / st.count.clamp(min=1)
+        keep = ~self._prune_mask(step, params)
+        n_pruned = int((~keep).sum())
+        if n_pruned:
+            ops.select(params, optimizers, keep)
+        high = grad[keep] > cfg.grow_grad2d
+        max_scale = torch.exp(params["log_scales"].data).max(dim=-1).values
+        small = max_scale <= cfg.grow_scale3d * self.extent
+        room = max(0, cfg.max_gaussians - len(high))
+        clone, split = high & small, high & ~small
+        clone &= torch.cumsum(clone, 0) <= room
+        split &= torch.cumsum(split, 0) <= max(0, room - int(clone.sum()))
+        n_clone, n_split = int(clone.sum()), int(split.sum())
+        self._clone(params, optimizers, clone)
+        self._split(params, optimizers, torch.cat([split, torch.zeros(n_clone, dtype=torch.bool)]))
+        return dict(cloned=n_clone, split=n_split, pruned=n_pruned)
+
+    def _clone(self, params, optimizers, mask):
+        if mask.any():
+            ops.append(params, optimizers, {n: p.data[mask] for n, p in params.items()})
+
+    def _split(self, params, optimizers, mask):
+        """Each masked Gaussian → two, sampled from it, scales divided by 1.6 (reference)."""
+        if not mask.any():
+            return
+        g = torch.Generator().manual_seed(int(mask.nonzero()[0]) + len(mask))
+        scales = torch.exp(params["log_scales"].data[mask])
+        R = quat_to_rotmat(params["quats"].data[mask])
+        offsets = torch.randn(2, len(scales), 3, generator=g) * scales
+        new_means = (R @ offsets[..., None]).squeeze(-1) + params["means"].data[mask]
+        rows = {n: p.data[mask].repeat(2, *[1] * (p.ndim - 1)) for n, p in params.items()}
+        rows["means"] = new_means.reshape(-1, 3)
+        rows["log_scales"] = torch.log(scales / 1.6).repeat(2, 1)
+        ops.select(params, optimizers, ~mask)
+        ops.append(params, optimizers, rows)
+
+    def _prune_mask(self, step, params) -> torch.Tensor:
+        """[N] True for transparent Gaussians and, once opacity was reset, oversized ones."""
+        cfg = self.cfg
+        prune = torch.sigmoid(params["opacity_logits"].data) < cfg.prune_opacity
+        if step > cfg.reset_every:
+            big = torch.exp(params["log_scales"].data).max(dim=-1).values > cfg.prune_scale3d * self.extent
+            prune |= big | (self.state.radii > cfg.prune_scale2d)
+        return prune
+
+    def _reset_opacity(self, params, optimizers):
+        """Clamp opacities to 2 × the prune threshold (reference); their Adam state restarts."""
+        cap = math.log(2 * self.cfg.prune_opacity / (1 - 2 * self.cfg.prune_opacity))
+        ops.update_gaussians(
+            params, optimizers,
+            lambda n, p: torch.clamp(p, max=cap) if n == "opacity_logits" else p,
+            lambda n, s: torch.zeros_like(s) if n == "opacity_logits" else s)

@@ -1,0 +1,235 @@
+"""The 3DGS training recipe, kept thin: ``step``, ``evaluate``, ``checkpoint`` / ``restore``.
+
+``python -m core train --scene DIR --out DIR [--steps N] [--downscale F]`` writes
+``OUT/gaussians.ply`` (graphdeco format), ``OUT/checkpoint.pt`` (every
+``checkpoint_every`` steps; ``--resume`` continues exactly), ``OUT/log.json`` (the training
+curve) and ``OUT/config.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..config import field, to_jsonable
+from ..errors import TesseraError
+from ..io.atomic import atomic_write, atomic_write_text
+from ..io.ply import write_ply
+from ..io.scene import read_scene
+from .data import View, load_views, scene_extent, split_train_test
+from .loss import photometric_loss, psnr, ssim
+from .model import gaussians_from_params, init_from_points, params_from_gaussians, random_points_in_view, sh_of
+from .render import rasterize
+from .strategy import DefaultStrategy, DensifyConfig
+
+BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
+
+
+@dataclass
+class TrainConfig:
+    """Training one scene (defaults: the 3DGS reference recipe)."""
+
+    scene: Path = field(help="scene folder (transforms.json or sparse/ COLMAP model, images)")
+    out: Path = field(help="output folder")
+    steps: int = field(30_000, "training steps")
+    downscale: float = field(1.0, "divide image width and height by this")
+    background: str = field("white", "background colour: white or black")
+    seed: int = field(0, "seed of view order, initialisation and splits")
+    sh_degree: int = field(3, "final SH degree")
+    sh_every: int = field(1000, "steps between SH degree increases")
+    lr_means: float = field(1.6e-4, "initial position lr (× scene extent)")
+    lr_means_final: float = field(1.6e-6, "final position lr (× scene extent), exponential decay")
+    lr_sh0: float = field(2.5e-3, "lr of the DC colour")
+    lr_shN: float = field(2.5e-3 / 20, "lr of the higher SH coefficients")
+    lr_opacity: float = field(0.05, "lr of opacity logits")
+    lr_scales: float = field(5e-3, "lr of log-scales")
+    lr_quats: float = field(1e-3, "lr of quaternions")
+    ssim_weight: float = field(0.2, "λ in (1 − λ)·L1 + λ·D-SSIM")
+    init_points: int = field(100_000, "random initial Gaussians when the scene has no sparse points")
+    test_every: int = field(8, "hold out every n-th view when the scene has no test split")
+    checkpoint_every: int = field(1000, "steps between checkpoints")
+    progress_every: int = field(10, "steps between progress reports")
+    progress_json: bool = field(False, "one JSON object per line on stdout instead of a progress bar")
+    resume: bool = field(False, "continue from OUT/checkpoint.pt")
+    threads: int = field(0, "CPU threads (0: all cores)")
+    densify: DensifyConfig = field(DensifyConfig, "adaptive density control")
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, train_views: list[View] | None = None,
+                 test_views: list[View] | None = None, init=None):
+        if cfg.background not in BACKGROUNDS:
+            raise TesseraError(f"unknown background {cfg.background!r} (white or black)")
+        self.cfg = cfg
+        self.bg = torch.tensor(BACKGROUNDS[cfg.background])
+        scene = None
+        if train_views is None:
+            scene = read_scene(cfg.scene)
+            train_f, test_f = split_train_test(scene, cfg.test_every)
+            bg = np.array(BACKGROUNDS[cfg.background], np.float32)
+            train_views = load_views(scene, None, cfg.downscale, bg, train_f)
+            test_views = load_views(scene, None, cfg.downscale, bg, test_f)
+        if not train_views:
+            raise TesseraError("no training views", cfg.scene)
+        self.train_views, self.test_views = train_views, test_views or []
+        self.extent = scene_extent([v.camera for v in train_views])
+        g = init if init is not None else self._initial_gaussians(scene)
+        self.params = params_from_gaussians(g, cfg.sh_degree)
+        self.optimizers = self._optimizers()
+        self.strategy = DefaultStrategy(cfg.densify, self.extent, len(g))
+        self.step_count = 0
+        self.log: list[dict] = []
+
+    def _initial_gaussians(self, scene):
+        if scene is not None and scene.points is not None and len(scene.points) >= 4:
+            return init_from_points(scene.points, scene.colors)
+        pts, cols = random_points_in_view([v.camera for v in self.train_views], self.cfg.init_points,
+                                          self.cfg.seed)
+        return init_from_points(pts, cols)
+
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        c = self.cfg
+        lrs = dict(means=c.lr_means * self.extent, quats=c.lr_quats, log_scales=c.lr_scales,
+                   opacity_logits=c.lr_opacity, sh0=c.lr_sh0, shN=c.lr_shN)
+        return {n: torch.optim.Adam([p], lr=lrs[n], eps=1e-15) for n, p in self.params.items()}
+
+    def means_lr(self, step: int) -> float:
+        """Exponential decay from lr_means to lr_means_final over the run (× extent)."""
+        t = min(step / max(self.cfg.steps, 1), 1.0)
+        c = self.cfg
+        return math.exp((1 - t) * math.log(c.lr_means) + t * math.log(c.lr_means_final)) * self.extent
+
+    def view_at(self, step: int) -> View:
+        """Deterministic shuffled order: a permutation per epoch, seeded by (seed, epoch)."""
+        n = len(self.train_views)
+        perm = np.random.default_rng((self.cfg.seed, step // n)).permutation(n)
+        return self.train_views[perm[step % n]]
+
+    def render(self, view: View, sh_degree: int | None = None):
+        p = self.params
+        degree = self.cfg.sh_degree if sh_degree is None else sh_degree
+        return rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], sh_of(p),
+                         view.K, view.cam_from_world, view.camera.width, view.camera.height,
+                         background=self.bg, sh_degree=degree)
+
+    def step(self) -> dict:
+        """One iteration: render a view, loss, backward, densify, Adam."""
+        s = self.step_count
+        view = self.view_at(s)
+        for opt in self.optimizers.values():
+            opt.zero_grad(set_to_none=True)
+        self.optimizers["means"].param_groups[0]["lr"] = self.means_lr(s)
+        out = self.render(view, min(s // self.cfg.sh_every, self.cfg.sh_degree))
+        self.strategy.pre_backward(out)
+        loss = photometric_loss(out.rgb, view.image, self.cfg.ssim_weight)
+        loss.backward()
+        for opt in self.optimizers.values():
+            opt.step()
+        self.step_count = s + 1
+        refined = self.strategy.post_backward(self.step_count, self.params, self.optimizers, out,
+                                              view.camera.width, view.camera.height)
+        rec = dict(step=self.step_count, loss=loss.item(), psnr=psnr(out.rgb.detach(), view.image),
+                   gaussians=len(self.params["means"]), **refined)
+        self.log.append(rec)
+        return rec
+
+    @torch.no_grad()
+    def evaluate(self, views: list[View] | None = None) -> dict:
+        """Mean PSNR and SSIM over ``views`` (default: the held-out ones)."""
+        views = self.test_views if views is None else views
+        if not views:
+            return {}
+        scores = [(psnr(o.rgb, v.image), float(ssim(o.rgb, v.image)))
+                  for v in views for o in [self.render(v)]]
+        return dict(psnr=float(np.mean([s[0] for s in scores])), ssim=float(np.mean([s[1] for s in scores])),
+                    views=len(views))
+
+    # --- checkpoints --------------------------------------------------------------------------
+
+    def state_dict(self) -> dict:
+        return dict(step=self.step_count, params={n: p.data for n, p in self.params.items()},
+                    optimizers={n: o.state_dict() for n, o in self.optimizers.items()},
+                    strategy=self.strategy.state.state_dict(), log=self.log,
+                    config=to_jsonable(self.cfg))
+
+    def checkpoint(self, path: Path) -> None:
+        with atomic_write(path) as f:
+            torch.save(self.state_dict(), f)
+
+    def restore(self, path: Path) -> None:
+        try:
+            state = torch.load(path, weights_only=False)
+        except Exception as e:
+            raise TesseraError(f"cannot read checkpoint: {e}", path) from None
+        self.params = {n: torch.nn.Parameter(t.clone()) for n, t in state["params"].items()}
+        self.optimizers = self._optimizers()
+        for n, o in self.optimizers.items():
+            o.load_state_dict(state["optimizers"][n])
+        for k, v in state["strategy"].items():
+            setattr(self.strategy.state, k, v)
+        self.step_count, self.log = state["step"], state["log"]
+
+    def save_outputs(self) -> Path:
+        out = Path(self.cfg.out)
+        write_ply(out / "gaussians.ply", gaussians_from_params(self.params))
+        atomic_write_text(out / "log.json", json.dumps(self.log))
+        atomic_write_text(out / "config.json", json.dumps(to_jsonable(self.cfg), indent=2))
+        return out / "gaussians.ply"
+
+
+def train(cfg: TrainConfig) -> Trainer:
+    """Run (or resume) training to ``cfg.steps``; write the outputs. Returns the trainer."""
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+        from .kernels import set_threads
+
+        set_threads(cfg.threads)
+    trainer = Trainer(cfg)
+    ckpt = Path(cfg.out) / "checkpoint.pt"
+    if cfg.resume and ckpt.is_file():
+        trainer.restore(ckpt)
+    progress = Progress(cfg, trainer.step_count)
+    while trainer.step_count < cfg.steps:
+        rec = trainer.step()
+        progress.update(rec)
+        if trainer.step_count % cfg.checkpoint_every == 0 or trainer.step_count == cfg.steps:
+            trainer.checkpoint(ckpt)
+    progress.close()
+    trainer.save_outputs()
+    return trainer
+
+
+class Progress:
+    """A tqdm bar, or JSON lines (step, loss, PSNR, Gaussians, ETA) for the add-on."""
+
+    def __init__(self, cfg: TrainConfig, start: int):
+        self.cfg, self.start, self.t0 = cfg, start, time.perf_counter()
+        self.bar = None
+        if not cfg.progress_json:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=cfg.steps, initial=start, unit="step", dynamic_ncols=True)
+
+    def update(self, rec: dict) -> None:
+        step = rec["step"]
+        if step % self.cfg.progress_every and step != self.cfg.steps:
+            return
+        rate = (step - self.start) / max(time.perf_counter() - self.t0, 1e-9)
+        eta = (self.cfg.steps - step) / rate if rate > 0 else None
+        if self.bar is not None:
+            self.bar.update(step - self.bar.n)
+            self.bar.set_postfix(loss=f"{rec['loss']:.4f}", psnr=f"{rec['psnr']:.2f}", n=rec["gaussians"])
+        else:
+            print(json.dumps(dict(step=step, total=self.cfg.steps, loss=round(rec["loss"], 6),
+                                  psnr=round(rec["psnr"], 3), gaussians=rec["gaussians"],
+                                  eta_s=None if eta is None else round(eta, 1))), flush=True)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()

@@ -1,0 +1,118 @@
+"""Training: it learns, resumes exactly, reports progress, evaluates; densification surgery."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from core.io.ply import read_ply
+from core.splat.evaluate import EvalConfig, evaluate_file
+from core.splat.strategy import DefaultStrategy, DensifyConfig
+from core.splat.trainer import TrainConfig, Trainer, train
+from tests.conftest import ROOT
+from tests.helpers.splat_scene import make_scene
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    return make_scene(tmp_path_factory.mktemp("scene"))
+
+
+def config(scene, out, **kw):
+    base = dict(scene=scene, out=out, steps=60, init_points=400, checkpoint_every=20, sh_degree=1,
+                sh_every=30, densify=DensifyConfig(refine_start=10, refine_every=10, reset_every=40,
+                                                   refine_stop=50))
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_training_improves_held_out_psnr(scene, tmp_path):
+    cfg = config(scene, tmp_path, steps=150)
+    trainer = Trainer(cfg)
+    before = trainer.evaluate()["psnr"]
+    for _ in range(cfg.steps):
+        trainer.step()
+    after = trainer.evaluate()
+    assert after["views"] == 2
+    assert after["psnr"] > before + 3.0, (before, after)
+
+
+def test_resume_is_exact(scene, tmp_path):
+    cfg = config(scene, tmp_path / "a")
+    straight = train(cfg)
+    interrupted = Trainer(cfg)  # the same run, stopped at step 40 ...
+    for _ in range(40):
+        interrupted.step()
+    interrupted.checkpoint(tmp_path / "ckpt.pt")
+    resumed = Trainer(cfg)  # ... and continued in a fresh process state
+    resumed.restore(tmp_path / "ckpt.pt")
+    assert resumed.step_count == 40
+    while resumed.step_count < cfg.steps:
+        resumed.step()
+    assert any(r.get("cloned") or r.get("split") for r in straight.log)  # densification happened
+    assert any(r.get("pruned") for r in resumed.log[40:])  # and after the resume point
+    for name, p in straight.params.items():
+        assert torch.equal(p.data, resumed.params[name].data), name
+    assert [r["loss"] for r in straight.log] == [r["loss"] for r in resumed.log]
+    g = read_ply(tmp_path / "a" / "gaussians.ply")
+    np.testing.assert_array_equal(g.means, straight.params["means"].detach().numpy())
+    assert g.sh_degree == 1
+
+
+def test_cli_resume_continues_to_the_same_step_count(scene, tmp_path):
+    train(config(scene, tmp_path, steps=40, checkpoint_every=20))
+    again = train(config(scene, tmp_path, steps=60, checkpoint_every=20, resume=True))
+    assert again.step_count == 60 and len(again.log) == 60
+
+
+def test_progress_json_and_eval_cli(scene, tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "core", "train", "--scene", str(scene), "--out", str(out),
+                        "--steps", "20", "--init-points", "200", "--progress-json", "--progress-every", "5"],
+                       cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    lines = [json.loads(line) for line in r.stdout.splitlines() if line.startswith("{")]
+    assert [rec["step"] for rec in lines] == [5, 10, 15, 20]
+    assert set(lines[0]) >= {"step", "loss", "psnr", "gaussians", "eta_s"}
+    report = evaluate_file(EvalConfig(scene=scene, gaussians=out / "gaussians.ply"))
+    assert len(report["views"]) == 2 and np.isfinite(report["psnr"])
+    assert (out / "eval" / "report.json").is_file() and (out / "eval" / "training_curve.png").is_file()
+    assert len(list((out / "eval" / "renders").glob("*.png"))) == 2
+
+
+def test_bad_scene_is_a_clean_error(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "core", "train", "--scene", str(tmp_path), "--out",
+                        str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "not a scene folder" in r.stderr
+
+
+def test_densify_surgery_keeps_optimizer_rows_aligned():
+    n = 6
+    params = {"means": torch.nn.Parameter(torch.arange(n * 3, dtype=torch.float32).reshape(n, 3)),
+              "quats": torch.nn.Parameter(torch.tensor([[1.0, 0, 0, 0]] * n)),
+              "log_scales": torch.nn.Parameter(torch.log(torch.tensor([[0.001] * 3] * 3 + [[0.5] * 3] * 3))),
+              "opacity_logits": torch.nn.Parameter(torch.tensor([2.0, 2, -9, 2, 2, 2])),
+              "sh0": torch.nn.Parameter(torch.zeros(n, 1, 3)), "shN": torch.nn.Parameter(torch.zeros(n, 3, 3))}
+    optimizers = {k: torch.optim.Adam([p], lr=0.1) for k, p in params.items()}
+    for k, p in params.items():  # give Adam a state whose rows identify the Gaussians
+        p.grad = torch.ones_like(p)
+        optimizers[k].step()
+        optimizers[k].state[p]["exp_avg"] = torch.arange(n, dtype=torch.float32).view(-1, *[1] * (p.ndim - 1)).expand_as(p).clone()
+    strat = DefaultStrategy(DensifyConfig(grow_scale3d=0.01), scene_extent=1.0, n=n)
+    strat.state.grad2d = torch.tensor([1.0, 0, 0, 1.0, 0, 0])  # 0: small → clone; 3: large → split
+    strat.state.count = torch.ones(n)
+    report = strat._refine(step=100, params=params, optimizers=optimizers)
+    assert report == dict(cloned=1, split=1, pruned=1)  # 2 is transparent
+    # survivors 0 1 3 4 5, clone of 0 appended, 3 replaced by two children at the end
+    assert len(params["means"]) == 5 + 1 + 2 - 1
+    for k, p in params.items():
+        st = optimizers[k].state[p]
+        assert st["exp_avg"].shape == p.shape
+        ids = st["exp_avg"].reshape(len(p), -1)[:, 0].tolist()
+        assert ids == [0, 1, 4, 5, 0, 0, 0]  # kept rows keep their state, new rows start at 0
+    kids = params["log_scales"].data[-2:]
+    torch.testing.assert_close(kids, torch.log(torch.tensor([[0.5 / 1.6] * 3] * 2)))

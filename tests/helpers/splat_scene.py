@@ -1,0 +1,44 @@
+"""A tiny scene rendered from known Gaussians, for training tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from core.cameras import Camera, intrinsics
+from core.gaussians import Gaussians
+from core.io.transforms import Frame, write_transforms
+from core.splat.render import rasterize
+from tests.helpers.scenes import look_at
+
+
+def ground_truth(n: int = 300, seed: int = 0) -> Gaussians:
+    g = Gaussians.random(n, sh_degree=0, seed=seed, extent=0.5)
+    g.log_scales = np.random.default_rng(seed).uniform(-3.2, -2.2, (n, 3)).astype(np.float32)
+    g.opacity_logits = np.full(n, 2.0, np.float32)
+    return g
+
+
+def make_scene(root: Path, n_views: int = 10, size: int = 32, seed: int = 0) -> Path:
+    """``root`` with images/ and transforms.json (every 5th view in the test split)."""
+    from PIL import Image
+
+    g = ground_truth(seed=seed)
+    t = {k: torch.tensor(getattr(g, k)) for k in ("means", "quats", "log_scales", "opacity_logits", "sh")}
+    frames = []
+    for i in range(n_views):
+        a = 2 * np.pi * i / n_views
+        eye = np.array([2.2 * np.cos(a), 2.2 * np.sin(a), 0.8 + 0.3 * np.sin(3 * a)])
+        cam = Camera(size, size, intrinsics(size * 1.1, size * 1.1, size / 2, size / 2), look_at(eye, np.zeros(3)))
+        out = rasterize(t["means"], t["quats"], t["log_scales"], t["opacity_logits"], t["sh"],
+                        torch.tensor(cam.K, dtype=torch.float32),
+                        torch.tensor(cam.cam_from_world, dtype=torch.float32), size, size,
+                        background=torch.ones(3))
+        path = root / "images" / f"{i:03d}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray((out.rgb.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8)).save(path)
+        frames.append(Frame(path, cam, "test" if i % 5 == 0 else "train"))
+    write_transforms(root / "transforms.json", frames)
+    return root
