@@ -105,6 +105,7 @@ def test_densify_surgery_keeps_optimizer_rows_aligned():
     strat = DefaultStrategy(DensifyConfig(grow_scale3d=0.01), scene_extent=1.0, n=n)
     strat.state.grad2d = torch.tensor([1.0, 0, 0, 1.0, 0, 0])  # 0: small → clone; 3: large → split
     strat.state.count = torch.ones(n)
+    parent = params["log_scales"].data[3].clone()
     report = strat._refine(step=100, params=params, optimizers=optimizers)
     assert report == dict(cloned=1, split=1, pruned=1)  # 2 is transparent
     # survivors 0 1 3 4 5, clone of 0 appended, 3 replaced by two children at the end
@@ -115,4 +116,4 @@ def test_densify_surgery_keeps_optimizer_rows_aligned():
         ids = st["exp_avg"].reshape(len(p), -1)[:, 0].tolist()
         assert ids == [0, 1, 4, 5, 0, 0, 0]  # kept rows keep their state, new rows start at 0
     kids = params["log_scales"].data[-2:]
-    torch.testing.assert_close(kids, torch.log(torch.tensor([[0.5 / 1.6] * 3] * 2)))
+    torch.testing.assert_close(kids, (parent - np.log(1.6)).expand(2, 3))
