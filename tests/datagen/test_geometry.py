@@ -53,7 +53,7 @@ def test_primitives_are_closed_where_they_should_be():
 
 
 def test_surface_samples_lie_on_the_surface(rng):
-    pts, faces = shapes.surface_samples(shapes.box((2, 2, 2)), 500, rng)
+    pts, _ = shapes.surface_samples(shapes.box((2, 2, 2)), 500, rng)
     assert np.allclose(np.abs(pts).max(axis=1), 1.0)
     sphere = shapes.sphere(1.0, rings=40, segments=80)
     pts, _ = shapes.surface_samples(sphere, 500, rng)
@@ -99,7 +99,8 @@ def test_random_rigid_respects_its_bounds(rng):
         assert np.linalg.det(R) > 0
         assert math.degrees(math.acos(np.clip((np.trace(R) - 1) / 2, -1, 1))) <= 10 + 1e-9
         assert np.linalg.norm(T[:3, 3]) <= 0.3
-    angles = [math.acos(np.clip((np.trace(random_rotation(rng, math.pi)) - 1) / 2, -1, 1)) for _ in range(300)]
+    traces = np.array([np.trace(random_rotation(rng, math.pi)) for _ in range(300)])
+    angles = np.arccos(np.clip((traces - 1) / 2, -1, 1))
     assert max(angles) > math.radians(150)  # unrestricted really reaches large turns
 
 
@@ -160,7 +161,8 @@ def test_plan_is_deterministic_and_splits_follow_the_seed(tmp_path):
     assert a == b
     assert {it.category for it in a} == set(categories())
     fractions = {s: sum(it.split == s for it in a) / len(a) for s in ("train", "val", "test")}
-    assert 0.7 < fractions["train"] < 0.9 and 0.03 < fractions["val"] < 0.18 and 0.03 < fractions["test"] < 0.18
+    assert 0.7 < fractions["train"] < 0.9
+    assert 0.03 < fractions["val"] < 0.18 and 0.03 < fractions["test"] < 0.18
     other = plan(dataclasses.replace(cfg, seed=6))
     assert [it.seed for it in other] != [it.seed for it in a]
     given = plan(dataclasses.replace(cfg, count=5, categories="mug, vase"))

@@ -13,15 +13,15 @@ import pytest
 
 pytest.importorskip("bpy")
 
-from PIL import Image  # noqa: E402
+from PIL import Image
 
-from core.cameras import rigid_inverse  # noqa: E402
-from core.io.colmap import read_colmap  # noqa: E402
-from core.io.transforms import read_transforms  # noqa: E402
-from datagen import objects, scene  # noqa: E402
-from datagen.config import ImageFormat, Layout, ObjectsConfig, SceneConfig  # noqa: E402
-from datagen.gps import GeoOrigin, local_from_latlonalt, read_exif_gps  # noqa: E402
-from datagen.outputs import read_depth  # noqa: E402
+from core.cameras import rigid_inverse
+from core.io.colmap import read_colmap
+from core.io.transforms import read_transforms
+from datagen import objects, scene
+from datagen.config import ImageFormat, Layout, ObjectsConfig, SceneConfig
+from datagen.gps import GeoOrigin, local_from_latlonalt, read_exif_gps
+from datagen.outputs import read_depth
 
 pytestmark = pytest.mark.blender
 
@@ -194,7 +194,8 @@ def test_unknown_category_and_unwritable_item_fail_alone(corpus):
     errors = {f["item"]: f["error"] for f in manifest["failures"]}
     assert set(errors) == {"00002_nosuch", "00003_chair"}
     assert errors["00002_nosuch"].startswith("00002_nosuch: unknown category 'nosuch'")
-    assert errors["00003_chair"].startswith("00003_chair: cannot write") and "00003_chair" in errors["00003_chair"]
+    assert errors["00003_chair"].startswith("00003_chair: cannot write")
+    assert str(cfg.out / "objects" / "00003_chair") in errors["00003_chair"]
     assert manifest["items"]["00000_vase"]["status"] == "done" and manifest["counts"]["done"] == 2
     assert manifest["items"]["00001_mug"]["split"] in manifest["splits"]
     assert all(it["seed"] == objects.item_seed(cfg.seed, it["index"]) for it in manifest["items"].values())
@@ -232,15 +233,16 @@ def test_a_failing_render_names_the_item_and_the_batch_goes_on(tmp_path, monkeyp
                         categories="bowl,stool", points=50)
     assert objects.main(cfg, progress=False) == 1
     manifest = json.loads((cfg.out / "manifest.json").read_text())
-    assert manifest["failures"] == [{"item": "00000_bowl",
-                                     "error": "00000_bowl: RuntimeError: view 0000: render failed: Cycles gave up"}]
+    message = "00000_bowl: RuntimeError: view 0000: render failed: Cycles gave up"
+    assert manifest["failures"] == [{"item": "00000_bowl", "error": message}]
     assert manifest["items"]["00001_stool"]["status"] == "done"
     assert not (cfg.out / "objects" / "00000_bowl").exists()
 
 
 def test_scene_aerial_priors_exif_and_depth(tmp_path):
     cfg = SceneConfig(out=tmp_path / "town", layout=Layout.AERIAL, images=3, resolution=64, samples=4,
-                      denoise=False, blocks=1, altitude=30.0, gps_sigma=2.0, rotation_sigma_deg=2.0, points=3000)
+                      denoise=False, blocks=1, altitude=30.0, gps_sigma=2.0, rotation_sigma_deg=2.0,
+                      points=3000)
     assert scene.main(cfg, progress=False) == 0
     frames = read_transforms(cfg.out / "transforms.json")
     priors = json.loads((cfg.out / "priors.json").read_text())
@@ -253,7 +255,8 @@ def test_scene_aerial_priors_exif_and_depth(tmp_path):
         offset = np.array(prior["position"]) - frame.camera.center
         assert 0 < np.linalg.norm(offset) < 6 * 3.0  # noisy, but a prior
         lla = read_exif_gps(frame.image_path)
-        np.testing.assert_allclose(local_from_latlonalt(np.array([lla]), origin)[0], prior["position"], atol=0.01)
+        back = local_from_latlonalt(np.array([lla]), origin)[0]
+        np.testing.assert_allclose(back, prior["position"], atol=0.01)
         assert np.array(prior["rotation_cam_from_world"]).shape == (3, 3)
         depth = read_depth(cfg.out / "depth" / f"{frame.image_path.stem}.exr")
         assert depth.shape == (48, 64) and (depth > 0).all()  # the ground fills every aerial view
@@ -279,11 +282,13 @@ def test_scene_street_in_two_workers_resumes(tmp_path):
 
 def test_render_script_runs_the_cli(tmp_path, root):
     out = tmp_path / "script"
-    cmd = [sys.executable, str(root / "datagen" / "render.py"), "--", "objects", "--out", str(out), "--count", "1",
-           "--views", "1", "--resolution", "16", "--samples", "1", "--no-denoise", "--categories", "bowl"]
-    done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    cmd = [sys.executable, str(root / "datagen" / "render.py"), "--", "objects", "--out", str(out),
+           "--count", "1", "--views", "1", "--resolution", "16", "--samples", "1", "--no-denoise",
+           "--categories", "bowl"]
+    done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 0, done.stderr[-2000:]
     assert (out / "objects" / "00000_bowl" / "item.json").is_file()
     bad = subprocess.run(cmd[:3] + ["objects", "--out", str(out / "manifest.json" / "x")], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=120)
-    assert bad.returncode == 2 and "cannot create the output folder" in bad.stderr and "manifest.json" in bad.stderr
+                         capture_output=True, text=True, timeout=120, check=False)
+    assert bad.returncode == 2
+    assert "cannot create the output folder" in bad.stderr and "manifest.json" in bad.stderr
