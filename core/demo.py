@@ -1,57 +1,103 @@
 """``python -m core demo``: the pipeline on an embedded default scene, as far as it exists.
 
-Today: builds a small synthetic scene (a ring of cameras around random Gaussians),
-writes it in every format Tessera speaks (transforms.json, COLMAP, 3DGS PLY, .splat),
-reads each back and prints its summary. Photos → cameras (SfM) and training land with
-the structure-from-motion and splatting work.
+1. Photos: datagen renders a small procedural object (32 views, 128×128) with headless
+   Blender, in a subprocess (core itself never imports bpy).
+2. Cameras: today the renderer's ground-truth cameras (structure from motion joins here
+   when it lands: photos → cameras → Gaussians).
+3. Gaussians: trained from the object's sparse surface points, every 8th view held out.
+4. Report: held-out PSNR/SSIM, renders beside the photos, the training curve, in
+   ``OUT/report.md`` with its pictures.
 """
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from .cameras import Camera, intrinsics, rigid_inverse
-from .gaussians import Gaussians
-from .info import describe
-from .io.colmap import SparseModel, write_colmap
-from .io.ply import write_ply
-from .io.splat import write_splat
-from .io.transforms import Frame, write_transforms
+from .errors import TesseraError
+from .io.atomic import atomic_write, atomic_write_text
+from .splat.evaluate import EvalConfig, evaluate_file
+from .splat.strategy import DensifyConfig
+from .splat.trainer import TrainConfig, train
+
+OBJECT = dict(category="mug", seed=3, views=32, resolution=128, samples=16)
+STEPS = 1500
 
 
-def ring(n: int, width: int = 160, height: int = 120, radius: float = 4.0) -> list[Camera]:
-    """``n`` cameras on a ring at height 1, looking at the origin (Z up)."""
-    cams = []
-    for i in range(n):
-        a = 2 * np.pi * i / n
-        c = np.array([radius * np.cos(a), radius * np.sin(a), 1.0])
-        z = -c / np.linalg.norm(c)
-        x = np.cross(z, [0, 0, 1.0])
-        x /= np.linalg.norm(x)
-        world_from_cam = np.eye(4)
-        world_from_cam[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
-        world_from_cam[:3, 3] = c
-        cams.append(Camera(width, height, intrinsics(150, 150, width / 2, height / 2),
-                           rigid_inverse(world_from_cam)))
-    return cams
+def render_photos(out: Path) -> Path:
+    """The demo object's photos and cameras (a datagen object folder)."""
+    cmd = [sys.executable, "-m", "datagen", "objects", "--out", str(out), "--count", "1",
+           "--views", str(OBJECT["views"]), "--resolution", str(OBJECT["resolution"]),
+           "--seed", str(OBJECT["seed"]), "--samples", str(OBJECT["samples"]),
+           "--categories", OBJECT["category"]]
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run(cmd, cwd=root)
+    objects = sorted((out / "objects").glob("*"))
+    if r.returncode != 0 or not objects:
+        raise TesseraError("rendering the demo photos failed (see the messages above)", out)
+    return objects[0]
+
+
+def contact_sheet(renders_dir: Path, path: Path, columns: int = 2) -> None:
+    """One picture of the held-out views: each row photo | render, ``columns`` pairs a row."""
+    from PIL import Image
+
+    tiles = [np.asarray(Image.open(p).convert("RGB")) for p in sorted(renders_dir.glob("*.png"))]
+    if not tiles:
+        return
+    h, w, _ = tiles[0].shape
+    rows = (len(tiles) + columns - 1) // columns
+    sheet = np.full((rows * (h + 4), columns * (w + 4), 3), 255, np.uint8)
+    for i, t in enumerate(tiles):
+        r, c = divmod(i, columns)
+        sheet[r * (h + 4):r * (h + 4) + h, c * (w + 4):c * (w + 4) + w] = t
+    with atomic_write(path) as f:
+        Image.fromarray(sheet).save(f, format="PNG")
+
+
+def write_report(out: Path, report: dict, scene: Path) -> Path:
+    lines = [
+        "# Tessera demo",
+        "",
+        f"Scene: procedural {OBJECT['category']} rendered by datagen ({OBJECT['views']} views, "
+        f"{OBJECT['resolution']}×{OBJECT['resolution']}), `{scene}`.",
+        "Cameras: the renderer's ground truth (structure from motion is not wired in yet).",
+        f"Gaussians: {report['gaussians']} after {STEPS} steps, `train/gaussians.ply`.",
+        "",
+        f"**Held-out PSNR {report['psnr']:.2f} dB, SSIM {report['ssim']:.4f}** "
+        f"on {len(report['views'])} views (every 8th).",
+        "",
+        "Held-out views, photo | render:",
+        "",
+        "![held-out views](held_out.png)",
+        "",
+        "![training curve](train/eval/training_curve.png)",
+        "",
+    ]
+    path = out / "report.md"
+    atomic_write_text(path, "\n".join(lines))
+    return path
 
 
 def main(out: Path) -> int:
     out = Path(out)
-    g = Gaussians.random(2000, sh_degree=1, seed=0)
-    frames = [Frame(out / "images" / f"{i:03d}.png", c, "test" if i % 8 == 0 else "train")
-              for i, c in enumerate(ring(16))]
-    write_transforms(out / "transforms.json", frames)
-    write_colmap(out / "sparse" / "0", SparseModel(frames, g.means, np.full((len(g), 3), 128, np.uint8)),
-                 out / "images")
-    write_ply(out / "gaussians.ply", g)
-    write_splat(out / "gaussians.splat", g)
-    print(f"demo scene written to {out}")
-    for path in (out / "sparse" / "0", out / "gaussians.ply", out / "gaussians.splat"):
-        print(f"\n== {path}")
-        print("\n".join(describe(path)))
-    print("\nnot yet in the demo: photos → cameras (SfM) and Gaussian training; they land with"
-          " the SfM and splatting work.")
+    scene = render_photos(out / "photos")
+    print(f"photos and cameras: {scene}")
+    cfg = TrainConfig(scene=scene, out=out / "train", steps=STEPS, background="white", sh_degree=2,
+                      checkpoint_every=500, resume=True,
+                      densify=DensifyConfig(refine_start=300, refine_stop=1200, reset_every=10**9))
+    train(cfg)
+    report = evaluate_file(EvalConfig(scene=scene, gaussians=out / "train" / "gaussians.ply",
+                                      background="white"))
+    contact_sheet(out / "train" / "eval" / "renders", out / "held_out.png")
+    atomic_write_text(out / "report.json", json.dumps(report, indent=2))
+    path = write_report(out, report, scene)
+    print(f"held-out PSNR {report['psnr']:.2f} dB, SSIM {report['ssim']:.4f}")
+    print(f"report: {path}")
+    print("not yet in the demo: photos → cameras by structure from motion (the cameras are the"
+          " renderer's ground truth).")
     return 0
