@@ -1,23 +1,52 @@
-"""The Blender side of Tessera (bpy only, thin): preferences, panels and operators.
+"""The Blender side of Tessera (bpy only, thin): preferences, settings, panels and operators.
 
 Classes are registered in the order of ``classes`` and unregistered in reverse.
 """
 
 import bpy
 
-from . import panels, preferences
+from . import jobs, panels, preferences, properties
+from .operators import cancel_job, export_gaussians, import_gaussians, train_gaussians
 
 classes = (
     preferences.TESSERA_AP_preferences,
+    *properties.classes,
+    import_gaussians.TESSERA_OT_import_gaussians,
+    export_gaussians.TESSERA_OT_export_gaussians,
+    train_gaussians.TESSERA_OT_train_gaussians,
+    cancel_job.TESSERA_OT_cancel_job,
     panels.TESSERA_PT_main,
+    panels.TESSERA_PT_train,
+    panels.TESSERA_PT_gaussians,
 )
+
+MENUS = (
+    (bpy.types.TOPBAR_MT_file_import, import_gaussians.menu_import),
+    (bpy.types.TOPBAR_MT_file_export, export_gaussians.menu_export),
+)
+
+
+@bpy.app.handlers.persistent
+def _cancel_jobs(*_):
+    """A file is loaded: its scenes replace the ones the jobs were started for."""
+    jobs.cancel_all()
 
 
 def register():
     for cls in classes:
         bpy.utils.register_class(cls)
+    properties.register()
+    for menu, entry in MENUS:
+        menu.append(entry)
+    bpy.app.handlers.load_pre.append(_cancel_jobs)
 
 
 def unregister():
+    if _cancel_jobs in bpy.app.handlers.load_pre:
+        bpy.app.handlers.load_pre.remove(_cancel_jobs)
+    jobs.cancel_all()
+    for menu, entry in reversed(MENUS):
+        menu.remove(entry)
+    properties.unregister()
     for cls in reversed(classes):
         bpy.utils.unregister_class(cls)

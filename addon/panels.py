@@ -1,6 +1,9 @@
-"""The sidebar tab "Tessera" in the 3D Viewport."""
+"""The sidebar tab "Tessera" in the 3D Viewport: Train Gaussians and Gaussians sections."""
 
 import bpy
+
+from . import training
+from .gaussians_object import is_gaussians_object
 
 
 class TESSERA_PT_main(bpy.types.Panel):
@@ -12,3 +15,53 @@ class TESSERA_PT_main(bpy.types.Panel):
 
     def draw(self, context):
         self.layout.label(text="Photos → cameras → Gaussians")
+
+
+class TESSERA_PT_train(bpy.types.Panel):
+    bl_label = "Train Gaussians"
+    bl_idname = "TESSERA_PT_train"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Tessera"
+    bl_parent_id = "TESSERA_PT_main"
+
+    def draw(self, context):
+        layout, settings = self.layout, context.scene.tessera_train
+        job = training.current_job(context.scene)
+        col = layout.column()
+        col.enabled = job is None
+        for name in ("scene_dir", "out_dir", "steps"):
+            col.prop(settings, name)
+        row = col.row(align=True)
+        row.prop(settings, "blocks")
+        row.prop(settings, "workers")
+        col.prop(settings, "extra_args")
+        if job is None:
+            layout.operator("tessera.train_gaussians", icon="PLAY")
+            return
+        layout.progress(factor=job.progress.fraction, type="BAR", text=job.progress.text)
+        layout.operator("tessera.cancel_job", icon="CANCEL")
+
+
+class TESSERA_PT_gaussians(bpy.types.Panel):
+    bl_label = "Gaussians"
+    bl_idname = "TESSERA_PT_gaussians"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Tessera"
+    bl_parent_id = "TESSERA_PT_main"
+
+    def draw(self, context):
+        layout = self.layout
+        row = layout.row(align=True)
+        row.operator("tessera.import_gaussians", text="Import", icon="IMPORT")
+        row.operator("tessera.export_gaussians", text="Export", icon="EXPORT")
+        obj = context.active_object
+        if not is_gaussians_object(obj):
+            return
+        layout.label(text=f"{len(obj.data.vertices)} Gaussians, SH degree {obj.get('tessera_gaussians', 0)}")
+        mod = obj.modifiers.get("Tessera Gaussians")
+        if mod is not None and mod.node_group is not None:
+            for item in mod.node_group.interface.items_tree:
+                if getattr(item, "in_out", None) == "INPUT" and item.socket_type == "NodeSocketFloat":
+                    layout.prop(mod, f'["{item.identifier}"]', text=item.name)

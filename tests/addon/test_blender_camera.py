@@ -3,28 +3,12 @@
 import numpy as np
 import pytest
 from bpy_extras.object_utils import world_to_camera_view
-from mathutils import Matrix, Vector
+from mathutils import Vector
 
 import bpy
-from core.cameras import Camera, blender_lens_from_intrinsics, intrinsics, opengl_from_cam_from_world
+from core.cameras import Camera, intrinsics
+from tests.addon.helpers import blender_camera
 from tests.helpers.scenes import look_at
-
-
-def blender_camera(cam: Camera):
-    scene = bpy.context.scene
-    lens = blender_lens_from_intrinsics(cam.K, cam.width, cam.height)
-    data = bpy.data.cameras.new("test_cam")
-    data.lens, data.sensor_fit = lens.lens, lens.sensor_fit
-    data.sensor_width, data.sensor_height = lens.sensor_width, lens.sensor_height
-    data.shift_x, data.shift_y = lens.shift_x, lens.shift_y
-    obj = bpy.data.objects.new("test_cam", data)
-    scene.collection.objects.link(obj)
-    obj.matrix_world = Matrix(opengl_from_cam_from_world(cam.cam_from_world).tolist())
-    r = scene.render
-    r.resolution_x, r.resolution_y, r.resolution_percentage = cam.width, cam.height, 100
-    r.pixel_aspect_x, r.pixel_aspect_y = lens.pixel_aspect_x, lens.pixel_aspect_y
-    bpy.context.view_layer.update()
-    return scene, obj
 
 
 @pytest.mark.parametrize("size,fy,shift", [((64, 48), 60.0, (5.0, -3.0)), ((48, 64), 60.0, (-4, 2)),

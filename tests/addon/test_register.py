@@ -9,6 +9,8 @@ import bpy
 from tests.addon.conftest import disable, enable
 
 # bpy.__file__ is <version>/scripts/modules/bpy/__init__.py inside the wheel.
+PANELS = ("TESSERA_PT_main", "TESSERA_PT_train", "TESSERA_PT_gaussians")
+OPERATORS = ("import_gaussians", "export_gaussians", "train_gaussians", "cancel_job")
 BLENDER_EXT = Path(bpy.__file__).parents[2] / "addons_core" / "bl_pkg" / "cli" / "blender_ext.py"
 
 
@@ -16,11 +18,19 @@ def test_register_unregister_twice(extension_repo):
     for _ in range(2):
         mod = enable(extension_repo)
         assert mod.__name__ == extension_repo
-        assert hasattr(bpy.types, "TESSERA_PT_main")
+        for panel in PANELS:
+            assert hasattr(bpy.types, panel)
+        for op in OPERATORS:
+            assert hasattr(bpy.ops.tessera, op) and getattr(bpy.ops.tessera, op).get_rna_type()
+        assert hasattr(bpy.types, "TESSERA_OT_import_gaussians")
+        assert bpy.context.scene.tessera_train.steps == 30_000
         prefs = bpy.context.preferences.addons[extension_repo].preferences
         assert prefs.device == "cpu"
         disable(extension_repo)
-        assert not hasattr(bpy.types, "TESSERA_PT_main")
+        for panel in PANELS:
+            assert not hasattr(bpy.types, panel)
+        assert not hasattr(bpy.types.Scene, "tessera_train")
+        assert not hasattr(bpy.types, "TESSERA_OT_import_gaussians")
 
 
 def test_addon_modules_live_in_the_extension_package(tessera):

@@ -1,0 +1,67 @@
+"""File > Export: the active Gaussians object as a 3DGS PLY or .splat, in world space."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import bpy
+import numpy as np
+from bpy_extras.io_utils import ExportHelper
+
+from ...core.errors import TesseraError
+from ...core.io.ply import write_ply
+from ...core.io.splat import write_splat
+from ..gaussians_object import gaussians_from_object, is_gaussians_object
+from ..transform import transform_gaussians
+
+
+def export_gaussians(obj, path: str) -> list[str]:
+    """Write ``obj``'s Gaussians, moved by its ``matrix_world``; warnings about what is approximated."""
+    if not path:
+        raise TesseraError("no file given: choose a .ply or .splat file")
+    if not is_gaussians_object(obj):
+        name = getattr(obj, "name", "nothing")
+        raise TesseraError(f"{name!r} is not a Gaussians object (select one, or import one first)")
+    p = Path(bpy.path.abspath(path))
+    if p.suffix.lower() not in (".ply", ".splat"):
+        raise TesseraError("unknown format: the file name must end in .ply or .splat", p)
+    if obj.mode == "EDIT":
+        obj.update_from_editmode()
+    T = np.array(obj.matrix_world)
+    g, exact = transform_gaussians(gaussians_from_object(obj), T)
+    (write_splat if p.suffix.lower() == ".splat" else write_ply)(p, g)
+    warnings = [] if exact else [f"{obj.name}: scale not uniform (or mirrored), splat shapes approximated"]
+    rotated = not np.allclose(T[:3, :3] / np.cbrt(abs(np.linalg.det(T[:3, :3])) or 1.0), np.eye(3), atol=1e-6)
+    if rotated and g.sh_degree > 0:
+        warnings.append(f"{obj.name}: rotated, but view-dependent colour (SH degree {g.sh_degree}) is not")
+    return warnings
+
+
+class TESSERA_OT_export_gaussians(bpy.types.Operator, ExportHelper):
+    """Export the active Gaussians object (with its transform) to a 3DGS PLY or .splat file"""
+
+    bl_idname = "tessera.export_gaussians"
+    bl_label = "Export Gaussians"
+
+    filename_ext = ".ply"
+    check_extension = None  # the suffix chooses the format: .ply or .splat
+    filter_glob: bpy.props.StringProperty(default="*.ply;*.splat", options={"HIDDEN"})
+
+    @classmethod
+    def poll(cls, context):
+        return is_gaussians_object(context.active_object)
+
+    def execute(self, context):
+        try:
+            warnings = export_gaussians(context.active_object, self.filepath)
+        except (TesseraError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        for message in warnings:
+            self.report({"WARNING"}, message)
+        self.report({"INFO"}, f"wrote {self.filepath}")
+        return {"FINISHED"}
+
+
+def menu_export(self, context):
+    self.layout.operator(TESSERA_OT_export_gaussians.bl_idname, text="Gaussians (.ply, .splat)")

@@ -1,0 +1,88 @@
+"""Training as a background job: start it for a scene, ``tick`` it until it ends, import.
+
+The modal operator calls ``tick`` on a timer; scripts and tests call it in a loop. A
+scene has at most one job (``jobs.JOBS`` keyed by the scene's pointer).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import bpy
+
+from ..core.errors import TesseraError
+from . import jobs
+from .gaussians_object import import_gaussians
+from .preferences import ADDON_PACKAGE
+
+
+@dataclass
+class Outcome:
+    state: jobs.State
+    message: str = ""
+    object: bpy.types.Object | None = None
+
+
+def key(scene) -> int:
+    return scene.as_pointer()
+
+
+def current_job(scene) -> jobs.Job | None:
+    return jobs.JOBS.get(key(scene))
+
+
+def python_path(context) -> Path:
+    """The interpreter jobs run: the ``python`` preference, else the checkout's .venv."""
+    addon = context.preferences.addons.get(ADDON_PACKAGE)
+    chosen = addon.preferences.python if addon else ""
+    path = Path(bpy.path.abspath(chosen)) if chosen else jobs.default_python()
+    if not path.is_file():
+        raise TesseraError("Python interpreter not found: set it in the Tessera preferences", path)
+    return path
+
+
+def work_dir(context) -> str:
+    addon = context.preferences.addons.get(ADDON_PACKAGE)
+    return addon.preferences.work_dir if addon else ""
+
+
+def start_training(context) -> jobs.Job:
+    """Start ``python -m core train`` with the scene's settings; ``TesseraError`` if it cannot."""
+    scene = context.scene
+    if current_job(scene) is not None:
+        raise TesseraError(f"scene {scene.name!r} already has a job running")
+    req = scene.tessera_train.request(work_dir(context))
+    job = jobs.Job(req.argv(python_path(context)), label=f"training on {req.scene_dir}", request=req)
+    try:
+        job.start()
+    except OSError as e:
+        raise TesseraError(f"cannot start the job: {e.strerror}", job.argv[0]) from None
+    jobs.JOBS[key(scene)] = job
+    return job
+
+
+def cancel(scene) -> None:
+    job = current_job(scene)
+    if job is not None:
+        job.cancel()
+
+
+def tick(context) -> Outcome:
+    """Poll the scene's job; when it has ended, forget it and (on success) import its result."""
+    job = current_job(context.scene)
+    if job is None:
+        return Outcome(jobs.State.CANCELLED, "no job")
+    state = job.poll()
+    if state is jobs.State.RUNNING:
+        return Outcome(state, job.progress.text)
+    del jobs.JOBS[key(context.scene)]
+    if state is jobs.State.FAILED:
+        return Outcome(state, job.error)
+    if state is jobs.State.CANCELLED:
+        return Outcome(state, f"training cancelled; {job.request.out_dir} keeps its checkpoint to resume")
+    try:
+        obj = import_gaussians(context, str(job.request.result))
+    except (TesseraError, OSError) as e:
+        return Outcome(jobs.State.FAILED, f"training finished but its result cannot be imported: {e}")
+    return Outcome(state, f"trained {len(obj.data.vertices)} Gaussians into {job.request.out_dir}", obj)
