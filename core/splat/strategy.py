@@ -48,9 +48,13 @@ class DensifyState:
 
 
 class DefaultStrategy:
-    def __init__(self, cfg: DensifyConfig, scene_extent: float, n: int):
+    def __init__(self, cfg: DensifyConfig, scene_extent: float, n: int, tags: torch.Tensor | None = None):
         self.cfg, self.extent = cfg, scene_extent
         self.state = DensifyState.zeros(n)
+        # [N] int64 per-Gaussian tag carried through every row edit; rows tagged ≥ 0 are
+        # frozen (the blockwise trainer's shared Gaussians): never pruned or split, and
+        # where they would grow they are cloned into an untagged (local) copy
+        self.tags = torch.full((n,), -1, dtype=torch.long) if tags is None else tags.clone()
 
     def pre_backward(self, out) -> None:
         """Keep the gradient of the screen-space means (``out.means2d``) for statistics."""
@@ -87,15 +91,18 @@ class DefaultStrategy:
         Gaussians whose mean view-space gradient is high."""
         cfg, st = self.cfg, self.state
         grad = st.grad2d / st.count.clamp(min=1)
-        keep = ~self._prune_mask(step, params)
+        frozen = self.tags >= 0
+        keep = ~self._prune_mask(step, params) | frozen
         n_pruned = int((~keep).sum())
         if n_pruned:
             ops.select(params, optimizers, keep)
+            self.tags = self.tags[keep]
         high = grad[keep] > cfg.grow_grad2d
         max_scale = torch.exp(params["log_scales"].data).max(dim=-1).values
         small = max_scale <= cfg.grow_scale3d * self.extent
         room = max(0, cfg.max_gaussians - len(high))
-        clone, split = high & small, high & ~small
+        frozen = self.tags >= 0
+        clone, split = high & (small | frozen), high & ~small & ~frozen
         clone &= torch.cumsum(clone, 0) <= room
         split &= torch.cumsum(split, 0) <= max(0, room - int(clone.sum()))
         n_clone, n_split = int(clone.sum()), int(split.sum())
@@ -106,6 +113,7 @@ class DefaultStrategy:
     def _clone(self, params, optimizers, mask):
         if mask.any():
             ops.append(params, optimizers, {n: p.data[mask] for n, p in params.items()})
+            self.tags = torch.cat([self.tags, torch.full((int(mask.sum()),), -1, dtype=torch.long)])
 
     def _split(self, params, optimizers, mask):
         """Each masked Gaussian → two, sampled from it, scales divided by 1.6 (reference)."""
@@ -121,6 +129,7 @@ class DefaultStrategy:
         rows["log_scales"] = torch.log(scales / 1.6).repeat(2, 1)
         ops.select(params, optimizers, ~mask)
         ops.append(params, optimizers, rows)
+        self.tags = torch.cat([self.tags[~mask], torch.full((2 * int(mask.sum()),), -1, dtype=torch.long)])
 
     def _prune_mask(self, step, params) -> torch.Tensor:
         """[N] True for transparent Gaussians and, once opacity was reset, oversized ones."""

@@ -60,7 +60,6 @@ def _bin_compiled(means2d, radii, depths, width, height, tile, tiles_x, tiles_y)
 
     vis = torch.nonzero((radii > 0).all(-1)).squeeze(1).numpy()
     order = vis[np.argsort(depths.numpy()[vis])]  # deterministic; ties are measure-zero
-    m, r = means2d.double().numpy(), radii.double().numpy()
-    ids, offsets = bin_tiles(order, m[:, 0].copy(), m[:, 1].copy(), r[:, 0].copy(), r[:, 1].copy(),
-                             width, height, tile)
+    m, r = means2d.numpy(), radii.numpy()
+    ids, offsets = bin_tiles(order, m[:, 0], m[:, 1], r[:, 0], r[:, 1], width, height, tile)
     return TileBins(torch.from_numpy(ids), torch.from_numpy(offsets), tiles_x, tiles_y, tile)

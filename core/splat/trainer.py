@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..blocks.consensus import ConsensusConfig
 from ..config import field, to_jsonable
 from ..errors import TesseraError
 from ..io.atomic import atomic_write, atomic_write_text
@@ -59,11 +60,16 @@ class TrainConfig:
     resume: bool = field(False, "continue from OUT/checkpoint.pt")
     threads: int = field(0, "CPU threads (0: all cores)")
     densify: DensifyConfig = field(DensifyConfig, "adaptive density control")
+    blocks: int = field(1, "blockwise training: number of blocks K")
+    workers: int = field(1, "blockwise training: worker processes on this machine")
+    overlap: float = field(0.2, "blockwise training: block enlargement ratio on each side")
+    timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this")
+    consensus: ConsensusConfig = field(ConsensusConfig, "ADMM consensus of shared Gaussians")
 
 
 class Trainer:
     def __init__(self, cfg: TrainConfig, train_views: list[View] | None = None,
-                 test_views: list[View] | None = None, init=None):
+                 test_views: list[View] | None = None, init=None, tags: torch.Tensor | None = None):
         if cfg.background not in BACKGROUNDS:
             raise TesseraError(f"unknown background {cfg.background!r} (white or black)")
         self.cfg = cfg
@@ -82,9 +88,12 @@ class Trainer:
         g = init if init is not None else self._initial_gaussians(scene)
         self.params = params_from_gaussians(g, cfg.sh_degree)
         self.optimizers = self._optimizers()
-        self.strategy = DefaultStrategy(cfg.densify, self.extent, len(g))
+        self.strategy = DefaultStrategy(cfg.densify, self.extent, len(g), tags)
         self.step_count = 0
         self.log: list[dict] = []
+        self.extra_loss = None  # optional callable(params) -> scalar added to the loss
+        self.decay_from: int | None = None  # from this step all lrs decay to decay_to by the end
+        self.decay_to = 0.1
 
     def _initial_gaussians(self, scene):
         if scene is not None and scene.points is not None and len(scene.points) >= 4:
@@ -97,7 +106,20 @@ class Trainer:
         c = self.cfg
         lrs = dict(means=c.lr_means * self.extent, quats=c.lr_quats, log_scales=c.lr_scales,
                    opacity_logits=c.lr_opacity, sh0=c.lr_sh0, shN=c.lr_shN)
-        return {n: torch.optim.Adam([p], lr=lrs[n], eps=1e-15) for n, p in self.params.items()}
+        fused = all(p.device.type == "cpu" for p in self.params.values())  # one kernel per step
+        self.base_lrs = lrs
+        return {n: torch.optim.Adam([p], lr=lrs[n], eps=1e-15, fused=fused) for n, p in self.params.items()}
+
+    def _set_lrs(self, step: int) -> None:
+        """Position lr on its schedule; with ``decay_from`` (ADMM consensus needs shrinking
+        local steps to converge) every lr also decays exponentially to ``decay_to`` by the end."""
+        scale = 1.0
+        if self.decay_from is not None and step >= self.decay_from:
+            t = (step - self.decay_from) / max(self.cfg.steps - self.decay_from, 1)
+            scale = self.decay_to ** min(t, 1.0)
+        for n, opt in self.optimizers.items():
+            lr = self.means_lr(step) if n == "means" else self.base_lrs[n]
+            opt.param_groups[0]["lr"] = lr * scale
 
     def means_lr(self, step: int) -> float:
         """Exponential decay from lr_means to lr_means_final over the run (× extent)."""
@@ -124,10 +146,12 @@ class Trainer:
         view = self.view_at(s)
         for opt in self.optimizers.values():
             opt.zero_grad(set_to_none=True)
-        self.optimizers["means"].param_groups[0]["lr"] = self.means_lr(s)
+        self._set_lrs(s)
         out = self.render(view, min(s // self.cfg.sh_every, self.cfg.sh_degree))
         self.strategy.pre_backward(out)
         loss = photometric_loss(out.rgb, view.image, self.cfg.ssim_weight)
+        if self.extra_loss is not None:
+            loss = loss + self.extra_loss(self.params)
         loss.backward()
         for opt in self.optimizers.values():
             opt.step()
@@ -155,7 +179,7 @@ class Trainer:
     def state_dict(self) -> dict:
         return dict(step=self.step_count, params={n: p.data for n, p in self.params.items()},
                     optimizers={n: o.state_dict() for n, o in self.optimizers.items()},
-                    strategy=self.strategy.state.state_dict(), log=self.log,
+                    strategy=self.strategy.state.state_dict(), tags=self.strategy.tags, log=self.log,
                     config=to_jsonable(self.cfg))
 
     def checkpoint(self, path: Path) -> None:
@@ -173,6 +197,7 @@ class Trainer:
             o.load_state_dict(state["optimizers"][n])
         for k, v in state["strategy"].items():
             setattr(self.strategy.state, k, v)
+        self.strategy.tags = state["tags"]
         self.step_count, self.log = state["step"], state["log"]
 
     def save_outputs(self) -> Path:

@@ -1,0 +1,1 @@
+"""Blockwise training of one scene with ADMM consensus over torch.distributed (DOGS)."""

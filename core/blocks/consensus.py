@@ -1,0 +1,128 @@
+"""ADMM consensus on the Gaussians shared by several blocks (DOGS, NeurIPS 2024).
+
+Each block k holds a local copy x_k of the shared Gaussians it contains (rows indexed by
+global shared id). With scaled duals u_k and penalty ρ:
+    local:   min_x  loss_k(x) + ρ/2 ‖x_k − z + u_k‖²         (the penalty term below)
+    global:  x̂_k = α x_k + (1 − α) z_prev  (over-relaxation);  z = mean_k (x̂_k + u_k)
+    dual:    u_k ← u_k + x̂_k − z
+    ρ by residual balancing: primal r = ‖x − z‖, dual s = ρ‖z − z_prev‖; if r > μ s then
+    ρ ← τ ρ, u ← u / τ; if s > μ r then ρ ← ρ / τ, u ← τ u.
+The global step is one all-reduce of [S, P] sums and [S] counts over ``torch.distributed``
+(gloo on CPU, nccl on GPU); with one process the same code runs without it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.distributed as dist
+
+from ..config import field
+from ..splat.model import PARAM_NAMES
+
+
+@dataclass
+class ConsensusConfig:
+    """ADMM consensus of shared Gaussians."""
+
+    interval: int = field(50, "steps between consensus rounds")
+    start: int = field(-1, "first consensus step (−1: when densification stops)")
+    rho: float = field(1e-2, "initial penalty ρ")
+    over_relaxation: float = field(1.5, "α of the over-relaxed global step (1: none)")
+    balance_mu: float = field(10.0, "residual ratio that triggers a change of ρ")
+    balance_tau: float = field(2.0, "factor by which ρ changes")
+    lr_decay: float = field(0.3, "once consensus starts, every lr shrinks to this fraction by the end")
+
+
+def shared_width(params: dict[str, torch.Tensor]) -> int:
+    """P: parameters per Gaussian."""
+    return sum(int(torch.tensor(params[n].shape[1:]).prod()) for n in PARAM_NAMES)
+
+
+def flat_shared(params: dict[str, torch.Tensor], rows: torch.Tensor) -> torch.Tensor:
+    """``[S_k, P]``: the parameters of the Gaussians at ``rows``, concatenated per Gaussian."""
+    return torch.cat([params[n][rows].reshape(len(rows), int(torch.tensor(params[n].shape[1:]).prod()))
+                      for n in PARAM_NAMES], dim=1)
+
+
+@dataclass
+class BlockDual:
+    """One block's view of the consensus: which rows are shared, their ids, z and u."""
+
+    rows: torch.Tensor  # [S_k] row index in the block's parameters
+    ids: torch.Tensor  # [S_k] global shared id of those rows
+    z: torch.Tensor | None = None  # [S_k, P] consensus value (None before the first round)
+    u: torch.Tensor | None = None  # [S_k, P] scaled dual
+
+    def penalty(self, params, rho: float) -> torch.Tensor:
+        """ρ/2 ‖x_k − z + u_k‖² summed over the block's shared Gaussians."""
+        if self.z is None or len(self.rows) == 0:
+            return torch.zeros(())
+        x = flat_shared(params, self.rows)
+        return 0.5 * rho * ((x - self.z + self.u) ** 2).sum()
+
+
+class Consensus:
+    """Global step over the blocks of this process; ``all_reduce`` joins the other processes."""
+
+    def __init__(self, cfg: ConsensusConfig, n_shared: int, width: int, distributed: bool):
+        self.cfg, self.n_shared, self.width, self.distributed = cfg, n_shared, width, distributed
+        self.rho = cfg.rho
+        self.z_prev: torch.Tensor | None = None  # [S, P] global consensus of the previous round
+        self.history: list[dict] = []
+
+    def _reduce(self, *tensors):
+        if self.distributed:
+            for t in tensors:
+                dist.all_reduce(t, op=dist.ReduceOp.SUM)
+        return tensors
+
+    @torch.no_grad()
+    def round(self, step: int, duals: dict[int, BlockDual], params: dict[int, dict]) -> dict:
+        """One global + dual update for this process's blocks; returns the residuals."""
+        S, P, cfg = self.n_shared, self.width, self.cfg
+        alpha = cfg.over_relaxation if self.z_prev is not None else 1.0
+        total, count = torch.zeros(S, P, dtype=torch.float64), torch.zeros(S, dtype=torch.float64)
+        xhat = {}
+        for b, d in duals.items():
+            x = flat_shared(params[b], d.rows).double()
+            zp = self.z_prev[d.ids] if self.z_prev is not None else x
+            xhat[b] = (alpha * x + (1 - alpha) * zp, x)
+            u = d.u.double() if d.u is not None else torch.zeros_like(x)
+            total.index_add_(0, d.ids, xhat[b][0] + u)
+            count.index_add_(0, d.ids, torch.ones(len(d.ids), dtype=torch.float64))
+        self._reduce(total, count)
+        z = total / count.clamp(min=1)[:, None]
+        sq = torch.zeros(2, dtype=torch.float64)  # Σ_k ‖x_k − z‖², Σ_k ‖z − z_prev‖² over copies
+        for b, d in duals.items():
+            xh, x = xhat[b]
+            u = d.u.double() if d.u is not None else torch.zeros_like(x)
+            d.u = (u + xh - z[d.ids]).float()
+            d.z = z[d.ids].float()
+            sq[0] += ((x - z[d.ids]) ** 2).sum()
+            if self.z_prev is not None:
+                sq[1] += ((z[d.ids] - self.z_prev[d.ids]) ** 2).sum()
+        self._reduce(sq)
+        r, s = float(sq[0].sqrt()), self.rho * float(sq[1].sqrt())
+        rec = dict(step=step, primal=r, dual=s, rho=self.rho)
+        self._balance(r, s, duals)
+        self.z_prev = z
+        self.history.append(rec)
+        return rec
+
+    def _balance(self, r: float, s: float, duals) -> None:
+        if s == 0.0:
+            return
+        mu, tau = self.cfg.balance_mu, self.cfg.balance_tau
+        scale = tau if r > mu * s else (1 / tau if s > mu * r else 1.0)
+        if scale != 1.0:
+            self.rho *= scale
+            for d in duals.values():
+                d.u = d.u / scale
+
+    def state_dict(self) -> dict:
+        return dict(rho=self.rho, z_prev=self.z_prev, history=self.history)
+
+    def load_state_dict(self, s: dict) -> None:
+        self.rho, self.z_prev, self.history = s["rho"], s["z_prev"], s["history"]

@@ -1,0 +1,246 @@
+"""Blockwise training with ADMM consensus: ``python -m core train --blocks K --workers N``.
+
+The scene is split into K overlapping blocks (``partition``); Gaussians initialised from
+points inside two or more enlarged boxes are *shared*: every block containing them holds
+a copy, frozen against densification, kept consistent by ADMM (``consensus``) once
+densification has stopped. Blocks are dealt round-robin to N worker processes (spawned
+here for one machine; under ``torchrun`` the same ``worker`` runs in each launched
+process). At the end each block is cropped to its original box, shared Gaussians are
+taken from the consensus z, and one ``gaussians.ply`` is written and evaluated.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import socket
+from dataclasses import dataclass
+from datetime import timedelta
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from ..errors import TesseraError
+from ..gaussians import Gaussians
+from ..io.atomic import atomic_write, atomic_write_text
+from ..io.ply import read_ply, write_ply
+from ..io.scene import read_scene
+from ..splat.data import load_views, split_train_test
+from ..splat.model import PARAM_NAMES, gaussians_from_params, init_from_points
+from ..splat.trainer import BACKGROUNDS, TrainConfig, Trainer
+from .consensus import BlockDual, Consensus, shared_width
+from .partition import Block, Partition, partition
+
+
+@dataclass
+class Plan:
+    """Everything every worker derives identically from the scene and the config."""
+
+    part: Partition | None  # None for a single block
+    blocks: list[Block]
+    shared_of_point: np.ndarray  # [P] global shared id of each sparse point, −1 if not shared
+    n_shared: int
+
+
+def make_plan(cfg: TrainConfig, scene, train_frames) -> Plan:
+    if scene.points is None or len(scene.points) < 4:
+        raise TesseraError("blockwise training needs sparse points (a sparse/ COLMAP model)", cfg.scene)
+    n_pts = len(scene.points)
+    if cfg.blocks == 1:
+        blk = Block(0, None, None, None, None, np.arange(n_pts), np.arange(len(train_frames)))
+        return Plan(None, [blk], np.full(n_pts, -1), 0)
+    part = partition([f.camera for f in train_frames], scene.points, cfg.blocks, cfg.overlap)
+    members = np.zeros(n_pts, int)
+    for b in part.blocks:
+        members[b.points] += 1
+        if len(b.cameras) == 0:
+            raise TesseraError(f"block {b.index} is seen by no camera; use fewer blocks")
+    shared = np.full(n_pts, -1)
+    shared[members >= 2] = np.arange(int((members >= 2).sum()))
+    return Plan(part, part.blocks, shared, int((members >= 2).sum()))
+
+
+def block_trainer(cfg: TrainConfig, scene, train_frames, plan: Plan, b: int) -> Trainer:
+    blk = plan.blocks[b]
+    bg = np.array(BACKGROUNDS[cfg.background], np.float32)
+    views = load_views(scene, None, cfg.downscale, bg, [train_frames[i] for i in blk.cameras])
+    g = init_from_points(scene.points[blk.points], scene.colors[blk.points])
+    tags = torch.from_numpy(plan.shared_of_point[blk.points]).long()
+    bcfg = dataclasses.replace(cfg, out=Path(cfg.out) / "blocks" / f"block_{b}")
+    return Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags)
+
+
+def _dual(trainer: Trainer, dual: BlockDual | None) -> BlockDual:
+    """The block's shared rows now (densification moves rows; shared ones keep their order)."""
+    tags = trainer.strategy.tags
+    rows = torch.nonzero(tags >= 0).squeeze(1)
+    if dual is None:
+        return BlockDual(rows, tags[rows])
+    assert torch.equal(tags[rows], dual.ids), "shared Gaussians changed order"
+    dual.rows = rows
+    return dual
+
+
+def consensus_start(cfg: TrainConfig) -> int:
+    return cfg.consensus.start if cfg.consensus.start >= 0 else cfg.densify.refine_stop
+
+
+def worker(rank: int, world: int, cfg: TrainConfig, init_method: str | None) -> None:
+    """Train this rank's blocks (b ≡ rank mod world) with consensus; rank 0 merges."""
+    distributed = world > 1
+    if distributed:
+        dist.init_process_group("gloo", rank=rank, world_size=world, init_method=init_method,
+                                timeout=timedelta(seconds=cfg.timeout_s))
+    torch.set_num_threads(max(1, cfg.threads or 1))
+    scene = read_scene(cfg.scene)
+    train_frames, _ = split_train_test(scene, cfg.test_every)
+    plan = make_plan(cfg, scene, train_frames)
+    mine = [b for b in range(len(plan.blocks)) if b % world == rank]
+    trainers = {b: block_trainer(cfg, scene, train_frames, plan, b) for b in mine}
+    duals = {b: _dual(t, None) for b, t in trainers.items()}
+    width = shared_width(next(iter(trainers.values())).params)
+    consensus = Consensus(cfg.consensus, plan.n_shared, width, distributed)
+    state_path = Path(cfg.out) / "blocks" / f"consensus_rank{rank}.pt"
+    if cfg.resume:
+        _restore(trainers, duals, consensus, state_path)
+    _train_loop(cfg, trainers, duals, consensus, state_path, rank)
+    _write_block_parts(cfg, plan, trainers, consensus, rank)
+    if distributed:
+        dist.barrier()
+    if rank == 0:
+        merge(cfg, plan)
+    if distributed:
+        dist.destroy_process_group()
+
+
+def _train_loop(cfg, trainers, duals, consensus, state_path, rank):
+    start = consensus_start(cfg)
+    step = min(t.step_count for t in trainers.values())
+    for b, t in trainers.items():
+        t.extra_loss = (lambda d: lambda params: d.penalty(params, consensus.rho))(duals[b])
+        if plan_has_consensus(consensus):
+            t.decay_from, t.decay_to = start, cfg.consensus.lr_decay
+    while step < cfg.steps:
+        for b, t in trainers.items():
+            _dual(t, duals[b])
+            t.step()
+        step += 1
+        if plan_has_consensus(consensus) and step >= start and (step - start) % cfg.consensus.interval == 0:
+            for b, t in trainers.items():
+                _dual(t, duals[b])
+            rec = consensus.round(step, duals, {b: t.params for b, t in trainers.items()})
+            if rank == 0 and cfg.progress_json:
+                print(json.dumps(dict(consensus=rec)), flush=True)
+        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            _checkpoint(trainers, duals, consensus, state_path)
+        if rank == 0 and cfg.progress_json and (step % cfg.progress_every == 0 or step == cfg.steps):
+            recs = [t.log[-1] for t in trainers.values()]
+            print(json.dumps(dict(step=step, total=cfg.steps, loss=float(np.mean([r["loss"] for r in recs])),
+                                  psnr=float(np.mean([r["psnr"] for r in recs])),
+                                  gaussians=int(sum(r["gaussians"] for r in recs)))), flush=True)
+
+
+def plan_has_consensus(consensus: Consensus) -> bool:
+    return consensus.n_shared > 0
+
+
+def _checkpoint(trainers, duals, consensus, state_path: Path):
+    for t in trainers.values():
+        t.checkpoint(Path(t.cfg.out) / "checkpoint.pt")
+    state = dict(consensus=consensus.state_dict(),
+                 duals={b: dict(z=d.z, u=d.u) for b, d in duals.items()})
+    with atomic_write(state_path) as f:
+        torch.save(state, f)
+
+
+def _restore(trainers, duals, consensus, state_path: Path):
+    for t in trainers.values():
+        ckpt = Path(t.cfg.out) / "checkpoint.pt"
+        if ckpt.is_file():
+            t.restore(ckpt)
+    if state_path.is_file():
+        state = torch.load(state_path, weights_only=False)
+        consensus.load_state_dict(state["consensus"])
+        for b, d in duals.items():
+            _dual(trainers[b], d)
+            d.z, d.u = state["duals"][b]["z"], state["duals"][b]["u"]
+    steps = {t.step_count for t in trainers.values()}
+    if len(steps) > 1:
+        raise TesseraError(f"block checkpoints disagree on the step ({sorted(steps)}); cannot resume",
+                           state_path.parent)
+
+
+def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: int):
+    """Each block cropped to its original box (shared rows too when no consensus ran);
+    rank 0 also writes the shared Gaussians from z."""
+    used_z = consensus.z_prev is not None
+    for b, t in trainers.items():
+        g = gaussians_from_params(t.params)
+        keep = np.ones(len(g), bool)
+        if plan.part is not None:
+            keep = plan.part.inside(g.means.astype(np.float64), b, enlarged=False)
+        if used_z:
+            keep &= t.strategy.tags.numpy() < 0
+        write_ply(Path(t.cfg.out) / "part.ply", g.subset(keep))
+    if rank == 0 and used_z:
+        t = next(iter(trainers.values()))
+        write_ply(Path(cfg.out) / "blocks" / "shared.ply", _unflatten(consensus.z_prev.float(), t.params))
+
+
+def _unflatten(z: torch.Tensor, like: dict) -> Gaussians:
+    """Shared Gaussians ``[S, P]`` back to parameters shaped as ``like``'s."""
+    cols, out = 0, {}
+    for n in PARAM_NAMES:
+        shape = like[n].shape[1:]
+        k = int(np.prod(shape)) if len(shape) else 1
+        out[n] = z[:, cols:cols + k].reshape((len(z),) + tuple(shape))
+        cols += k
+    return gaussians_from_params(out)
+
+
+def merge(cfg: TrainConfig, plan: Plan) -> Path:
+    parts = [read_ply(Path(cfg.out) / "blocks" / f"block_{b}" / "part.ply") for b in range(len(plan.blocks))]
+    shared = Path(cfg.out) / "blocks" / "shared.ply"
+    if shared.is_file():
+        parts.append(read_ply(shared))
+    cat = lambda name: np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
+    g = Gaussians(cat("means"), cat("quats"), cat("log_scales"), cat("opacity_logits"), cat("sh"))
+    write_ply(Path(cfg.out) / "gaussians.ply", g)
+    return Path(cfg.out) / "gaussians.ply"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def train_blocks(cfg: TrainConfig) -> Path:
+    """Run the blockwise trainer: under torchrun in this process, else spawn ``workers``."""
+    if cfg.blocks < 1 or cfg.workers < 1:
+        raise TesseraError(f"--blocks {cfg.blocks} and --workers {cfg.workers} must be at least 1")
+    if "RANK" in os.environ and "WORLD_SIZE" in os.environ:  # launched by torchrun
+        worker(int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"]), cfg, "env://")
+        return Path(cfg.out) / "gaussians.ply"
+    world = min(cfg.workers, cfg.blocks)
+    if world == 1:
+        worker(0, 1, cfg, None)
+        return Path(cfg.out) / "gaussians.ply"
+    import torch.multiprocessing as mp
+    from torch.multiprocessing.spawn import ProcessException
+
+    try:
+        mp.start_processes(worker, args=(world, cfg, f"tcp://127.0.0.1:{_free_port()}"), nprocs=world,
+                           join=True, start_method="spawn")
+    except ProcessException as e:
+        blocks = [b for b in range(cfg.blocks) if b % world == e.error_index]
+        raise TesseraError(f"worker {e.error_index} (blocks {blocks}) failed: {str(e).strip().splitlines()[-1]}; "
+                           "rerun with --resume to continue from the last checkpoint", cfg.out) from None
+    return Path(cfg.out) / "gaussians.ply"
+
+
+def write_summary(cfg: TrainConfig, report: dict) -> None:
+    atomic_write_text(Path(cfg.out) / "blocks" / "summary.json", json.dumps(report, indent=2))

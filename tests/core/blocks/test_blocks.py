@@ -1,0 +1,113 @@
+"""Blockwise training: partition, one block = single trainer, 2 gloo processes with ADMM
+consensus against one process, and a killed worker resumed."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from core.blocks.consensus import ConsensusConfig
+from core.blocks.partition import partition
+from core.blocks.train import train_blocks
+from core.io.ply import read_ply
+from core.io.scene import read_scene
+from core.splat.evaluate import EvalConfig, evaluate_file
+from core.splat.strategy import DensifyConfig
+from core.splat.trainer import TrainConfig, train
+from tests.conftest import ROOT
+from tests.helpers.scenes import ring_cameras
+from tests.helpers.splat_scene import make_scene
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    # a miniature aerial strip: each camera sees a part of it, as blocks are meant for
+    return make_scene(tmp_path_factory.mktemp("bscene"), n_views=15, size=32, points=True, layout="strip")
+
+
+def config(scene, out, **kw):
+    base = dict(scene=scene, out=out, steps=120, sh_degree=1, sh_every=40, checkpoint_every=40,
+                densify=DensifyConfig(refine_start=10, refine_every=10, refine_stop=60, reset_every=10**6),
+                consensus=ConsensusConfig(interval=10, rho=0.05))
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_partition_balances_points_and_overlaps():
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(-2, 2, 4000), rng.uniform(-1, 1, 4000), rng.normal(0, 0.05, 4000)]
+    cams = ring_cameras(12, radius=6.0)
+    part = partition(cams, pts, 4, overlap=0.2)
+    own = np.stack([part.inside(pts, b, enlarged=False) for b in range(4)])
+    big = np.stack([part.inside(pts, b, enlarged=True) for b in range(4)])
+    counts = own.sum(1)
+    assert own.any(0).all()  # every point in some original box
+    assert counts.min() > 0.2 * len(pts) and counts.max() < 0.3 * len(pts)  # balanced
+    assert (big.sum(0) >= 2).sum() > 0.05 * len(pts)  # the enlarged boxes overlap
+    assert (big >= own).all()
+    np.testing.assert_allclose(abs(part.up @ [0, 0, 1.0]), 1.0, atol=0.05)  # ground plane found
+    assert all(len(b.cameras) > 0 for b in part.blocks)
+    assert [b.points.tolist() for b in part.blocks] == [np.nonzero(m)[0].tolist() for m in big]
+
+
+def test_one_block_equals_the_single_trainer(scene, tmp_path):
+    single = train(config(scene, tmp_path / "single", steps=60))
+    train_blocks(config(scene, tmp_path / "blocks", steps=60, blocks=1, workers=1))
+    merged = read_ply(tmp_path / "blocks" / "gaussians.ply")
+    np.testing.assert_array_equal(merged.means, single.params["means"].detach().numpy())
+    np.testing.assert_array_equal(merged.sh[:, 0], single.params["sh0"].detach().numpy()[:, 0])
+
+
+def held_out_psnr(scene, ply):
+    return evaluate_file(EvalConfig(scene=scene, gaussians=ply, background="white"))["psnr"]
+
+
+def test_two_workers_gloo_consensus_matches_one_process(scene, tmp_path):
+    cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2)
+    train_blocks(cfg)
+    hist = torch.load(tmp_path / "two" / "blocks" / "consensus_rank0.pt", weights_only=False)["consensus"]["history"]
+    primal = [h["primal"] for h in hist]
+    assert len(primal) >= 10 and primal[-1] < 0.5 * max(primal[:3]), primal
+    single = train(config(scene, tmp_path / "one", steps=240))
+    p_blocks = held_out_psnr(scene, tmp_path / "two" / "gaussians.ply")
+    p_single = held_out_psnr(scene, tmp_path / "one" / "gaussians.ply")
+    assert p_blocks > p_single - 0.5, (p_blocks, p_single)
+    assert single.step_count == 240
+
+
+def _children(pid):
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    return [int(x) for x in out.split()]
+
+
+def test_killed_worker_is_reported_and_resume_completes(scene, tmp_path):
+    out = tmp_path / "fault"
+    args = [sys.executable, "-m", "core", "train", "--scene", str(scene), "--out", str(out), "--steps", "400",
+            "--blocks", "2", "--workers", "2", "--sh-degree", "1", "--checkpoint-every", "20",
+            "--densify-refine-stop", "60", "--consensus-interval", "10", "--timeout-s", "30"]
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ckpt = out / "blocks" / "block_1" / "checkpoint.pt"
+    deadline = time.time() + 240
+    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+    assert ckpt.exists(), proc.communicate()[1]
+    workers = [c for c in _children(proc.pid) if _children(c) == [] or True]
+    victims = [c for c in workers if "multiprocessing" in Path(f"/proc/{c}/cmdline").read_text()]
+    os.kill(victims[-1], signal.SIGKILL)
+    t0 = time.time()
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2 and time.time() - t0 < 90, err[-2000:]
+    assert "blocks [" in err and "--resume" in err and "Traceback" not in err
+    r = subprocess.run(args + ["--resume"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    for b in (0, 1):
+        state = torch.load(out / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False)
+        assert state["step"] == 400
+    assert len(read_ply(out / "gaussians.ply")) > 0
