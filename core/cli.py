@@ -30,11 +30,24 @@ def _train(args) -> int:
     from .splat.trainer import TrainConfig, train
 
     cfg = dataclass_from_args(TrainConfig, args)
+    if cfg.blocks > 1 or cfg.workers > 1:
+        return _train_blocks(cfg)
     trainer = train(cfg)
     metrics = trainer.evaluate()
     if metrics and not cfg.progress_json:
         print(f"held-out PSNR {metrics['psnr']:.2f} dB, SSIM {metrics['ssim']:.4f} ({metrics['views']} views)")
     print(f"wrote {Path(cfg.out) / 'gaussians.ply'}", file=sys.stderr)
+    return 0
+
+
+def _train_blocks(cfg) -> int:
+    from .blocks.train import train_blocks
+    from .splat.evaluate import EvalConfig, evaluate_file
+
+    ply = train_blocks(cfg)
+    report = evaluate_file(EvalConfig(scene=cfg.scene, gaussians=ply, downscale=cfg.downscale,
+                                      background=cfg.background, test_every=cfg.test_every))
+    print(f"held-out PSNR {report['psnr']:.2f} dB, SSIM {report['ssim']:.4f} ({len(report['views'])} views)")
     return 0
 
 
@@ -44,6 +57,15 @@ def _eval(args) -> int:
 
     report = evaluate_file(dataclass_from_args(EvalConfig, args))
     print(f"PSNR {report['psnr']:.2f} dB  SSIM {report['ssim']:.4f}  on {len(report['views'])} held-out views")
+    return 0
+
+
+def _sfm(args) -> int:
+    from .config import dataclass_from_args
+    from .sfm.config import SfmConfig
+    from .sfm.pipeline import run_sfm, summary_line
+
+    print(summary_line(run_sfm(dataclass_from_args(SfmConfig, args)), args.out))
     return 0
 
 
@@ -63,6 +85,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="held-out PSNR/SSIM of trained Gaussians, renders and report")
     add_dataclass_arguments(p, EvalConfig)
     p.set_defaults(func=_eval)
+    from .sfm.config import SfmConfig
+
+    p = sub.add_parser("sfm", help="structure from motion: photos to a scene folder")
+    add_dataclass_arguments(p, SfmConfig)
+    p.set_defaults(func=_sfm)
     p = sub.add_parser("demo", help="run the pipeline on an embedded demo scene")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.set_defaults(func=_demo)

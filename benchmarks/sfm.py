@@ -1,0 +1,177 @@
+"""Structure-from-motion backends on scenes with ground truth: time, registration, accuracy.
+
+    .venv/bin/python -m benchmarks.sfm [--datasets herz,aerial]
+        [--methods incremental,global,hierarchical,adaptive]
+
+Datasets:
+- ``herz``: Strecha's Herz-Jesus-P8 (8 photos, 3072x2048, ../shared/data/strecha), downscaled
+  to ``--herz-size`` pixels; truth from ``gt_dense_cameras``.
+- ``aerial``: a datagen town seen from the air (``--aerial-images`` >= 200 photos at
+  ``--aerial-resolution``, noisy GPS priors with ``--gps-sigma`` m), rendered into
+  ``out/bench_sfm/aerial`` if absent (about 1-2 s per 256-pixel photo on 2 cores; slow).
+
+For each dataset, features and matches are computed once (priors, where the dataset has
+them, choose and filter the pairs), then every method maps the same database. Printed per
+method: total time (extraction + matching + mapping), registered photos, median rotation
+error (degrees) and median camera-centre error after Sim3 alignment to the truth (in the
+truth's units; metres for both datasets). Results also go to ``--out``/results.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+HERZ = ROOT.parent / "shared" / "data" / "strecha" / "Herz-Jesus-P8"
+METHODS = ("incremental", "global", "hierarchical", "adaptive")
+
+
+@dataclass
+class Dataset:
+    name: str
+    images: Path
+    truth: dict  # name -> cam_from_world [4, 4]
+    priors: str  # SfmConfig.priors: "" or a file
+
+
+def herz(out: Path, size: int) -> Dataset:
+    from core.sfm.datasets import downscale_photos, read_strecha_poses
+
+    images = out / f"herz_{size}"
+    downscale_photos(HERZ / "images", images, size)
+    return Dataset("herz", images, read_strecha_poses(HERZ / "gt_dense_cameras"), "")
+
+
+def aerial(out: Path, n: int, resolution: int, gps_sigma: float) -> Dataset:
+    from core.io.transforms import read_transforms
+
+    folder = out / "aerial"
+    if not (folder / "transforms.json").is_file():
+        cmd = [sys.executable, "-m", "datagen", "scene", "--layout", "aerial", "--out", str(folder),
+               "--images", str(n), "--resolution", str(resolution), "--gps-sigma", str(gps_sigma),
+               "--samples", "16", "--seed", "0"]
+        print("rendering:", " ".join(cmd), flush=True)
+        subprocess.run(cmd, check=True, cwd=ROOT)
+    truth = {f.name: f.camera.cam_from_world for f in read_transforms(folder / "transforms.json")}
+    return Dataset("aerial", folder / "images", truth, str(folder / "priors.json"))
+
+
+def prepare(ds: Dataset, work: Path, args):
+    """Features and verified matches of a dataset: (database, config, photos, priors, seconds)."""
+    from core.sfm.config import SfmConfig
+    from core.sfm.inputs import find_photos
+    from core.sfm.pipeline import features_and_matches
+    from core.sfm.priors import read_priors
+    from core.sfm.report import Report
+
+    cfg = SfmConfig(images=ds.images, out=work / "unused", priors=ds.priors, threads=args.threads,
+                    workers=args.workers, cluster_size=args.cluster_size)
+    photos = find_photos(ds.images)
+    priors = read_priors(ds.priors, photos.root, photos.names)
+    work.mkdir(parents=True, exist_ok=True)
+    db = work / "database.db"
+    if db.exists():
+        db.unlink()
+    report = Report()
+    features_and_matches(db, work, photos, priors, cfg, report)
+    return db, cfg, photos, priors, report.timings["extraction"] + report.timings["matching"]
+
+
+def map_method(method: str, db: Path, cfg, photos, priors, work: Path):
+    """The method's reconstruction of the prepared database."""
+    import dataclasses
+
+    import pycolmap
+
+    from core.sfm.config import Method
+    from core.sfm.mapping import largest
+    from core.sfm.pipeline import map_scene
+    from core.sfm.report import Report
+
+    if method == "hierarchical":
+        options = pycolmap.HierarchicalPipelineOptions()
+        options.num_threads = cfg.threads
+        options.num_workers = cfg.workers
+        options.clustering_options.leaf_max_num_images = cfg.cluster_size
+        (work / "hierarchical").mkdir(parents=True, exist_ok=True)
+        return largest(pycolmap.hierarchical_mapping(db, photos.root, work / "hierarchical", options))
+    cfg = dataclasses.replace(cfg, method=Method(method))
+    return map_scene(db, photos.root, photos.names, priors, work, cfg, Report())
+
+
+def evaluate(rec, truth: dict) -> dict:
+    from core.sfm.poses import camera_poses, compare_poses
+
+    if rec is None:
+        return {"registered": 0, "rotation_deg": None, "center": None}
+    e = compare_poses(camera_poses(rec), truth)
+    finite = e["registered"] >= 3
+    return {"registered": e["registered"],
+            "rotation_deg": float(np.median(e["rotation_deg"])) if finite else None,
+            "center": float(np.median(e["center"])) if finite else None}
+
+
+def run(ds: Dataset, methods: list[str], out: Path, args) -> list[dict]:
+    import pycolmap
+
+    pycolmap.logging.minloglevel = 2
+    work = out / f"work_{ds.name}"
+    db, cfg, photos, priors, prep_s = prepare(ds, work, args)
+    rows = []
+    for method in methods:
+        start = time.perf_counter()
+        try:
+            rec = map_method(method, db, cfg, photos, priors, work / method)
+            error = None
+        except Exception as e:  # a backend failing is a result, not a crash of the benchmark
+            rec, error = None, str(e)
+        mapping_s = time.perf_counter() - start
+        row = {"dataset": ds.name, "method": method, "photos": len(photos.names),
+               "features_matching_s": prep_s, "mapping_s": mapping_s, "total_s": prep_s + mapping_s,
+               **evaluate(rec, ds.truth), "error": error}
+        print(_format(row), flush=True)
+        rows.append(row)
+    return rows
+
+
+def _format(r: dict) -> str:
+    rot = "-" if r["rotation_deg"] is None else f"{r['rotation_deg']:.3f}"
+    ctr = "-" if r["center"] is None else f"{r['center']:.4f}"
+    return (f"{r['dataset']:7s} {r['method']:12s} total {r['total_s']:7.1f} s (features+matching "
+            f"{r['features_matching_s']:.1f} s, mapping {r['mapping_s']:.1f} s)  registered "
+            f"{r['registered']}/{r['photos']}  median rotation error {rot} deg  median centre error {ctr}"
+            + (f"  [{r['error']}]" if r["error"] else ""))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--datasets", default="herz,aerial", help="comma-separated: herz, aerial")
+    p.add_argument("--methods", default=",".join(METHODS), help="comma-separated: " + ", ".join(METHODS))
+    p.add_argument("--out", type=Path, default=ROOT / "out" / "bench_sfm")
+    p.add_argument("--herz-size", type=int, default=1024, help="larger side of the downscaled photos")
+    p.add_argument("--aerial-images", type=int, default=200)
+    p.add_argument("--aerial-resolution", type=int, default=256)
+    p.add_argument("--gps-sigma", type=float, default=3.0)
+    p.add_argument("--threads", type=int, default=-1)
+    p.add_argument("--workers", type=int, default=2, help="adaptive/hierarchical cluster workers")
+    p.add_argument("--cluster-size", type=int, default=40)
+    args = p.parse_args()
+    methods = args.methods.split(",")
+    rows = []
+    for name in args.datasets.split(","):
+        ds = herz(args.out, args.herz_size) if name == "herz" else aerial(
+            args.out, args.aerial_images, args.aerial_resolution, args.gps_sigma)
+        rows += run(ds, methods, args.out, args)
+    (args.out / "results.json").write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()

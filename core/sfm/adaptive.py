@@ -1,0 +1,355 @@
+"""Adaptive divide-and-conquer SfM (after AdaSfM, Chen et al. 2023).
+
+1. Guidance: GLOMAP's global mapper over the whole view graph gives a coarse global frame;
+   with position priors it is moved into their metric frame, and priors stand in for
+   images it missed (or for all of them, if it fails).
+2. Partition: recursive normalized cuts of the view graph (match weights) into clusters of
+   at most ``cluster_size`` images, each grown by ``overlap`` with strongly matched images.
+3. Local SfM: COLMAP incremental mapping per cluster, in a process pool.
+4. Alignment: each cluster to the global frame by the adaptive Sim3 RANSAC on camera
+   centres (and rotations where the guidance has them); clusters the guidance cannot place
+   are chained through their overlap with clusters already aligned.
+5. Merge: each image takes its pose from the cluster that observes most points through it;
+   tracks are unified by retriangulating from the database's matches; a final bundle
+   adjustment refines everything.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .align import AlignConfig, Sim3, align_sim3
+from .clusters import ClusterTask, map_clusters
+from .config import SfmConfig
+from .mapping import MapperConfig, map_global
+from .matching import view_graph
+from .partition import affinity, expand, partition
+from .poses import camera_poses, centers, world_from_cam_rotations
+from .report import Report
+
+
+@dataclass
+class Guidance:
+    """The coarse global frame: camera centres (and rotations where known) by image name."""
+
+    centers: dict[str, np.ndarray] = field(default_factory=dict)  # name -> [3]
+    rotations: dict[str, np.ndarray] = field(default_factory=dict)  # name -> world_from_cam [3, 3]
+    source: str = "none"
+    calibrated: bool = False  # the database's cameras hold the global mapper's intrinsics
+
+
+def _spread(points: np.ndarray) -> float:
+    """Median distance of points ``[N, 3]`` to their median: the set's own scale."""
+    return float(np.median(np.linalg.norm(points - np.median(points, axis=0), axis=1))) or 1.0
+
+
+def _align(source: np.ndarray, target: np.ndarray, seed: int, rot_s=None, rot_t=None):
+    return align_sim3(source, target, AlignConfig(threshold=0.05 * _spread(target), seed=seed), rot_s, rot_t)
+
+
+def guidance_from_priors(poses: dict[str, np.ndarray], priors: dict[str, np.ndarray], seed: int) -> Guidance:
+    """The global mapper's cameras moved into the priors' frame; priors fill in the rest."""
+    names = sorted(n for n in poses if n in priors)
+    result = None
+    if len(names) >= 3:
+        result = _align(centers(poses, names), np.array([priors[n] for n in names]), seed)
+    if result is None:
+        return Guidance({n: np.asarray(p) for n, p in priors.items()}, {}, "priors")
+    sim, all_names = result.target_from_source, sorted(poses)
+    g = Guidance(dict(zip(all_names, sim.apply(centers(poses, all_names)))),
+                 dict(zip(all_names, sim.rotation @ world_from_cam_rotations(poses, all_names))),
+                 "global-mapper+priors")
+    for n, p in priors.items():
+        g.centers.setdefault(n, np.asarray(p))
+    return g
+
+
+def seed_intrinsics(db: Path, rec) -> int:
+    """Write the cameras that ``rec`` calibrated into the database as known intrinsics.
+
+    Small clusters of a near-planar scene (aerial surveys) cannot fix the focal length
+    themselves: from the extraction's guess they converge to twisted models. The global
+    mapper calibrates the whole view graph first, so clusters start (and stay) there.
+    Returns how many cameras were updated.
+    """
+    import pycolmap
+
+    database = pycolmap.Database.open(str(db))
+    try:
+        updated = 0
+        for camera in database.read_all_cameras():
+            if camera.camera_id in rec.cameras:
+                camera.params = rec.cameras[camera.camera_id].params
+                camera.has_prior_focal_length = True
+                database.update_camera(camera)
+                updated += 1
+        return updated
+    finally:
+        database.close()
+
+
+def global_guidance(db: Path, image_dir: Path, work: Path, cfg: MapperConfig, priors: dict) -> Guidance:
+    """Guidance from the global mapper (and the priors, when given); its calibrated cameras are
+    written into the database for the clusters (``Guidance.calibrated``)."""
+    rec = map_global(db, image_dir, work, cfg)
+    poses = camera_poses(rec) if rec is not None else {}
+    calibrated = rec is not None and seed_intrinsics(db, rec) > 0
+    guidance = _guidance(poses, priors, cfg.seed)
+    guidance.calibrated = calibrated
+    return guidance
+
+
+def _guidance(poses: dict[str, np.ndarray], priors: dict, seed: int) -> Guidance:
+    if priors:
+        return guidance_from_priors(poses, priors, seed)
+    if not poses:
+        return Guidance()
+    names = sorted(poses)
+    return Guidance(dict(zip(names, centers(poses, names))),
+                    dict(zip(names, world_from_cam_rotations(poses, names))), "global-mapper")
+
+
+def make_clusters(db: Path, cfg: SfmConfig) -> list[list[str]]:
+    """Image names of each (overlapping) cluster of the database's view graph."""
+    graph = view_graph(db, cfg.min_inliers)
+    W = affinity(len(graph.names), graph.pairs, graph.inliers.astype(np.float64))
+    groups = expand(W, partition(W, cfg.cluster_size), cfg.overlap)
+    return [[graph.names[i] for i in g] for g in groups]
+
+
+@dataclass
+class Placed:
+    """A cluster's alignment to the global frame."""
+
+    world_from_cluster: Sim3
+    via: str  # "guidance", "chain" (through overlaps) or "reference"; "+overlap": refined by overlaps
+    inliers: int
+    common: int
+    threshold: float
+
+
+MIN_COMMON = 4  # cameras shared with the guidance or with placed clusters, to trust an alignment
+
+
+def align_to_guidance(poses: dict[str, np.ndarray], guidance: Guidance,
+                      seed: int) -> tuple[Placed | None, str]:
+    """Place a cluster by the guidance: (placement, "guidance"); (None, "weak") when it shares
+    too few cameras with it; (None, "rejected") when most of them disagree (a broken cluster)."""
+    names = sorted(n for n in poses if n in guidance.centers)
+    if len(names) < MIN_COMMON:
+        return None, "weak"
+    target = np.array([guidance.centers[n] for n in names])
+    use_rot = all(n in guidance.rotations for n in names)
+    rot_t = np.array([guidance.rotations[n] for n in names]) if use_rot else None
+    rot_s = world_from_cam_rotations(poses, names) if use_rot else None
+    result = _align(centers(poses, names), target, seed, rot_s, rot_t)
+    if result is None or result.inliers.sum() < max(MIN_COMMON, 0.5 * len(names)):
+        return None, "rejected"
+    inliers = int(result.inliers.sum())
+    return Placed(result.target_from_source, "guidance", inliers, len(names), result.threshold), "ok"
+
+
+def align_by_chain(poses: dict[str, np.ndarray], placed_poses: dict[str, np.ndarray],
+                   seed: int) -> Placed | None:
+    """Place a cluster by its overlap with clusters already in the global frame."""
+    names = sorted(n for n in poses if n in placed_poses)
+    if len(names) < MIN_COMMON:
+        return None
+    result = _align(centers(poses, names), centers(placed_poses, names), seed)
+    if result is None or result.inliers.sum() < max(MIN_COMMON, 0.5 * len(names)):
+        return None
+    return Placed(result.target_from_source, "chain", int(result.inliers.sum()), len(names), result.threshold)
+
+
+def transformed_poses(poses: dict[str, np.ndarray], world_from_cluster: Sim3) -> dict[str, np.ndarray]:
+    """``cam_from_world [4, 4]`` in the global frame of a cluster's ``cam_from_cluster`` poses."""
+    inv = world_from_cluster.inverse()  # cluster_from_world
+    out = {}
+    for n, T in poses.items():
+        R = T[:3, :3] @ inv.rotation
+        t = (T[:3, :3] @ inv.translation + T[:3, 3]) / inv.scale
+        out[n] = np.vstack([np.hstack([R, t[:, None]]), [0, 0, 0, 1]])
+    return out
+
+
+def place_clusters(cluster_poses: list[dict], guidance: Guidance,
+                   seed: int) -> tuple[dict[int, Placed], dict]:
+    """Alignments of the clusters that can be placed: by the guidance, else (where the guidance
+    is weak) chained through overlaps; and the status of every cluster."""
+    placed, status = {}, {}
+    for k, poses in enumerate(cluster_poses):
+        placement, status[k] = align_to_guidance(poses, guidance, seed) if poses else (None, "failed")
+        if placement is not None:
+            placed[k] = placement
+    weak = [k for k, st in status.items() if st == "weak"]
+    if not placed and weak:  # no guidance at all: the largest cluster defines the frame
+        k = max(weak, key=lambda i: len(cluster_poses[i]))
+        placed[k] = Placed(Sim3(1.0, np.eye(3), np.zeros(3)), "reference", len(cluster_poses[k]), 0, 0.0)
+    progress = True
+    while progress:
+        progress = False
+        world = _world_poses(cluster_poses, placed)
+        for k in weak:
+            if k not in placed and (p := align_by_chain(cluster_poses[k], world, seed)):
+                placed[k], progress = p, True
+    return refine_by_overlap(cluster_poses, placed, seed), status
+
+
+def _world_poses(cluster_poses: list[dict], placed: dict[int, Placed]) -> dict[str, np.ndarray]:
+    world = {}
+    for k, p in placed.items():
+        world.update(transformed_poses(cluster_poses[k], p.world_from_cluster))
+    return world
+
+
+def refine_by_overlap(cluster_poses: list[dict], placed: dict[int, Placed], seed: int) -> dict[int, Placed]:
+    """Placements re-estimated from the overlaps, outwards from the largest placed cluster.
+
+    The guidance (noisy priors, a coarse global model) places each cluster roughly; the
+    cameras two clusters share agree far better, so neighbours are tied through them. The
+    guidance still decides which clusters are kept and fixes the frame of the first one.
+    """
+    if not placed:
+        return placed
+    anchor = max(placed, key=lambda k: (placed[k].via != "chain", len(cluster_poses[k])))
+    refined, todo = {anchor: placed[anchor]}, set(placed) - {anchor}
+    while todo:
+        world = _world_poses(cluster_poses, refined)
+        best = max(todo, key=lambda k: sum(n in world for n in cluster_poses[k]))
+        p = align_by_chain(cluster_poses[best], world, seed)
+        via = placed[best].via + "+overlap"
+        refined[best] = placed[best] if p is None else dataclasses.replace(p, via=via)
+        todo.remove(best)
+    return refined
+
+
+def choose_poses(recs: dict[int, object], placed: dict[int, Placed]) -> dict[str, tuple[int, np.ndarray]]:
+    """For each image: (cluster, global ``cam_from_world``) from the placed cluster that sees
+    most 3D points through it."""
+    best: dict[str, tuple[int, int, np.ndarray]] = {}
+    for k, p in placed.items():
+        rec = recs[k]
+        world = transformed_poses(camera_poses(rec), p.world_from_cluster)
+        for i in rec.reg_image_ids():
+            im = rec.images[i]
+            if im.name not in best or im.num_points3D > best[im.name][1]:
+                best[im.name] = (k, im.num_points3D, world[im.name])
+    return {n: (k, T) for n, (k, _, T) in best.items()}
+
+
+def guidance_poses(guidance: Guidance, skip) -> dict[str, tuple[int, np.ndarray]]:
+    """(-1, ``cam_from_world``) from the guidance for images with a guided pose not in ``skip``:
+    the fallback for images that no placed cluster registered."""
+    out = {}
+    for n, R in guidance.rotations.items():
+        if n not in skip:
+            T = np.eye(4)
+            T[:3, :3] = R.T
+            T[:3, 3] = -R.T @ guidance.centers[n]
+            out[n] = (-1, T)
+    return out
+
+
+def merge(db: Path, image_dir: Path, recs: dict[int, object], chosen: dict, work: Path, rounds: int = 1):
+    """One reconstruction of the chosen poses: retriangulated from the database's matches (one
+    track per point across clusters) and bundle-adjusted, ``rounds`` times."""
+    import pycolmap
+
+    database = pycolmap.Database.open(str(db))
+    try:
+        images = {im.name: im for im in database.read_all_images()}
+        db_cameras = {c.camera_id: c for c in database.read_all_cameras()}
+    finally:
+        database.close()
+    by_size = sorted(recs.values(), key=lambda r: -r.num_reg_images())
+    rec = pycolmap.Reconstruction()
+    for cam_id, cam in db_cameras.items():  # intrinsics of the largest cluster that has the camera
+        refined = next((r.cameras[cam_id] for r in by_size if cam_id in r.cameras), cam)
+        rec.add_camera_with_trivial_rig(refined)
+    for name, (_, T) in sorted(chosen.items(), key=lambda kv: images[kv[0]].image_id):
+        im = images[name]
+        image = pycolmap.Image(name=name, camera_id=im.camera_id, image_id=im.image_id)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(T[:3, :4]))
+    work.mkdir(parents=True, exist_ok=True)
+    options = pycolmap.BundleAdjustmentOptions()
+    options.print_summary = False
+    for _ in range(rounds):  # clusters disagree slightly: retriangulate once they agree better
+        rec = pycolmap.triangulate_points(rec, db, image_dir, work, clear_points=True)
+        pycolmap.bundle_adjustment(rec, options)
+    return rec
+
+
+def per_worker_threads(threads: int, workers: int) -> int:
+    """Threads for each of ``workers`` cluster processes sharing ``threads`` (-1: all cores)."""
+    if workers <= 1:
+        return threads
+    total = (os.cpu_count() or 1) if threads < 0 else threads
+    return max(1, total // workers)
+
+
+def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work: Path, cfg: SfmConfig,
+                 report: Report):
+    """AdaSfM on a matched database; the merged pycolmap Reconstruction, or None."""
+    mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
+    with report.stage("guidance"):
+        guidance = global_guidance(db, image_dir, work / "guidance", mcfg, priors)
+    with report.stage("partition"):
+        groups = make_clusters(db, cfg)
+    local = MapperConfig(per_worker_threads(cfg.threads, cfg.workers), cfg.min_inliers, cfg.seed,
+                         refine_intrinsics=not guidance.calibrated)
+    tasks = [ClusterTask(k, db, image_dir, g, work / f"cluster_{k}", local) for k, g in enumerate(groups)]
+    with report.stage("clusters"):
+        results = map_clusters(tasks, cfg.workers)
+    with report.stage("alignment"):
+        recs, placed, status = _place(results, guidance, cfg.seed)
+    retry = [_retry_task(t) for t in tasks if status[t.index] in ("rejected", "failed")]
+    if retry:  # a broken local model: map it once more with another seed
+        with report.stage("clusters"):
+            for r in map_clusters(retry, cfg.workers):
+                results[r.index] = r
+        with report.stage("alignment"):
+            recs, placed, status = _place(results, guidance, cfg.seed)
+    report.stats["adaptive"] = adaptive_stats(guidance, groups, results, placed, status, len(retry))
+    chosen = choose_poses(recs, placed)
+    fallback = guidance_poses(guidance, chosen)
+    report.stats["adaptive"]["images_from_guidance"] = sorted(fallback)
+    if len(chosen) + len(fallback) < 2:
+        return None
+    with report.stage("merge"):
+        return merge(db, image_dir, recs, chosen | fallback, work / "merged")
+
+
+def _retry_task(task: ClusterTask) -> ClusterTask:
+    """The same cluster mapped again, with another seed, into another folder."""
+    mapper = dataclasses.replace(task.mapper, seed=task.mapper.seed + 1)
+    return dataclasses.replace(task, out=task.out.with_name(task.out.name + "_retry"), mapper=mapper)
+
+
+def _place(results: list, guidance: Guidance, seed: int):
+    """(reconstructions, placements, statuses) of the cluster results."""
+    import pycolmap
+
+    recs = {r.index: pycolmap.Reconstruction(str(r.model)) for r in results if r.model is not None}
+    cluster_poses = [camera_poses(recs[k]) if k in recs else {} for k in range(len(results))]
+    placed, status = place_clusters(cluster_poses, guidance, seed)
+    return recs, placed, status
+
+
+def adaptive_stats(guidance: Guidance, groups: list, results: list, placed: dict[int, Placed], status: dict,
+                   retried: int) -> dict:
+    """Per-cluster sizes, registrations and alignments, for report.json."""
+    clusters = []
+    for k, (g, r) in enumerate(zip(groups, results)):
+        p = placed.get(k)
+        clusters.append({"images": len(g), "registered": r.registered, "guidance": status[k],
+                         "aligned_by": p.via if p else None,
+                         "align_inliers": p.inliers if p else 0, "align_common": p.common if p else 0,
+                         "align_threshold": p.threshold if p else None})
+    return {"guidance": guidance.source, "guidance_images": len(guidance.centers), "retried": retried,
+            "intrinsics_from_guidance": guidance.calibrated,
+            "clusters": clusters}

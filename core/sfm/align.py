@@ -1,0 +1,169 @@
+"""Similarity transforms between camera sets, and the adaptive RANSAC aligner (AdaSfM step 5).
+
+numpy only, independent of pycolmap. A ``Sim3`` maps source points to target points,
+``p_target = scale * R @ p_source + t``; functions name it ``target_from_source``.
+
+The aligner's inlier threshold adapts to the data's own scale: it starts from a given
+threshold, then repeatedly sets it to ``k`` times a robust scale (1.4826 x median) of
+the current inliers' residuals, growing it when too few points agree, until it is
+stable. A cluster reconstructed in arbitrary units (0.01 or 100 times the target's)
+is therefore aligned as well as one in the target's units.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+MAD_TO_SIGMA = 1.4826  # robust standard deviation from the median absolute residual
+
+
+@dataclass
+class Sim3:
+    """``p_target = scale * rotation @ p_source + translation``."""
+
+    scale: float
+    rotation: np.ndarray  # [3, 3]
+    translation: np.ndarray  # [3]
+
+    def matrix(self) -> np.ndarray:
+        """[4, 4] homogeneous matrix."""
+        T = np.eye(4)
+        T[:3, :3] = self.scale * self.rotation
+        T[:3, 3] = self.translation
+        return T
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Transform points ``[N, 3]``."""
+        return self.scale * points @ self.rotation.T + self.translation
+
+    def inverse(self) -> "Sim3":
+        R = self.rotation.T
+        return Sim3(1.0 / self.scale, R, -(R @ self.translation) / self.scale)
+
+    def compose(self, b_from_a: "Sim3") -> "Sim3":
+        """``self @ b_from_a``: with ``self = c_from_b`` gives ``c_from_a``."""
+        return Sim3(self.scale * b_from_a.scale, self.rotation @ b_from_a.rotation,
+                    self.scale * self.rotation @ b_from_a.translation + self.translation)
+
+
+def _check_points(source: np.ndarray, target: np.ndarray) -> None:
+    if source.ndim != 2 or source.shape[1] != 3 or source.shape != target.shape:
+        raise ValueError(f"{source.shape=}, {target.shape=}, expected both (N, 3)")
+
+
+def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = True) -> Sim3:
+    """Least-squares ``target_from_source`` for points ``[N, 3]`` (N >= 3; Umeyama 1991)."""
+    source, target = np.asarray(source, np.float64), np.asarray(target, np.float64)
+    _check_points(source, target)
+    mu_s, mu_t = source.mean(0), target.mean(0)
+    xs, xt = source - mu_s, target - mu_t
+    cov = xt.T @ xs / len(source)
+    U, d, Vt = np.linalg.svd(cov)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1
+    R = U @ S @ Vt
+    var_s = (xs**2).sum() / len(source)
+    scale = float(np.trace(np.diag(d) @ S) / var_s) if with_scale and var_s > 0 else 1.0
+    return Sim3(scale, R, mu_t - scale * R @ mu_s)
+
+
+def rotation_angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angles (radians) between rotations ``a, b [N, 3, 3]``."""
+    cos = (np.einsum("nij,nij->n", a, b) - 1.0) / 2.0
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+@dataclass
+class AlignConfig:
+    """Adaptive Sim3 RANSAC settings."""
+
+    threshold: float = 1.0  # initial inlier distance, target units
+    adaptive: bool = True  # re-estimate the threshold from the inlier residuals
+    k: float = 3.0  # threshold = k x robust sigma of the inlier residuals
+    iterations: int = 300  # RANSAC hypotheses per round
+    rounds: int = 10  # threshold re-estimations at most
+    min_inliers: int = 3  # fewer agreeing cameras: no alignment
+    min_inlier_ratio: float = 0.3  # below this the threshold is treated as too tight
+    max_rotation_deg: float = 10.0  # with rotations: an inlier's rotation must agree this well
+    seed: int = 0
+
+
+@dataclass
+class AlignResult:
+    """An alignment ``target_from_source`` with its inliers and final threshold."""
+
+    target_from_source: Sim3
+    inliers: np.ndarray  # [N] bool
+    threshold: float  # final inlier distance, target units
+    residuals: np.ndarray  # [N] distances after alignment, target units
+    rounds: int
+
+
+def _residuals(sim: Sim3, source, target, rot_s, rot_t, max_angle) -> np.ndarray:
+    """Centre distances [N]; infinite where rotations (if given) disagree by more than ``max_angle``."""
+    r = np.linalg.norm(sim.apply(source) - target, axis=1)
+    if rot_s is not None:
+        angles = rotation_angles(sim.rotation @ rot_s, rot_t)
+        r = np.where(angles <= max_angle, r, np.inf)
+    return r
+
+
+def ransac_sim3(source, target, threshold: float, cfg: AlignConfig, rng: np.random.Generator,
+                rot_s=None, rot_t=None) -> tuple[Sim3, np.ndarray]:
+    """MSAC with a fixed ``threshold``: best ``target_from_source`` and its inliers [N] bool."""
+    n = len(source)
+    max_angle = np.deg2rad(cfg.max_rotation_deg)
+    best, best_cost = None, np.inf
+    for _ in range(cfg.iterations):
+        idx = rng.choice(n, 3, replace=False)
+        sim = umeyama(source[idx], target[idx])
+        r = _residuals(sim, source, target, rot_s, rot_t, max_angle)
+        cost = np.minimum(r, threshold).__pow__(2).sum()
+        if cost < best_cost:
+            best, best_cost = sim, cost
+    inliers = _residuals(best, source, target, rot_s, rot_t, max_angle) < threshold
+    if inliers.sum() >= 3:  # refit on all inliers, then take the inliers of the refit
+        best = umeyama(source[inliers], target[inliers])
+        inliers = _residuals(best, source, target, rot_s, rot_t, max_angle) < threshold
+    return best, inliers
+
+
+def align_sim3(source: np.ndarray, target: np.ndarray, cfg: AlignConfig = AlignConfig(),
+               source_rotations: np.ndarray | None = None,
+               target_rotations: np.ndarray | None = None) -> AlignResult | None:
+    """``target_from_source`` from camera centres ``[N, 3]`` (and ``world_from_cam`` rotations
+    ``[N, 3, 3]``), robust to outlier cameras; None when fewer than ``min_inliers`` agree."""
+    source, target = np.asarray(source, np.float64), np.asarray(target, np.float64)
+    _check_points(source, target)
+    if len(source) < max(3, cfg.min_inliers):
+        return None
+    rng = np.random.default_rng(cfg.seed)
+    threshold = cfg.threshold
+    for round_ in range(1, cfg.rounds + 1):
+        sim, inliers = ransac_sim3(source, target, threshold, cfg, rng, source_rotations, target_rotations)
+        if not cfg.adaptive:
+            break
+        new = _next_threshold(sim, inliers, source, target, threshold, cfg)
+        if abs(new - threshold) <= 0.05 * threshold:
+            break
+        threshold = new
+    r = _residuals(sim, source, target, source_rotations, target_rotations, np.deg2rad(cfg.max_rotation_deg))
+    if inliers.sum() < cfg.min_inliers:
+        return None
+    return AlignResult(sim, inliers, threshold, r, round_)
+
+
+def _next_threshold(sim: Sim3, inliers, source, target, threshold: float, cfg: AlignConfig) -> float:
+    """k x robust sigma of the inlier residuals; 4 x larger (up to the target's own extent)
+    when too few points are inliers."""
+    if inliers.sum() < max(cfg.min_inliers, 3, math.ceil(cfg.min_inlier_ratio * len(source))):
+        extent = float(np.linalg.norm(target - np.median(target, axis=0), axis=1).max())
+        return max(min(4.0 * threshold, extent), threshold)
+    r = np.linalg.norm(sim.apply(source[inliers]) - target[inliers], axis=1)
+    sigma = MAD_TO_SIGMA * float(np.median(r))
+    floor = 1e-9 * max(float(np.abs(target).max()), 1e-300)
+    return max(cfg.k * sigma, floor)

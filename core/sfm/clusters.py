@@ -1,0 +1,60 @@
+"""Local SfM of one cluster: a worker function over plain data, so the same function runs
+in a process pool (``map_clusters``) or on the ranks of torch.distributed (``run_rank``)."""
+
+from __future__ import annotations
+
+import concurrent.futures
+import multiprocessing
+from dataclasses import dataclass
+from pathlib import Path
+
+from .mapping import MapperConfig
+
+
+@dataclass
+class ClusterTask:
+    """Inputs of one cluster's incremental SfM (picklable)."""
+
+    index: int
+    database: Path  # shared COLMAP database (read only)
+    image_dir: Path
+    names: list[str]  # images of the cluster, overlap included
+    out: Path  # folder the cluster's model is written to
+    mapper: MapperConfig
+
+
+@dataclass
+class ClusterResult:
+    """Where a cluster's model was written (None: mapping failed) and how many images it has."""
+
+    index: int
+    model: Path | None
+    registered: int
+
+
+def reconstruct_cluster(task: ClusterTask) -> ClusterResult:
+    """Incremental SfM of the cluster's images; the largest model is written to ``task.out/model``."""
+    from .mapping import map_incremental
+
+    rec = map_incremental(task.database, task.image_dir, task.out / "mapper", task.mapper, task.names)
+    if rec is None or rec.num_reg_images() < 3:
+        return ClusterResult(task.index, None, 0 if rec is None else rec.num_reg_images())
+    model = task.out / "model"
+    model.mkdir(parents=True, exist_ok=True)
+    rec.write_binary(str(model))
+    return ClusterResult(task.index, model, rec.num_reg_images())
+
+
+def map_clusters(tasks: list[ClusterTask], workers: int) -> list[ClusterResult]:
+    """Every task, in ``workers`` spawned processes (1: in this process); results in task order."""
+    if workers <= 1 or len(tasks) <= 1:
+        return [reconstruct_cluster(t) for t in tasks]
+    context = multiprocessing.get_context("spawn")  # no fork after COLMAP's threads have started
+    with concurrent.futures.ProcessPoolExecutor(min(workers, len(tasks)), mp_context=context) as pool:
+        return list(pool.map(reconstruct_cluster, tasks))
+
+
+def run_rank(tasks: list[ClusterTask], rank: int, world_size: int) -> list[ClusterResult]:
+    """The share of ``tasks`` of one rank of ``world_size`` (e.g. under torch.distributed:
+    gather the results, which only hold paths on a shared file system)."""
+    return [reconstruct_cluster(t) for t in tasks[rank::world_size]]

@@ -1,0 +1,45 @@
+"""Settings of ``python -m core sfm``: one dataclass, from which the command line is generated."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..config import field
+
+
+class Method(enum.Enum):
+    """Mapping backend."""
+
+    INCREMENTAL = "incremental"  # COLMAP's incremental mapper
+    GLOBAL = "global"  # GLOMAP's global mapper (rotation averaging + global positioning)
+    ADAPTIVE = "adaptive"  # AdaSfM: guidance, clusters mapped in parallel, aligned and merged
+
+    def __str__(self) -> str:  # argparse shows choices by str()
+        return self.value
+
+
+@dataclass
+class SfmConfig:
+    """Structure from motion on a folder of photos, written as a scene folder."""
+
+    images: Path = field(help="folder of input photos (PNG/JPEG), searched recursively")
+    out: Path = field(help="output scene folder (images/, sparse/0, transforms.json, report.json)")
+    method: Method = field(Method.INCREMENTAL, help="mapping backend")
+    priors: str = field("", help="position priors: a JSON file {image_name: [x, y, z]} or 'exif' (GPS)")
+    workers: int = field(1, help="processes mapping clusters in parallel (adaptive)")
+    threads: int = field(-1, help="threads per COLMAP stage (-1: all cores)")
+    max_image_size: int = field(1600, help="images are downscaled to this larger side for features")
+    max_features: int = field(8192, help="SIFT features per image at most")
+    camera_model: str = field("SIMPLE_RADIAL", help="COLMAP camera model to estimate")
+    single_camera: bool = field(True, help="all photos share one camera (same intrinsics)")
+    exhaustive_max: int = field(50, help="match every pair up to this many images; above, neighbours only")
+    knn: int = field(12, help="pairs with each image's nearest neighbours by prior position")
+    sequential: int = field(4, help="pairs with this many next images in file order (large sets)")
+    max_pair_distance: float = field(0.0, help="drop pairs farther apart (prior positions, metres; 0: auto)")
+    min_inliers: int = field(15, help="verified matches for a pair to count")
+    cluster_size: int = field(40, help="adaptive: largest cluster before overlap")
+    overlap: float = field(0.3, help="adaptive: overlap images added per cluster, fraction of its size")
+    undistort: bool = field(True, help="write undistorted PINHOLE images (else the photos and model as is)")
+    seed: int = field(0, help="random seed of the mappers and RANSAC")

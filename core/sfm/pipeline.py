@@ -1,0 +1,114 @@
+"""``run_sfm``: photos in, scene folder out (features, pairs, matching, mapping, output)."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import TesseraError
+from .align import AlignConfig, align_sim3
+from .config import Method, SfmConfig
+from .inputs import Photos, find_photos
+from .mapping import MapperConfig, map_global, map_incremental, require
+from .matching import database_stats, extract, match
+from .output import write_scene
+from .pairs import choose_pairs
+from .poses import camera_poses, centers, to_pycolmap
+from .priors import read_priors
+from .report import Report, reconstruction_stats
+
+
+def prior_array(names: list[str], priors: dict[str, np.ndarray]) -> np.ndarray | None:
+    """Prior positions ``[N, 3]`` of ``names`` (NaN rows where none), or None without priors."""
+    if not priors:
+        return None
+    return np.array([priors.get(n, np.full(3, np.nan)) for n in names], np.float64)
+
+
+def features_and_matches(db: Path, work: Path, photos: Photos, priors: dict, cfg: SfmConfig,
+                         report: Report) -> None:
+    """Fill database ``db``: SIFT features, chosen pairs matched and verified."""
+    with report.stage("extraction"):
+        extract(db, photos, cfg)
+    with report.stage("pairs"):
+        pairs, stats = choose_pairs(len(photos.names), prior_array(photos.names, priors), cfg.exhaustive_max,
+                                    cfg.knn, cfg.sequential, cfg.max_pair_distance)
+    report.stats["pairs"] = stats | {"matched": int(len(pairs))}
+    with report.stage("matching"):
+        match(db, photos.names, pairs, work, cfg)
+    report.stats["database"] = database_stats(db)
+
+
+def map_scene(db: Path, image_dir: Path, names: list[str], priors: dict, work: Path, cfg: SfmConfig,
+              report: Report):
+    """The chosen backend's reconstruction of the database's images (pycolmap Reconstruction)."""
+    mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
+    if cfg.method is Method.ADAPTIVE:  # times its own stages
+        from .adaptive import map_adaptive
+
+        rec = map_adaptive(db, image_dir, names, priors, work / "adaptive", cfg, report)
+    else:
+        mapper = map_incremental if cfg.method is Method.INCREMENTAL else map_global
+        with report.stage("mapping"):
+            rec = mapper(db, image_dir, work / cfg.method.value, mcfg)
+    return require(rec, cfg.method.value, len(names))
+
+
+def georegister(rec, priors: dict[str, np.ndarray], report: Report) -> None:
+    """Move ``rec`` into the priors' metric frame (adaptive Sim3 RANSAC on camera centres)."""
+    poses = camera_poses(rec)
+    names = [n for n in poses if n in priors]
+    if len(names) < 3:
+        report.stats["georegistered"] = False
+        return
+    target = np.array([priors[n] for n in names])
+    spread = float(np.median(np.linalg.norm(target - np.median(target, 0), axis=1))) or 1.0
+    result = align_sim3(centers(poses, names), target, AlignConfig(threshold=0.1 * spread, seed=0))
+    report.stats["georegistered"] = result is not None
+    if result is not None:
+        rec.transform(to_pycolmap(result.target_from_source))
+        report.stats["prior_residual_m"] = float(np.median(result.residuals[result.inliers]))
+
+
+def run_sfm(cfg: SfmConfig) -> dict:
+    """Reconstruct ``cfg.images`` into scene folder ``cfg.out``; returns the report (also report.json)."""
+    check_config(cfg)
+    report = Report()
+    with report.stage("inputs"):
+        photos = find_photos(cfg.images)
+        priors = read_priors(cfg.priors, photos.root, photos.names, photos.skipped)
+    report.stats.update(method=cfg.method.value, photos=len(photos.names), skipped=photos.skipped,
+                        priors=len(priors))
+    Path(cfg.out).resolve().parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".sfm-work-", dir=Path(cfg.out).resolve().parent) as tmp:
+        work, db = Path(tmp), Path(tmp) / "database.db"
+        features_and_matches(db, work, photos, priors, cfg, report)
+        rec = map_scene(db, photos.root, photos.names, priors, work, cfg, report)
+        if priors:
+            georegister(rec, priors, report)
+        report.stats["reconstruction"] = reconstruction_stats(rec)
+        report.stats["unregistered"] = sorted(set(photos.names) - set(camera_poses(rec)))
+        with report.stage("output"):
+            write_scene(Path(cfg.out), rec, photos.root, report.as_json(), cfg.undistort)
+    return report.as_json()
+
+
+def check_config(cfg: SfmConfig) -> None:
+    """Reject settings that cannot work, naming the option."""
+    if cfg.workers < 1:
+        raise TesseraError(f"--workers must be at least 1, got {cfg.workers}")
+    if cfg.cluster_size < 3:
+        raise TesseraError(f"--cluster-size must be at least 3, got {cfg.cluster_size}")
+    if not 0 <= cfg.overlap <= 1:
+        raise TesseraError(f"--overlap must be within [0, 1], got {cfg.overlap}")
+
+
+def summary_line(report: dict, out: Path) -> str:
+    """One line for the command line: what was registered, how long it took, where it went."""
+    r = report["reconstruction"]
+    skipped = f", {len(report['skipped'])} skipped" if report["skipped"] else ""
+    return (f"{report['method']}: registered {r['registered_images']}/{report['photos']} photos{skipped}, "
+            f"{r['points']} points, {r['mean_reprojection_error_px']:.2f} px, {report['total_s']:.1f} s "
+            f"-> {out}")

@@ -1,0 +1,79 @@
+"""Each mapping backend registers every image, within a rotation tolerance of the truth
+(after aligning to the true camera centres): on pycolmap's synthetic dataset and on real
+photos (Herz-Jesus-P8 at 320 pixels)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.sfm.adaptive import map_adaptive
+from core.sfm.config import Method, SfmConfig
+from core.sfm.mapping import MapperConfig, map_global, map_incremental
+from core.sfm.poses import camera_poses, compare_poses
+from core.sfm.report import Report
+
+MAPPER = MapperConfig(threads=2, min_inliers=15, seed=0)
+
+
+def _map(method: Method, scene, work, **adaptive):
+    if method is Method.INCREMENTAL:
+        return map_incremental(scene.database, scene.root, work, MAPPER), None
+    if method is Method.GLOBAL:
+        return map_global(scene.database, scene.root, work, MAPPER), None
+    priors = adaptive.pop("priors", {})
+    cfg = SfmConfig(images=scene.root, out=work / "out", method=method, threads=2, **adaptive)
+    report = Report()
+    return map_adaptive(scene.database, scene.root, sorted(scene.truth), priors, work, cfg, report), report
+
+
+def _check(rec, scene, max_rotation_deg: float, max_center: float):
+    errors = compare_poses(camera_poses(rec), scene.truth)
+    assert errors["registered"] == len(scene.truth)
+    assert np.max(errors["rotation_deg"]) < max_rotation_deg, errors["rotation_deg"]
+    assert np.max(errors["center"]) < max_center, errors["center"]
+
+
+@pytest.mark.parametrize("method", list(Method))
+def test_synthetic(method, synthetic, tmp_path):
+    rec, report = _map(method, synthetic, tmp_path, cluster_size=6, overlap=0.4)
+    spread = np.median(np.linalg.norm(np.array(list(synthetic.centers.values())), axis=1))
+    _check(rec, synthetic, 0.5, 0.01 * spread)
+    if report is not None:  # the adaptive pipeline really used several aligned clusters
+        clusters = report.stats["adaptive"]["clusters"]
+        assert len(clusters) >= 2 and all(c["aligned_by"] for c in clusters)
+
+
+def test_adaptive_without_guidance_chains_clusters(synthetic, tmp_path, monkeypatch):
+    """With the global mapper failing, clusters are chained through their overlaps."""
+    import core.sfm.adaptive as adaptive
+
+    monkeypatch.setattr(adaptive, "map_global", lambda *a, **k: None)
+    rec, report = _map(Method.ADAPTIVE, synthetic, tmp_path, cluster_size=6, overlap=0.4)
+    via = [c["aligned_by"] for c in report.stats["adaptive"]["clusters"]]
+    assert report.stats["adaptive"]["guidance"] == "none" and "reference" in via
+    assert all(v.startswith("chain") for v in via if v != "reference")
+    spread = np.median(np.linalg.norm(np.array(list(synthetic.centers.values())), axis=1))
+    _check(rec, synthetic, 0.5, 0.01 * spread)
+
+
+@pytest.mark.parametrize("method", list(Method))
+def test_real_photos(method, herz_db, tmp_path):
+    rec, _ = _map(method, herz_db, tmp_path, cluster_size=4, overlap=0.5)
+    _check(rec, herz_db, 1.0, 0.1)  # metres; the scene spans about 10 m
+
+
+def test_adaptive_with_priors_only_in_a_process_pool(synthetic, tmp_path, monkeypatch):
+    """Noisy position priors as the only guidance; clusters mapped by two worker processes."""
+    import core.sfm.adaptive as adaptive
+
+    monkeypatch.setattr(adaptive, "map_global", lambda *a, **k: None)
+    rng = np.random.default_rng(0)
+    spread = np.median(np.linalg.norm(np.array(list(synthetic.centers.values())), axis=1))
+    priors = {n: c + rng.normal(0, 0.01 * spread, 3) for n, c in synthetic.centers.items()}
+    rec, report = _map(Method.ADAPTIVE, synthetic, tmp_path, cluster_size=6, overlap=0.4, workers=2,
+                       priors=priors)
+    stats = report.stats["adaptive"]
+    assert stats["guidance"] == "priors"
+    assert all(c["aligned_by"].startswith("guidance") for c in stats["clusters"])
+    _check(rec, synthetic, 0.5, 0.01 * spread)

@@ -1,0 +1,110 @@
+"""``python -m core sfm`` end to end on real photos, and its handling of bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from core.cli import main
+from core.io.scene import read_scene
+from core.sfm.poses import compare_poses
+
+
+def _photos_with_corrupt(herz_photos, tmp_path):
+    root, _ = herz_photos
+    photos = tmp_path / "photos"
+    shutil.copytree(root, photos)
+    (photos / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 not really a jpeg")
+    return photos
+
+
+def test_cli_writes_a_scene_folder(herz_photos, tmp_path, capsys):
+    photos = _photos_with_corrupt(herz_photos, tmp_path)
+    out = tmp_path / "scene"
+    assert main(["sfm", "--images", str(photos), "--out", str(out), "--threads", "2"]) == 0
+    assert "registered 8/8 photos, 1 skipped" in capsys.readouterr().out
+    report = json.loads((out / "report.json").read_text())
+    assert list(report["skipped"]) == ["broken.jpg"] and "cannot decode" in report["skipped"]["broken.jpg"]
+    assert {"extraction", "matching", "mapping"} <= set(report["timings_s"])
+    scene = read_scene(out)  # transforms.json, undistorted images/ and sparse/0 agree
+    assert len(scene.frames) == 8 and len(scene.points) > 100
+    assert all(f.image_path.is_file() and not f.camera.has_distortion for f in scene.frames)
+    assert [p.name for p in out.parent.iterdir() if p.name.startswith(".")] == []  # no leftovers
+    est = {f.name: f.camera.cam_from_world for f in scene.frames}
+    errors = compare_poses(est, herz_photos[1])
+    assert errors["registered"] == 8 and np.max(errors["rotation_deg"]) < 1.0
+
+
+def _run_error(argv, capsys) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "Traceback" not in err and err.count("\n") == 1
+    return err
+
+
+def test_fewer_than_two_usable_photos(herz_photos, tmp_path, capsys):
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    shutil.copy(herz_photos[0] / "0000.jpg", photos)
+    (photos / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
+    out = tmp_path / "scene"
+    err = _run_error(["sfm", "--images", str(photos), "--out", str(out)], capsys)
+    assert "1 usable photos, need at least 2" in err and "broken.png: cannot decode" in err
+    assert not out.exists()
+
+
+def test_priors_naming_unknown_images(herz_photos, tmp_path, capsys):
+    priors = tmp_path / "priors.json"
+    priors.write_text(json.dumps({"0000.jpg": [0, 0, 0], "nope.jpg": [1, 2, 3]}))
+    out = tmp_path / "scene"
+    out.mkdir()
+    (out / "keep.txt").write_text("old")
+    argv = ["sfm", "--images", str(herz_photos[0]), "--out", str(out), "--priors", str(priors)]
+    err = _run_error(argv, capsys)
+    assert "unknown images (nope.jpg)" in err and str(priors) in err
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]  # the old folder is untouched
+
+
+@pytest.mark.parametrize("content, message",
+                         [("{", "not valid JSON"), ('{"0000.jpg": [1, 2]}', "three finite")])
+def test_bad_priors_file(herz_photos, tmp_path, capsys, content, message):
+    priors = tmp_path / "priors.json"
+    priors.write_text(content)
+    argv = ["sfm", "--images", str(herz_photos[0]), "--out", str(tmp_path / "o"), "--priors", str(priors)]
+    err = _run_error(argv, capsys)
+    assert message in err
+
+
+def test_missing_image_folder(tmp_path, capsys):
+    err = _run_error(["sfm", "--images", str(tmp_path / "none"), "--out", str(tmp_path / "o")], capsys)
+    assert "image folder does not exist" in err
+
+
+def test_mapping_failure_leaves_nothing(tmp_path, capsys):
+    """Two unrelated noise images: features but no verified pairs, so no model."""
+    from PIL import Image
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(2):
+        Image.fromarray(rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)).save(photos / f"{i}.png")
+    out = tmp_path / "scene"
+    err = _run_error(["sfm", "--images", str(photos), "--out", str(out), "--threads", "2"], capsys)
+    assert "registered no model" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["photos"]
+
+
+def test_cli_global_without_undistortion(herz_photos, tmp_path):
+    out = tmp_path / "scene"
+    argv = ["sfm", "--images", str(herz_photos[0]), "--out", str(out), "--threads", "2", "--method", "global",
+            "--no-undistort", "--camera-model", "OPENCV"]
+    assert main(argv) == 0
+    scene = read_scene(out)
+    assert len(scene.frames) == 8
+    for f in scene.frames:  # the photos themselves, with the model's (distorted) camera
+        assert f.image_path.read_bytes() == (herz_photos[0] / f.name).read_bytes()
+    assert json.loads((out / "report.json").read_text())["method"] == "global"

@@ -1,0 +1,64 @@
+"""Position priors from JSON files (plain and datagen's) and EXIF GPS."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from core.errors import TesseraError
+from core.sfm.priors import enu_from_lla, read_priors
+
+
+def test_plain_and_datagen_files(tmp_path):
+    names = ["a/1.jpg", "2.jpg"]
+    plain = tmp_path / "p.json"
+    plain.write_text(json.dumps({"1.jpg": [1, 2, 3], "2.jpg": [4.5, 5, 6]}))
+    got = read_priors(str(plain), tmp_path, names)
+    assert set(got) == set(names) and np.allclose(got["a/1.jpg"], [1, 2, 3])
+    datagen = tmp_path / "d.json"
+    datagen.write_text(json.dumps({"frames": [{"file_path": "images/2.jpg", "position": [7, 8, 9]}]}))
+    assert np.allclose(read_priors(str(datagen), tmp_path, names)["2.jpg"], [7, 8, 9])
+
+
+def test_priors_of_skipped_photos_are_ignored(tmp_path):
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps({"1.jpg": [1, 2, 3], "bad.jpg": [0, 0, 0]}))
+    assert list(read_priors(str(path), tmp_path, ["1.jpg"], skipped=["bad.jpg"])) == ["1.jpg"]
+    with pytest.raises(TesseraError, match=r"1 unknown images \(bad.jpg\)"):
+        read_priors(str(path), tmp_path, ["1.jpg"])
+    with pytest.raises(TesseraError, match="does not exist"):
+        read_priors(str(tmp_path / "none.json"), tmp_path, ["1.jpg"])
+
+
+def _dms(value: float):
+    d = int(value)
+    m = int((value - d) * 60)
+    s = ((value - d) * 60 - m) * 60
+    return (float(d), float(m), round(s, 6))
+
+
+def _gps_jpeg(path, lat, lon, alt):
+    exif = Image.Exif()
+    exif[0x8825] = {1: "N", 2: _dms(lat), 3: "E", 4: _dms(lon), 5: b"\x00", 6: float(alt)}
+    Image.new("RGB", (32, 32)).save(path, exif=exif)
+
+
+def test_exif_gps_to_local_enu(tmp_path):
+    origin = np.array([47.3769, 8.5417, 408.0])
+    # 100 m north, 50 m east, 10 m up (small-angle approximation is good to millimetres here)
+    north = origin + [100 / 111_194.9, 0, 0]
+    east = origin + [0, 50 / (111_194.9 * np.cos(np.deg2rad(origin[0]))), 10]
+    for name, lla in [("0.jpg", origin), ("1.jpg", north), ("2.jpg", east)]:
+        _gps_jpeg(tmp_path / name, *lla)
+    Image.new("RGB", (32, 32)).save(tmp_path / "nogps.jpg")
+    got = read_priors("exif", tmp_path, ["0.jpg", "1.jpg", "2.jpg", "nogps.jpg"])
+    assert set(got) == {"0.jpg", "1.jpg", "2.jpg"}
+    np.testing.assert_allclose(got["0.jpg"], 0, atol=1e-6)
+    np.testing.assert_allclose(got["1.jpg"], [0, 100, 0], atol=0.6)
+    np.testing.assert_allclose(got["2.jpg"], [50, 0, 10], atol=0.6)
+    assert np.allclose(enu_from_lla(origin[None], origin), 0)
+    with pytest.raises(TesseraError, match="no photo has EXIF GPS"):
+        read_priors("exif", tmp_path, ["nogps.jpg"])
