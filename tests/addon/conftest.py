@@ -23,9 +23,12 @@ def extension_repo(root):
     d = tempfile.mkdtemp(prefix="tessera-ext-")
     os.symlink(root, os.path.join(d, "tessera"))
     repos = bpy.context.preferences.extensions.repos
-    repo = repos.new(name=REPO, module=REPO, custom_directory=d, source="USER")
+    repos.new(name=REPO, module=REPO, custom_directory=d, source="USER")
     yield MODULE
-    repos.remove(repo)
+    # other tests may have reset the preferences (factory settings) meanwhile
+    for repo in list(repos):
+        if repo.module == REPO:
+            repos.remove(repo)
 
 
 @pytest.fixture(scope="session")
