@@ -51,3 +51,38 @@ def test_not_a_model(tmp_path):
     (tmp_path / "cameras.txt").write_text("1 GARBAGE 10\n")
     with pytest.raises(TesseraError, match="cannot read COLMAP model"):
         read_colmap(tmp_path)
+
+
+@pytest.mark.parametrize("text", [False, True])
+def test_numpy_points_reader_matches_pycolmap(tmp_path, text):
+    from core.io.colmap_points import read_points3d
+
+    m = model(tmp_path, distorted=False)
+    write_colmap(tmp_path / "sparse", m, tmp_path / "images", text=text)
+    rec = pycolmap.Reconstruction(str(tmp_path / "sparse"))
+    xyz, rgb = read_points3d(tmp_path / "sparse")
+    ids = sorted(rec.points3D)
+    np.testing.assert_allclose(xyz, [rec.points3D[i].xyz for i in ids])
+    np.testing.assert_array_equal(rgb, [rec.points3D[i].color for i in ids])
+
+
+def test_numpy_points_reader_with_tracks(tmp_path):
+    """Records with tracks of varying length, written by hand in COLMAP's binary layout."""
+    import struct
+
+    from core.io.colmap_points import read_points3d
+
+    rng = np.random.default_rng(1)
+    xyz, rgb = rng.normal(size=(6, 3)), rng.integers(0, 255, (6, 3), dtype=np.uint8)
+    blob = struct.pack("<Q", 6)
+    for i in range(6):
+        track = [(j + 1, 7 * j) for j in range(i % 4)]
+        blob += struct.pack("<Q3d3BdQ", i + 1, *xyz[i], *rgb[i], 0.5, len(track))
+        blob += b"".join(struct.pack("<II", *t) for t in track)
+    (tmp_path / "points3D.bin").write_bytes(blob)
+    got_xyz, got_rgb = read_points3d(tmp_path)
+    np.testing.assert_array_equal(got_xyz, xyz)
+    np.testing.assert_array_equal(got_rgb, rgb)
+    (tmp_path / "points3D.bin").write_bytes(blob[:-5])
+    with pytest.raises(TesseraError, match="truncated"):
+        read_points3d(tmp_path)
