@@ -6,7 +6,7 @@ Classes are registered in the order of ``classes`` and unregistered in reverse.
 import bpy
 
 from . import jobs, panels, preferences, properties
-from .operators import cancel_job, export_gaussians, import_gaussians, train_gaussians
+from .operators import cancel_job, export_gaussians, import_gaussians, reconstruct, train_gaussians
 
 classes = (
     preferences.TESSERA_AP_preferences,
@@ -14,8 +14,10 @@ classes = (
     import_gaussians.TESSERA_OT_import_gaussians,
     export_gaussians.TESSERA_OT_export_gaussians,
     train_gaussians.TESSERA_OT_train_gaussians,
+    reconstruct.TESSERA_OT_reconstruct,
     cancel_job.TESSERA_OT_cancel_job,
     panels.TESSERA_PT_main,
+    panels.TESSERA_PT_reconstruct,
     panels.TESSERA_PT_train,
     panels.TESSERA_PT_gaussians,
 )

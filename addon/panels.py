@@ -17,6 +17,28 @@ class TESSERA_PT_main(bpy.types.Panel):
         self.layout.label(text="Photos → cameras → Gaussians")
 
 
+class TESSERA_PT_reconstruct(bpy.types.Panel):
+    bl_label = "Import Photos & Reconstruct"
+    bl_idname = "TESSERA_PT_reconstruct"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Tessera"
+    bl_parent_id = "TESSERA_PT_main"
+
+    def draw(self, context):
+        layout, settings = self.layout, context.scene.tessera_sfm
+        job = training.current_job(context.scene)
+        col = layout.column()
+        col.enabled = job is None
+        for name in ("images_dir", "out_dir", "method", "priors"):
+            col.prop(settings, name)
+        if job is None:
+            layout.operator("tessera.reconstruct", icon="CAMERA_DATA")
+            return
+        layout.label(text=job.progress.text)
+        layout.operator("tessera.cancel_job", icon="CANCEL")
+
+
 class TESSERA_PT_train(bpy.types.Panel):
     bl_label = "Train Gaussians"
     bl_idname = "TESSERA_PT_train"

@@ -9,6 +9,7 @@ import bpy
 
 from ..core.errors import TesseraError
 from .jobs import TrainRequest
+from .reconstruction import SfmRequest
 
 
 class TESSERA_PG_train(bpy.types.PropertyGroup):
@@ -48,12 +49,43 @@ class TESSERA_PG_train(bpy.types.PropertyGroup):
         return TrainRequest(scene, out, self.steps, self.blocks, self.workers, extra)
 
 
-classes = (TESSERA_PG_train,)
+class TESSERA_PG_sfm(bpy.types.PropertyGroup):
+    images_dir: bpy.props.StringProperty(name="Photos", subtype="DIR_PATH", description="Folder of photos")
+    out_dir: bpy.props.StringProperty(
+        name="Output", subtype="DIR_PATH",
+        description="Scene folder to write (empty: work folder / photos folder name + _scene)")
+    method: bpy.props.EnumProperty(
+        name="Method", default="adaptive",
+        items=[("adaptive", "Adaptive", "Divide and conquer guided by global SfM (AdaSfM)"),
+               ("incremental", "Incremental", "COLMAP's incremental mapper"),
+               ("global", "Global", "GLOMAP's global mapper")])
+    priors: bpy.props.StringProperty(
+        name="Priors", description="Position priors: a JSON file, 'exif', or empty for none")
+
+    def request(self, work_dir: str = "") -> SfmRequest:
+        if not self.images_dir:
+            raise TesseraError("choose a folder of photos")
+        images = Path(bpy.path.abspath(self.images_dir))
+        if not images.is_dir():
+            raise TesseraError("photo folder does not exist", images)
+        if self.out_dir:
+            out = Path(bpy.path.abspath(self.out_dir))
+        elif work_dir:
+            out = Path(bpy.path.abspath(work_dir)) / f"{images.name}_scene"
+        else:
+            raise TesseraError("choose an output folder (or a work folder in the preferences)")
+        priors = self.priors if self.priors in ("", "exif") else str(Path(bpy.path.abspath(self.priors)))
+        return SfmRequest(images, out, self.method, priors)
+
+
+classes = (TESSERA_PG_train, TESSERA_PG_sfm)
 
 
 def register():
     bpy.types.Scene.tessera_train = bpy.props.PointerProperty(type=TESSERA_PG_train)
+    bpy.types.Scene.tessera_sfm = bpy.props.PointerProperty(type=TESSERA_PG_sfm)
 
 
 def unregister():
+    del bpy.types.Scene.tessera_sfm
     del bpy.types.Scene.tessera_train

@@ -47,7 +47,7 @@ def work_dir(context) -> str:
     return addon.preferences.work_dir if addon else ""
 
 
-def start_training(context) -> jobs.Job:
+def start(context) -> jobs.Job:
     """Start ``python -m core train`` with the scene's settings; ``TesseraError`` if it cannot."""
     scene = context.scene
     if current_job(scene) is not None:

@@ -52,7 +52,8 @@ class Modal:
         self.cls, self._timer, self.reports = cls, None, []
 
     def __getattr__(self, name):
-        return getattr(self.cls, name).__get__(self)
+        value = getattr(self.cls, name)
+        return value.__get__(self) if hasattr(value, "__get__") and callable(value) else value
 
     def report(self, kind, message):
         self.reports.append((kind, message))
@@ -78,7 +79,7 @@ def gone(pid: int) -> bool:
 def test_modal_steps_until_done_and_imports_then_execute_resumes(tessera, training, scene_dir, tmp_path):
     configure(scene_dir, tmp_path / "out", steps=20)
     before = object_names()
-    job = training.start_training(bpy.context)
+    job = training.start(bpy.context)
     assert not bpy.ops.tessera.train_gaussians.poll(), "one job per scene"
     assert bpy.ops.tessera.cancel_job.poll()
     op = operator(tessera)
@@ -101,7 +102,7 @@ def test_modal_steps_until_done_and_imports_then_execute_resumes(tessera, traini
 def test_escape_stops_the_child_and_changes_nothing(tessera, training, scene_dir, tmp_path):
     configure(scene_dir, tmp_path / "out", steps=100_000)
     before = object_names()
-    job = training.start_training(bpy.context)
+    job = training.start(bpy.context)
     t0 = time.monotonic()
     while not job.progress.record and time.monotonic() - t0 < 60:  # let it really train
         assert training.tick(bpy.context).state is training.jobs.State.RUNNING, job.stderr

@@ -1,0 +1,69 @@
+"""Import Photos & Reconstruct: SfM as a job, then Blender cameras matching ground truth."""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pytest
+
+import bpy
+from core.cameras import cam_from_world_from_opengl, intrinsics_from_blender_lens, BlenderLens
+from core.io.transforms import read_transforms
+from core.sfm.align import rotation_angles, umeyama
+from core.sfm.datasets import downscale_photos, read_strecha_poses
+from tests.addon.helpers import object_names, remove_objects
+
+
+@pytest.fixture
+def reconstruction(tessera):
+    mod = importlib.import_module(f"{tessera.__name__}.addon.reconstruction")
+    before = object_names()
+    yield mod
+    for job in list(mod.jobs.JOBS.values()):
+        job.cancel()
+    mod.jobs.JOBS.clear()
+    remove_objects(object_names() - before)
+
+
+@pytest.mark.slow
+def test_reconstruct_herz_jesus_cameras_match_ground_truth(reconstruction, shared_data, tmp_path):
+    herz = shared_data / "strecha" / "Herz-Jesus-P8"
+    photos = tmp_path / "photos"
+    downscale_photos(herz / "images", photos, 480)
+    s = bpy.context.scene.tessera_sfm
+    s.images_dir, s.out_dir, s.method = str(photos), str(tmp_path / "scene"), "incremental"
+    assert bpy.ops.tessera.reconstruct() == {"FINISHED"}
+    cams = {o.name: o for o in bpy.data.objects if o.type == "CAMERA" and o.name[:4].isdigit()}
+    assert len(cams) == 8
+    truth = read_strecha_poses(herz / "gt_dense_cameras")
+    names = sorted(cams)
+    est = np.array([cam_from_world_from_opengl(np.array(cams[n].matrix_world)) for n in names])
+    gt = np.array([truth[f"{n}.jpg"] for n in names])
+    c_est = np.array([-T[:3, :3].T @ T[:3, 3] for T in est])
+    c_gt = np.array([-T[:3, :3].T @ T[:3, 3] for T in gt])
+    sim = umeyama(c_est, c_gt)  # estimated world → ground-truth world
+    assert np.median(np.linalg.norm(sim.apply(c_est) - c_gt, axis=1)) < 0.05 * np.ptp(c_gt, axis=0).max()
+    R_gt = np.array([T[:3, :3] for T in gt])  # cam_from_world rotations
+    R_est = np.array([T[:3, :3] @ sim.rotation.T for T in est])
+    assert np.median(rotation_angles(R_est, R_gt)) < 1.0
+    # each camera's lens reproduces the reconstruction's intrinsics
+    frames = {f.image_path.stem: f.camera for f in read_transforms(tmp_path / "scene")}
+    for n in names:
+        d = cams[n].data
+        lens = BlenderLens(d.lens, d.sensor_width, d.sensor_height, d.sensor_fit, d.shift_x, d.shift_y)
+        K = intrinsics_from_blender_lens(lens, frames[n].width, frames[n].height)
+        np.testing.assert_allclose(K[[0, 0, 1], [0, 2, 2]], frames[n].K[[0, 0, 1], [0, 2, 2]], rtol=1e-4, atol=1e-3)
+        assert d.background_images[0].image is not None
+    points = [o for o in bpy.data.objects if o.type == "MESH" and o.name.endswith("points")]
+    assert points and len(points[0].data.vertices) > 100
+
+
+def test_empty_photo_folder_is_a_clean_error(reconstruction, tmp_path):
+    (tmp_path / "empty").mkdir()
+    s = bpy.context.scene.tessera_sfm
+    s.images_dir, s.out_dir, s.method = str(tmp_path / "empty"), str(tmp_path / "out"), "incremental"
+    before = object_names()
+    with pytest.raises(RuntimeError, match="0 usable photos, need at least 2"):  # the error report
+        bpy.ops.tessera.reconstruct()
+    assert object_names() == before and not (tmp_path / "out").exists()
