@@ -6,6 +6,15 @@ from . import training
 from .gaussians_object import is_gaussians_object
 
 
+def draw_job(layout, job, operator: str, icon: str) -> None:
+    """The run button, or the running job's progress and a cancel button."""
+    if job is None:
+        layout.operator(operator, icon=icon)
+        return
+    layout.progress(factor=job.progress.fraction, type="BAR", text=job.progress.text)
+    layout.operator("tessera.cancel_job", icon="CANCEL")
+
+
 class TESSERA_PT_main(bpy.types.Panel):
     bl_label = "Tessera"
     bl_idname = "TESSERA_PT_main"
@@ -32,11 +41,7 @@ class TESSERA_PT_reconstruct(bpy.types.Panel):
         col.enabled = job is None
         for name in ("images_dir", "out_dir", "method", "priors"):
             col.prop(settings, name)
-        if job is None:
-            layout.operator("tessera.reconstruct", icon="CAMERA_DATA")
-            return
-        layout.label(text=job.progress.text)
-        layout.operator("tessera.cancel_job", icon="CANCEL")
+        draw_job(layout, job, "tessera.reconstruct", "CAMERA_DATA")
 
 
 class TESSERA_PT_train(bpy.types.Panel):
@@ -58,11 +63,7 @@ class TESSERA_PT_train(bpy.types.Panel):
         row.prop(settings, "blocks")
         row.prop(settings, "workers")
         col.prop(settings, "extra_args")
-        if job is None:
-            layout.operator("tessera.train_gaussians", icon="PLAY")
-            return
-        layout.progress(factor=job.progress.fraction, type="BAR", text=job.progress.text)
-        layout.operator("tessera.cancel_job", icon="CANCEL")
+        draw_job(layout, job, "tessera.train_gaussians", "PLAY")
 
 
 class TESSERA_PT_gaussians(bpy.types.Panel):

@@ -38,17 +38,8 @@ class SfmRequest:
 
 
 def start(context) -> jobs.Job:
-    scene = context.scene
-    if current_job(scene) is not None:
-        raise TesseraError(f"scene {scene.name!r} already has a job running")
-    req = scene.tessera_sfm.request(training.work_dir(context))
-    job = jobs.Job(req.argv(training.python_path(context)), label=f"reconstruction of {req.images_dir}",
-                   request=req)
-    try:
-        job.start()
-    except OSError as e:
-        raise TesseraError(f"cannot start the job: {e.strerror}", job.argv[0]) from None
-    jobs.JOBS[training.key(scene)] = job
+    req = context.scene.tessera_sfm.request(training.work_dir(context))
+    job = training.start_job(context, req, f"reconstruction of {req.images_dir}")
     job.progress.text = "structure from motion"
     return job
 

@@ -47,19 +47,24 @@ def work_dir(context) -> str:
     return addon.preferences.work_dir if addon else ""
 
 
-def start(context) -> jobs.Job:
-    """Start ``python -m core train`` with the scene's settings; ``TesseraError`` if it cannot."""
+def start_job(context, req, label: str) -> jobs.Job:
+    """Start the job of request ``req`` (anything with ``argv(python)``) for the scene."""
     scene = context.scene
     if current_job(scene) is not None:
         raise TesseraError(f"scene {scene.name!r} already has a job running")
-    req = scene.tessera_train.request(work_dir(context))
-    job = jobs.Job(req.argv(python_path(context)), label=f"training on {req.scene_dir}", request=req)
+    job = jobs.Job(req.argv(python_path(context)), label=label, request=req)
     try:
         job.start()
     except OSError as e:
         raise TesseraError(f"cannot start the job: {e.strerror}", job.argv[0]) from None
     jobs.JOBS[key(scene)] = job
     return job
+
+
+def start(context) -> jobs.Job:
+    """Start ``python -m core train`` with the scene's settings; ``TesseraError`` if it cannot."""
+    req = context.scene.tessera_train.request(work_dir(context))
+    return start_job(context, req, f"training on {req.scene_dir}")
 
 
 def cancel(scene) -> None:

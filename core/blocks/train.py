@@ -94,7 +94,11 @@ def worker(rank: int, world: int, cfg: TrainConfig, init_method: str | None) -> 
     if distributed:
         dist.init_process_group("gloo", rank=rank, world_size=world, init_method=init_method,
                                 timeout=timedelta(seconds=cfg.timeout_s))
-    torch.set_num_threads(max(1, cfg.threads or 1))
+    threads = cfg.threads or max(1, (os.cpu_count() or 1) // world)  # share the cores among workers
+    torch.set_num_threads(threads)
+    from ..splat.kernels import set_threads
+
+    set_threads(threads)
     scene = read_scene(cfg.scene)
     train_frames, _ = split_train_test(scene, cfg.test_every)
     plan = make_plan(cfg, scene, train_frames)
