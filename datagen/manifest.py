@@ -61,6 +61,15 @@ class Manifest:
         """Register a planned item (keeping the status of one already recorded)."""
         self.items[name] = {"status": "pending", **self.items.get(name, {}), **record}
 
+    def record_outcome(self, outcome) -> None:
+        """Record a runner ``Outcome`` (name, error, seconds), save, and say so if it failed."""
+        import sys
+
+        self.record(outcome.name, outcome.error, outcome.seconds)
+        self.save()
+        if outcome.error:
+            print(f"datagen: failed: {outcome.error}", file=sys.stderr)
+
     def record(self, name: str, error: str | None, seconds: float | None = None) -> None:
         """The outcome of rendering item ``name``."""
         item = self.items.setdefault(name, {})

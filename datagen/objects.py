@@ -244,15 +244,9 @@ def main(cfg: ObjectsConfig, progress: bool = True) -> int:
     tasks = [Task(render_object_task, (cfg, it, threads), [it.name], cfg.views) for it in todo]
     print(f"datagen objects: {len(items)} objects, {len(items) - len(todo)} already done, "
           f"{len(todo)} to render", file=sys.stderr)
-    run(tasks, workers, lambda o: _record(manifest, o), "view", progress)
+    run(tasks, workers, manifest.record_outcome, "view", progress)
     failures = manifest.failures()
     print(f"datagen objects: {len(manifest.done())} done, {len(failures)} failed; {manifest.path}",
           file=sys.stderr)
     return 1 if failures else 0
 
-
-def _record(manifest: Manifest, outcome: Outcome) -> None:
-    manifest.record(outcome.name, outcome.error, outcome.seconds)
-    manifest.save()
-    if outcome.error:
-        print(f"datagen: failed: {outcome.error}", file=sys.stderr)

@@ -209,19 +209,12 @@ def main(cfg: SceneConfig, progress: bool = True) -> int:
     tasks = [Task(render_images_task, (cfg, c, threads), [im.name for im in c], len(c)) for c in chunks]
     print(f"datagen scene: {len(images)} images, {len(images) - len(todo)} already done, "
           f"{len(todo)} to render", file=sys.stderr)
-    run(tasks, workers, lambda o: _record(manifest, o), "image", progress)
+    run(tasks, workers, manifest.record_outcome, "image", progress)
     write_ground_truth(cfg, town, [im for im in images if is_finished(cfg, im.name)])
     failures = manifest.failures()
     print(f"datagen scene: {len(manifest.done())} done, {len(failures)} failed; {manifest.path}",
           file=sys.stderr)
     return 1 if failures else 0
-
-
-def _record(manifest: Manifest, outcome: Outcome) -> None:
-    manifest.record(outcome.name, outcome.error, outcome.seconds)
-    manifest.save()
-    if outcome.error:
-        print(f"datagen: failed: {outcome.error}", file=sys.stderr)
 
 
 def write_ground_truth(cfg: SceneConfig, town: Town, done: list[SceneImage]) -> None:

@@ -117,7 +117,7 @@ def backward(offsets, ids, mx, my, ca, cb, cc, op, col, dep, bg, width, height, 
     into Gaussians."""
     n_tiles = offsets.shape[0] - 1
     for t in prange(n_tiles):
-        start, end = offsets[t], offsets[t + 1]
+        start = offsets[t]
         x0, y0 = (t % tiles_x) * tile, (t // tiles_x) * tile
         x_end, y_end = min(x0 + tile, width), min(y0 + tile, height)
         T = np.empty((tile, tile), out_T.dtype)  # transmittance in front of the current entry

@@ -340,7 +340,6 @@ class Preprocess(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means, quats, log_scales, logits, sh, K, cam_from_world, width, height, degree,
                 near, far, radius_sigma):
-        dt = means.dtype
         arrays = [a.detach().contiguous().numpy() for a in (means, quats, log_scales, logits, sh)]
         Kn, V = K.detach().double().numpy(), cam_from_world.detach().double().numpy()  # camera in f64
         R, t = np.ascontiguousarray(V[:3, :3]), np.ascontiguousarray(V[:3, 3])
