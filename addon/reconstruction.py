@@ -45,13 +45,11 @@ def start(context) -> jobs.Job:
 
 
 def tick(context) -> Outcome:
-    job = current_job(context.scene)
+    job, state = training.collect(context)
     if job is None:
-        return Outcome(jobs.State.CANCELLED, "no job")
-    state = job.poll()
+        return Outcome(state, "no job")
     if state is jobs.State.RUNNING:
         return Outcome(state, "structure from motion (features, matching, mapping)")
-    del jobs.JOBS[training.key(context.scene)]
     if state is not jobs.State.DONE:
         return Outcome(state, job.error if state is jobs.State.FAILED else "reconstruction cancelled")
     try:

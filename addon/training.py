@@ -73,15 +73,24 @@ def cancel(scene) -> None:
         job.cancel()
 
 
-def tick(context) -> Outcome:
-    """Poll the scene's job; when it has ended, forget it and (on success) import its result."""
+def collect(context) -> tuple[jobs.Job | None, jobs.State]:
+    """Poll the scene's job; once it has ended, forget it (the caller takes its result)."""
     job = current_job(context.scene)
     if job is None:
-        return Outcome(jobs.State.CANCELLED, "no job")
+        return None, jobs.State.CANCELLED
     state = job.poll()
+    if state is not jobs.State.RUNNING:
+        del jobs.JOBS[key(context.scene)]
+    return job, state
+
+
+def tick(context) -> Outcome:
+    """Poll the scene's job; when it has ended, forget it and (on success) import its result."""
+    job, state = collect(context)
+    if job is None:
+        return Outcome(state, "no job")
     if state is jobs.State.RUNNING:
         return Outcome(state, job.progress.text)
-    del jobs.JOBS[key(context.scene)]
     if state is jobs.State.FAILED:
         return Outcome(state, job.error)
     if state is jobs.State.CANCELLED:

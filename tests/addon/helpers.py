@@ -35,3 +35,17 @@ def remove_objects(names) -> None:
         obj = bpy.data.objects.get(name)
         if obj is not None:
             bpy.data.objects.remove(obj)
+
+
+def addon_module(tessera, name: str):
+    """Generator for a fixture: the add-on's module ``name``; afterwards its jobs are
+    cancelled and the objects the test created removed."""
+    import importlib
+
+    mod = importlib.import_module(f"{tessera.__name__}.addon.{name}")
+    before = object_names()
+    yield mod
+    for job in list(mod.jobs.JOBS.values()):
+        job.cancel()
+    mod.jobs.JOBS.clear()
+    remove_objects(object_names() - before)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
-
 import numpy as np
 import pytest
 
@@ -12,18 +10,12 @@ from core.cameras import cam_from_world_from_opengl, intrinsics_from_blender_len
 from core.io.transforms import read_transforms
 from core.sfm.align import rotation_angles, umeyama
 from core.sfm.datasets import downscale_photos, read_strecha_poses
-from tests.addon.helpers import object_names, remove_objects
+from tests.addon.helpers import addon_module, object_names
 
 
 @pytest.fixture
 def reconstruction(tessera):
-    mod = importlib.import_module(f"{tessera.__name__}.addon.reconstruction")
-    before = object_names()
-    yield mod
-    for job in list(mod.jobs.JOBS.values()):
-        job.cancel()
-    mod.jobs.JOBS.clear()
-    remove_objects(object_names() - before)
+    yield from addon_module(tessera, "reconstruction")
 
 
 @pytest.mark.slow

@@ -16,7 +16,7 @@ import pytest
 
 import bpy
 from core.io.ply import read_ply
-from tests.addon.helpers import object_names, remove_objects
+from tests.addon.helpers import addon_module, object_names
 from tests.helpers.splat_scene import make_scene
 
 OPTIONS = "--init-points 500 --threads 1"  # a small, polite job
@@ -29,13 +29,7 @@ def scene_dir(tmp_path_factory):
 
 @pytest.fixture
 def training(tessera):
-    mod = importlib.import_module(f"{tessera.__name__}.addon.training")
-    before = object_names()
-    yield mod
-    for job in list(mod.jobs.JOBS.values()):
-        job.cancel()
-    mod.jobs.JOBS.clear()
-    remove_objects(object_names() - before)
+    yield from addon_module(tessera, "training")
 
 
 def configure(scene_dir, out_dir, steps: int, **kw):
