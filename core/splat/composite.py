@@ -45,31 +45,29 @@ class _NumbaComposite(torch.autograd.Function):
         from . import kernels
 
         m, c = means2d.detach().numpy(), conics.detach().numpy()
-        args = (bins.offsets.numpy(), bins.ids.numpy(), m[:, 0].copy(), m[:, 1].copy(), c[:, 0].copy(),
-                c[:, 1].copy(), c[:, 2].copy(), opacities.detach().contiguous().numpy(),
-                colors.detach().contiguous().numpy(), depths.detach().contiguous().numpy(),
-                bg.detach().to(means2d.dtype).numpy(), width, height, bins.tile, bins.tiles_x)
+        gauss = (m[:, 0].copy(), m[:, 1].copy(), c[:, 0].copy(), c[:, 1].copy(), c[:, 2].copy(),
+                 opacities.detach().contiguous().numpy())
+        args = (bins.offsets.numpy(), bins.ids.numpy(), *gauss, colors.detach().contiguous().numpy(),
+                depths.detach().contiguous().numpy(), bg.detach().to(means2d.dtype).numpy(), width, height,
+                bins.tile, bins.tiles_x, *kernels.constants(width, height, m.dtype.type))
         rgb, T, last, dsum = kernels.empty_outputs(height, width, m.dtype)
         kernels.forward(*args, rgb, T, last, dsum)
-        ctx.args, ctx.T, ctx.last, ctx.n = args, T, last, means2d.shape[0]
+        ctx.args, ctx.T, ctx.last, ctx.n, ctx.bins = args, T, last, means2d.shape[0], bins
         return torch.from_numpy(rgb), torch.from_numpy(1.0 - T), torch.from_numpy(dsum)
 
     @staticmethod
     def backward(ctx, g_rgb, g_alpha, g_dsum):
         from . import kernels
 
-        ids, dt, n = ctx.args[1], ctx.args[2].dtype, ctx.n
-        m = ids.shape[0]
-        entry = [np.zeros((m, k), dt) for k in (2, 3, 1, 3, 1)]
+        bins, dt, n = ctx.bins, ctx.args[2].dtype, ctx.n
+        entry = np.empty((bins.ids.shape[0], 10), dt)  # zeroed by the kernel, tile by tile
         kernels.backward(*ctx.args, ctx.T, ctx.last, g_rgb.contiguous().numpy().astype(dt, copy=False),
                          g_alpha.contiguous().numpy().astype(dt, copy=False),
                          g_dsum.contiguous().numpy().astype(dt, copy=False),
-                         entry[0], entry[1], entry[2][:, 0], entry[3], entry[4][:, 0])
-        full = [np.zeros((n, e.shape[1]), dt) for e in entry]
-        for e, f in zip(entry, full):
-            kernels.scatter(ids, e, f)
+                         entry[:, 0:2], entry[:, 2:5], entry[:, 5], entry[:, 6:9], entry[:, 9])
+        full = [np.zeros((n, 2), dt), np.zeros((n, 3), dt), np.zeros(n, dt), np.zeros((n, 3), dt), np.zeros(n, dt)]
+        kernels.gather(bins.order, bins.starts, bins.slots, entry, *full)
         gm, gc, gop, gcol, gdep = (torch.from_numpy(f) for f in full)
-        gop, gdep = gop[:, 0], gdep[:, 0]
         return gm, gc, gcol, gop, gdep, None, None, None, None
 
 

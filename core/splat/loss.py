@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -15,21 +16,63 @@ def _window(size: int = 11, sigma: float = 1.5, dtype=torch.float32) -> torch.Te
     return g
 
 
-def ssim(a: torch.Tensor, b: torch.Tensor, size: int = 11, sigma: float = 1.5) -> torch.Tensor:
-    """Mean SSIM of images ``[H, W, 3]`` in [0, 1] (zero padding, as the 3DGS reference)."""
-    x, y = a.permute(2, 0, 1)[None], b.permute(2, 0, 1)[None]  # [1, 3, H, W]
-    g = _window(size, sigma, a.dtype)
-    c = x.shape[1]
+class _Blur(torch.autograd.Function):
+    """Separable Gaussian blur of ``[C, H, W]`` (zero padded) by the compiled kernel; the
+    blur is self-adjoint (symmetric window), so backward blurs the gradient."""
+
+    @staticmethod
+    def forward(ctx, maps, g):
+        ctx.g = g
+        return torch.from_numpy(_blur_numpy(maps.detach().contiguous().numpy(), g))
+
+    @staticmethod
+    def backward(ctx, grad):
+        return torch.from_numpy(_blur_numpy(grad.contiguous().numpy(), ctx.g)), None
+
+
+def _blur_numpy(maps, g):
+    from .kernels import blur
+
+    tmp, out = np.empty_like(maps), np.empty_like(maps)
+    blur(maps, g.astype(maps.dtype), tmp, out)
+    return out
+
+
+def _compiled_available(t: torch.Tensor) -> bool:
+    if t.is_cuda:
+        return False
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def blur(maps: torch.Tensor, size: int = 11, sigma: float = 1.5, compiled: bool | None = None) -> torch.Tensor:
+    """Gaussian blur (σ, window ``size``, zero padding) of each map of ``maps [C, H, W]``:
+    the numba kernel on CPU (``compiled``), else two grouped convolutions."""
+    g = _window(size, sigma, maps.dtype)
+    if compiled is None:
+        compiled = _compiled_available(maps)
+    if compiled:
+        return _Blur.apply(maps, g.numpy())
+    c = maps.shape[0]
     kx = g.view(1, 1, 1, size).expand(c, 1, 1, size).contiguous()
     ky = g.view(1, 1, size, 1).expand(c, 1, size, 1).contiguous()
+    return F.conv2d(F.conv2d(maps[None], kx, padding=(0, size // 2), groups=c), ky,
+                    padding=(size // 2, 0), groups=c)[0]
 
-    def blur(t):  # separable Gaussian blur, zero padded
-        return F.conv2d(F.conv2d(t, kx, padding=(0, size // 2), groups=c), ky, padding=(size // 2, 0), groups=c)
 
-    mu_x, mu_y = blur(x), blur(y)
-    sxx = blur(x * x) - mu_x**2
-    syy = blur(y * y) - mu_y**2
-    sxy = blur(x * y) - mu_x * mu_y
+def ssim(a: torch.Tensor, b: torch.Tensor, size: int = 11, sigma: float = 1.5,
+         compiled: bool | None = None) -> torch.Tensor:
+    """Mean SSIM of images ``[H, W, 3]`` in [0, 1] (zero padding, as the 3DGS reference)."""
+    x, y = a.permute(2, 0, 1), b.permute(2, 0, 1)  # [3, H, W]
+    # maps of the render (differentiated) and of the target apart: the target's need no backward
+    mu_x, exx, exy = blur(torch.cat([x, x * x, x * y]), size, sigma, compiled).chunk(3)
+    mu_y, eyy = blur(torch.cat([y, y * y]), size, sigma, compiled).chunk(2)
+    sxx = exx - mu_x**2
+    syy = eyy - mu_y**2
+    sxy = exy - mu_x * mu_y
     c1, c2 = 0.01**2, 0.03**2
     s = ((2 * mu_x * mu_y + c1) * (2 * sxy + c2)) / ((mu_x**2 + mu_y**2 + c1) * (sxx + syy + c2))
     return s.mean()

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 import torch
-from numba import njit, prange
+from .jit import njit, prange
 
 from .sh import C0, C1, C2, C3
 
@@ -129,7 +129,7 @@ def _clamp_lims(fx, fy, cx, cy, width, height):
 
 
 @njit(cache=True)
-def _color(i, means, sh, degree, campos, basis):
+def _color(i, means, degree, campos, basis):
     """Basis at the view direction into ``basis``; returns (dir, |mean − campos|)."""
     dx, dy, dz = means[i, 0] - campos[0], means[i, 1] - campos[1], means[i, 2] - campos[2]
     dn = math.sqrt(dx * dx + dy * dy + dz * dz)
@@ -151,7 +151,7 @@ def _covariance(quats, log_scales, i):
 
 
 @njit(parallel=True, cache=True)
-def forward(means, quats, log_scales, logits, sh, degree, R, t, campos, fx, fy, cx, cy, width, height,
+def forward(means, quats, log_scales, logits, sh0, shr, degree, R, t, campos, fx, fy, cx, cy, width, height,
             near, far, radius_sigma, out_m2d, out_conic, out_col, out_op, out_dep, out_radii):
     n = means.shape[0]
     lxp, lxn, lyp, lyn = _clamp_lims(fx, fy, cx, cy, width, height)
@@ -160,21 +160,21 @@ def forward(means, quats, log_scales, logits, sh, degree, R, t, campos, fx, fy, 
     for blk in prange((n + BLOCK - 1) // BLOCK):
         basis = np.empty(16, np.float64)  # one scratch buffer per block, not per Gaussian
         for i in range(blk * BLOCK, min(n, (blk + 1) * BLOCK)):
-            _forward_one(i, means, quats, log_scales, logits, sh, degree, Rt, t, campos, fx, fy, cx, cy,
+            _forward_one(i, means, quats, log_scales, logits, sh0, shr, degree, Rt, t, campos, fx, fy, cx, cy,
                          width, height, near, far, radius_sigma, lxp, lxn, lyp, lyn, nk, basis,
                          out_m2d, out_conic, out_col, out_op, out_dep, out_radii)
 
 
 @njit(cache=True)
-def _forward_one(i, means, quats, log_scales, logits, sh, degree, Rt, t, campos, fx, fy, cx, cy,
+def _forward_one(i, means, quats, log_scales, logits, sh0, shr, degree, Rt, t, campos, fx, fy, cx, cy,
                  width, height, near, far, radius_sigma, lxp, lxn, lyp, lyn, nk, basis,
                  out_m2d, out_conic, out_col, out_op, out_dep, out_radii):
     out_op[i] = 1.0 / (1.0 + math.exp(-logits[i]))
-    _color(i, means, sh, degree, campos, basis)
+    _color(i, means, degree, campos, basis)
     for ch in range(3):
-        acc = 0.5
-        for k in range(nk):
-            acc += basis[k] * sh[i, k, ch]
+        acc = 0.5 + basis[0] * sh0[i, 0, ch]
+        for k in range(1, nk):
+            acc += basis[k] * shr[i, k - 1, ch]
         out_col[i, ch] = max(acc, 0.0)
     mx, my, mz = means[i, 0], means[i, 1], means[i, 2]
     px = Rt[0] * mx + Rt[1] * my + Rt[2] * mz + t[0]
@@ -183,6 +183,7 @@ def _forward_one(i, means, quats, log_scales, logits, sh, degree, Rt, t, campos,
     out_dep[i] = z
     out_radii[i, 0] = out_radii[i, 1] = 0
     if not (z > near and z < far):
+        out_m2d[i, 0] = out_m2d[i, 1] = out_conic[i, 0] = out_conic[i, 1] = out_conic[i, 2] = 0.0
         return
     u = z * min(max(px / z, -lxn), lxp)
     v = z * min(max(py / z, -lyn), lyp)
@@ -201,9 +202,9 @@ def _forward_one(i, means, quats, log_scales, logits, sh, degree, Rt, t, campos,
 
 
 @njit(parallel=True, cache=True)
-def backward(means, quats, log_scales, sh, degree, R, t, campos, fx, fy, cx, cy, width, height,
+def backward(means, quats, log_scales, sh0, shr, degree, R, t, campos, fx, fy, cx, cy, width, height,
              col, op, radii, g_m2d, g_conic, g_col, g_op, g_dep,
-             gr_means, gr_quats, gr_logs, gr_logits, gr_sh):
+             gr_means, gr_quats, gr_logs, gr_logits, gr_sh0, gr_shr):
     """Gradients wrt the Gaussian parameters, written into the zeroed ``gr_*`` outputs."""
     n = means.shape[0]
     lims = _clamp_lims(fx, fy, cx, cy, width, height)
@@ -211,17 +212,17 @@ def backward(means, quats, log_scales, sh, degree, R, t, campos, fx, fy, cx, cy,
     for blk in prange((n + BLOCK - 1) // BLOCK):
         basis, coef = np.empty(16, np.float64), np.empty(16, np.float64)
         for i in range(blk * BLOCK, min(n, (blk + 1) * BLOCK)):
-            _backward_one(i, means, quats, log_scales, sh, degree, Rt, t, campos, fx, fy, lims, col, op,
+            _backward_one(i, means, quats, log_scales, sh0, shr, degree, Rt, t, campos, fx, fy, lims, col, op,
                           radii, g_m2d, g_conic, g_col, g_op, g_dep, gr_means, gr_quats, gr_logs,
-                          gr_logits, gr_sh, basis, coef)
+                          gr_logits, gr_sh0, gr_shr, basis, coef)
 
 
 @njit(cache=True)
-def _backward_one(i, means, quats, log_scales, sh, degree, Rt, t, campos, fx, fy, lims, col, op,
+def _backward_one(i, means, quats, log_scales, sh0, shr, degree, Rt, t, campos, fx, fy, lims, col, op,
                   radii, g_m2d, g_conic, g_col, g_op, g_dep, gr_means, gr_quats, gr_logs,
-                  gr_logits, gr_sh, basis, coef):
+                  gr_logits, gr_sh0, gr_shr, basis, coef):
     gr_logits[i] = g_op[i] * op[i] * (1.0 - op[i])
-    gmx, gmy, gmz = _backward_color(i, means, sh, degree, campos, col, g_col, gr_sh, basis, coef)
+    gmx, gmy, gmz = _backward_color(i, means, sh0, shr, degree, campos, col, g_col, gr_sh0, gr_shr, basis, coef)
     mx, my, mz = means[i, 0], means[i, 1], means[i, 2]
     p = (Rt[0] * mx + Rt[1] * my + Rt[2] * mz + t[0], Rt[3] * mx + Rt[4] * my + Rt[5] * mz + t[1],
          Rt[6] * mx + Rt[7] * my + Rt[8] * mz + t[2])
@@ -229,22 +230,30 @@ def _backward_one(i, means, quats, log_scales, sh, degree, Rt, t, campos, fx, fy
     if radii[i, 0] > 0 and radii[i, 1] > 0:
         gp = _backward_projection(i, p, gp, quats, log_scales, Rt, fx, fy, lims, g_m2d, g_conic,
                                   gr_quats, gr_logs)
+    else:
+        gr_quats[i, 0] = gr_quats[i, 1] = gr_quats[i, 2] = gr_quats[i, 3] = 0.0
+        gr_logs[i, 0] = gr_logs[i, 1] = gr_logs[i, 2] = 0.0
     gr_means[i, 0] = gmx + Rt[0] * gp[0] + Rt[3] * gp[1] + Rt[6] * gp[2]
     gr_means[i, 1] = gmy + Rt[1] * gp[0] + Rt[4] * gp[1] + Rt[7] * gp[2]
     gr_means[i, 2] = gmz + Rt[2] * gp[0] + Rt[5] * gp[1] + Rt[8] * gp[2]
 
 
 @njit(cache=True)
-def _backward_color(i, means, sh, degree, campos, col, g_col, gr_sh, basis, coef):
-    """SH coefficient gradients into gr_sh[i]; returns the gradient wrt the mean (view dir)."""
-    dx, dy, dz, dn = _color(i, means, sh, degree, campos, basis)
+def _backward_color(i, means, sh0, shr, degree, campos, col, g_col, gr_sh0, gr_shr, basis, coef):
+    """SH coefficient gradients into gr_sh0[i], gr_shr[i] (every entry written, 0 above the
+    active degree); returns the gradient wrt the mean (through the view direction)."""
+    dx, dy, dz, dn = _color(i, means, degree, campos, basis)
     coef[:] = 0.0
+    nk = (degree + 1) ** 2
     for ch in range(3):
-        if col[i, ch] <= 0.0:
-            continue  # clamped at 0: no gradient
-        for k in range((degree + 1) ** 2):
-            gr_sh[i, k, ch] = basis[k] * g_col[i, ch]
-            coef[k] += sh[i, k, ch] * g_col[i, ch]
+        g = g_col[i, ch] if col[i, ch] > 0.0 else 0.0  # clamped at 0: no gradient
+        gr_sh0[i, 0, ch] = basis[0] * g
+        coef[0] += sh0[i, 0, ch] * g
+        for k in range(1, nk):
+            gr_shr[i, k - 1, ch] = basis[k] * g
+            coef[k] += shr[i, k - 1, ch] * g
+        for k in range(max(nk, 1), shr.shape[1] + 1):
+            gr_shr[i, k - 1, ch] = 0.0  # coefficients above the active degree
     if degree == 0:
         return 0.0, 0.0, 0.0
     gx, gy, gz = _basis_grad(degree, dx, dy, dz, coef)
@@ -335,18 +344,21 @@ def _backward_quat(i, q, qn, g, gr_quats):
 
 
 class Preprocess(torch.autograd.Function):
-    """(means, quats, log_scales, logits, sh) → (means2d, conics, colors, opacities, depths), radii."""
+    """(means, quats, log_scales, logits, sh0, sh_rest) → (means2d, conics, colors, opacities,
+    depths), radii. ``sh0 [N, 1, 3]`` is the DC term and ``sh_rest [N, K − 1, 3]`` the others,
+    kept apart as the trainer stores them (no concatenation per step)."""
 
     @staticmethod
-    def forward(ctx, means, quats, log_scales, logits, sh, K, cam_from_world, width, height, degree,
-                near, far, radius_sigma):
-        arrays = [a.detach().contiguous().numpy() for a in (means, quats, log_scales, logits, sh)]
+    def forward(ctx, means, quats, log_scales, logits, sh0, sh_rest, K, cam_from_world, width, height,
+                degree, near, far, radius_sigma):
+        arrays = [np.ascontiguousarray(a.detach().numpy()) for a in (means, quats, log_scales, logits, sh0, sh_rest)]
         Kn, V = K.detach().double().numpy(), cam_from_world.detach().double().numpy()  # camera in f64
         R, t = np.ascontiguousarray(V[:3, :3]), np.ascontiguousarray(V[:3, 3])
         campos = -R.T @ t
-        n = means.shape[0]
-        m2d, conic, col = np.zeros((n, 2), arrays[0].dtype), np.zeros((n, 3), arrays[0].dtype), np.zeros((n, 3), arrays[0].dtype)
-        op, dep, radii = np.zeros(n, arrays[0].dtype), np.zeros(n, arrays[0].dtype), np.zeros((n, 2), np.int32)
+        n, dt = means.shape[0], arrays[0].dtype
+        # every entry is written by the kernel: no fill
+        m2d, conic, col = np.empty((n, 2), dt), np.empty((n, 3), dt), np.empty((n, 3), dt)
+        op, dep, radii = np.empty(n, dt), np.empty(n, dt), np.empty((n, 2), np.int32)
         cam = (Kn[0, 0], Kn[1, 1], Kn[0, 2], Kn[1, 2], width, height)
         forward(*arrays, degree, R, t, campos, *cam, near, far, radius_sigma, m2d, conic, col, op, dep, radii)
         ctx.state = (arrays, degree, R, t, campos, cam, col, op, radii)
@@ -358,8 +370,8 @@ class Preprocess(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g_m2d, g_conic, g_col, g_op, g_dep, _g_radii):
         arrays, degree, R, t, campos, cam, col, op, radii = ctx.state
-        means, quats, log_scales, logits, sh = arrays
-        grads = [np.zeros_like(a) for a in arrays]
-        g = [x.contiguous().numpy() for x in (g_m2d, g_conic, g_col, g_op, g_dep)]
-        backward(means, quats, log_scales, sh, degree, R, t, campos, *cam, col, op, radii, *g, *grads)
+        means, quats, log_scales, logits, sh0, sh_rest = arrays
+        grads = [np.empty_like(a) for a in arrays]  # every entry is written by the kernel
+        g = [np.ascontiguousarray(x.numpy()) for x in (g_m2d, g_conic, g_col, g_op, g_dep)]
+        backward(means, quats, log_scales, sh0, sh_rest, degree, R, t, campos, *cam, col, op, radii, *g, *grads)
         return (*(torch.from_numpy(x) for x in grads), None, None, None, None, None, None, None, None)

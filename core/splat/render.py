@@ -47,8 +47,16 @@ def _check(means, quats, log_scales, opacity_logits, sh):
                            ("log_scales", log_scales, (n, 3)), ("opacity_logits", opacity_logits, (n,))]:
         if tuple(t.shape) != shape:
             raise ValueError(f"{name}.shape={tuple(t.shape)}, expected {shape}")
-    if sh.ndim != 3 or sh.shape[0] != n or sh.shape[2] != 3:
-        raise ValueError(f"sh.shape={tuple(sh.shape)}, expected (N, K, 3)")
+    parts = sh if isinstance(sh, tuple) else (sh,)
+    for t in parts:
+        if t.ndim != 3 or t.shape[0] != n or t.shape[2] != 3:
+            raise ValueError(f"sh.shape={tuple(t.shape)}, expected (N, K, 3)")
+    if isinstance(sh, tuple) and (len(sh) != 2 or sh[0].shape[1] != 1):
+        raise ValueError("sh as a pair must be (DC [N, 1, 3], rest [N, K - 1, 3])")
+
+
+def _sh_count(sh) -> int:
+    return sh[0].shape[1] + sh[1].shape[1] if isinstance(sh, tuple) else sh.shape[1]
 
 
 def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: Tensor, sh: Tensor,
@@ -56,7 +64,8 @@ def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: 
               background: Tensor | None = None, sh_degree: int | None = None,
               backend: str | None = None, tile: int = TILE) -> RenderOutput:
     """Render N Gaussians (``means [N, 3]``, wxyz ``quats [N, 4]``, ``log_scales [N, 3]``,
-    ``opacity_logits [N]``, ``sh [N, K, 3]``) through one camera (``K [3, 3]``,
+    ``opacity_logits [N]``, ``sh [N, K, 3]`` or the pair (DC ``[N, 1, 3]``, rest
+    ``[N, K − 1, 3]``) as the trainer stores them) through one camera (``K [3, 3]``,
     ``cam_from_world [4, 4]``) or a batch (``[C, 3, 3]``, ``[C, 4, 4]``)."""
     _check(means, quats, log_scales, opacity_logits, sh)
     if K.ndim == 3:
@@ -65,8 +74,10 @@ def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: 
         return RenderOutput(*(torch.stack([getattr(o, f) for o in outs]) for f in RenderOutput.__dataclass_fields__))
     if background is None:
         background = torch.zeros(3, dtype=means.dtype)
-    degree = sh_degree if sh_degree is not None else int(round(sh.shape[1] ** 0.5)) - 1
+    degree = sh_degree if sh_degree is not None else int(round(_sh_count(sh) ** 0.5)) - 1
     backend = backend or ("gsplat" if means.is_cuda else default_backend())
+    if isinstance(sh, tuple) and backend != "numba":
+        sh = torch.cat(sh, dim=1)
     if backend == "gsplat":
         return _rasterize_gsplat(means, quats, log_scales, opacity_logits, sh, K, cam_from_world,
                                  width, height, background, degree)
@@ -88,7 +99,8 @@ def _screen_space(means, quats, log_scales, opacity_logits, sh, K, cam_from_worl
     if backend == "numba":
         from .preprocess import Preprocess
 
-        return Preprocess.apply(means, quats, log_scales, opacity_logits, sh, K, cam_from_world,
+        sh0, sh_rest = sh if isinstance(sh, tuple) else (sh[:, :1], sh[:, 1:])
+        return Preprocess.apply(means, quats, log_scales, opacity_logits, sh0, sh_rest, K, cam_from_world,
                                 width, height, degree, NEAR, FAR, RADIUS_SIGMA)
     proj = project(means, quats, log_scales, K, cam_from_world, width, height, NEAR, FAR, RADIUS_SIGMA)
     campos = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]

@@ -81,8 +81,9 @@ class DefaultStrategy:
             return
         vis = out.visible
         scale = torch.tensor([width / 2.0, height / 2.0])  # pixels → NDC units, as the reference
-        self.state.grad2d[vis] += (g[vis] * scale).norm(dim=-1)
-        self.state.count[vis] += 1
+        # dense ops, no boolean indexing: hidden Gaussians have zero gradient and add nothing
+        self.state.grad2d += torch.where(vis, (g * scale).norm(dim=-1), 0.0)
+        self.state.count += vis
         r = out.radii.max(dim=-1).values.float() / float(max(width, height))
         self.state.radii = torch.maximum(self.state.radii, r)
 

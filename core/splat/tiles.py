@@ -19,6 +19,11 @@ class TileBins:
     tiles_x: int
     tiles_y: int
     tile: int
+    # compiled binning only: visible Gaussians front to back [V], and per Gaussian its
+    # entries ``slots[starts[j]:starts[j + 1]]`` (``starts [V + 1]``, ``slots [M]``)
+    order: np.ndarray | None = None
+    starts: np.ndarray | None = None
+    slots: np.ndarray | None = None
 
     @property
     def num_tiles(self) -> int:
@@ -56,10 +61,11 @@ def bin_gaussians(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, he
 
 
 def _bin_compiled(means2d, radii, depths, width, height, tile, tiles_x, tiles_y) -> TileBins:
-    from .kernels import bin_tiles
+    from .kernels import bin_tiles, depth_order
 
-    vis = torch.nonzero((radii > 0).all(-1)).squeeze(1).numpy()
-    order = vis[np.argsort(depths.numpy()[vis])]  # deterministic; ties are measure-zero
+    d = np.ascontiguousarray(depths.numpy())
+    bits, passes = (d.view(np.int32), 3) if d.dtype == np.float32 else (d.astype(np.float64).view(np.int64), 6)
+    order = depth_order(radii.numpy(), bits, passes)  # stable, as the reference's argsort
     m, r = means2d.numpy(), radii.numpy()
-    ids, offsets = bin_tiles(order, m[:, 0], m[:, 1], r[:, 0], r[:, 1], width, height, tile)
-    return TileBins(torch.from_numpy(ids), torch.from_numpy(offsets), tiles_x, tiles_y, tile)
+    ids, offsets, starts, slots = bin_tiles(order, m[:, 0], m[:, 1], r[:, 0], r[:, 1], width, height, tile)
+    return TileBins(torch.from_numpy(ids), torch.from_numpy(offsets), tiles_x, tiles_y, tile, order, starts, slots)

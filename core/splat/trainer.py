@@ -136,7 +136,7 @@ class Trainer:
     def render(self, view: View, sh_degree: int | None = None):
         p = self.params
         degree = self.cfg.sh_degree if sh_degree is None else sh_degree
-        return rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], sh_of(p),
+        return rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
                          view.K, view.cam_from_world, view.camera.width, view.camera.height,
                          background=self.bg, sh_degree=degree)
 

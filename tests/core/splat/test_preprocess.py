@@ -1,5 +1,6 @@
 """The fused numba preprocessing and binning against their plain-torch twins."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -18,9 +19,10 @@ def torch_twin(params, K, V, w, h, degree):
     return [pr.means2d, pr.conics, colors, torch.sigmoid(logits), pr.depths], pr.radii
 
 
-@pytest.mark.parametrize("degree", [0, 1, 2, 3])
-def test_preprocess_matches_torch(degree):
-    params = scene_tensors(n=300, degree=degree, seed=degree, extent=2.0)  # some culled, some clamped
+@pytest.mark.parametrize("degree, stored", [(0, 0), (1, 1), (2, 2), (3, 3), (1, 3)])
+def test_preprocess_matches_torch(degree, stored):
+    """(1, 3): degree-3 coefficients stored, degree 1 active, as while the trainer ramps up."""
+    params = scene_tensors(n=300, degree=stored, seed=degree, extent=2.0)  # some culled, some clamped
     K, V = camera(40, 32)
     gen = torch.Generator().manual_seed(5)
     results = []
@@ -30,7 +32,8 @@ def test_preprocess_matches_torch(degree):
         if impl == "torch":
             outs, radii = torch_twin(params, K, V, 40, 32, degree)
         else:
-            *outs, radii = Preprocess.apply(*params, K, V, 40, 32, degree, 0.01, 1e10, 3.0)
+            sh = params[4]  # DC and rest passed apart, as the trainer stores them
+            *outs, radii = Preprocess.apply(*params[:4], sh[:, :1], sh[:, 1:], K, V, 40, 32, degree, 0.01, 1e10, 3.0)
         vis = (radii > 0).all(-1)
         gen.manual_seed(5)
         ups = [torch.randn(o.shape, generator=gen, dtype=o.dtype) for o in outs]
@@ -46,12 +49,36 @@ def test_preprocess_matches_torch(degree):
         torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-12)
 
 
-def test_compiled_binning_matches_torch():
-    params = scene_tensors(n=400, seed=2, extent=1.0)
+@pytest.mark.parametrize("n", [400, 9000])  # one and three parallel blocks (BIN_BLOCK = 4096)
+def test_compiled_binning_matches_torch(n):
+    params = scene_tensors(n=n, seed=2, extent=1.0)
     K, V = camera(70, 50)
     outs, radii = torch_twin(params, K, V, 70, 50, 1)
     m2d, depths = outs[0].detach(), outs[4].detach()
     a = bin_gaussians(m2d, radii, depths, 70, 50, compiled=False)
     b = bin_gaussians(m2d, radii, depths, 70, 50, compiled=True)
     assert torch.equal(a.offsets, b.offsets) and torch.equal(a.ids, b.ids)
-    assert a.num_tiles == 5 * 4 and len(a.ids) > 400
+    assert a.num_tiles == 5 * 4 and len(a.ids) > n
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_depth_order_and_entry_index(dtype):
+    """The radix sort equals a stable argsort of the depths (ties included), and each
+    Gaussian's slots point at exactly its own entries."""
+    params = scene_tensors(n=9000, seed=3, extent=1.0)
+    K, V = camera(70, 50)
+    outs, radii = torch_twin(params, K, V, 70, 50, 1)
+    m2d, depths = outs[0].detach().to(dtype), outs[4].detach().to(dtype)
+    depths[:50] = depths[50]  # ties keep index order
+    b = bin_gaussians(m2d, radii, depths, 70, 50, compiled=True)
+    vis = torch.nonzero((radii > 0).all(-1)).squeeze(1)
+    expected = vis[torch.argsort(depths[vis], stable=True)].numpy()
+    np.testing.assert_array_equal(b.order, expected)
+    assert len(b.order) > 4096  # more than one parallel block of the binning
+    ids = b.ids.numpy()
+    seen = np.zeros(len(ids), int)
+    for j, g in enumerate(b.order):
+        slots = b.slots[b.starts[j]:b.starts[j + 1]]
+        assert len(slots) > 0 and (ids[slots] == g).all()
+        seen[slots] += 1
+    assert (seen == 1).all()
