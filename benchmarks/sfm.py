@@ -11,8 +11,10 @@ Datasets:
   ``out/bench_sfm/aerial`` if absent (about 1-2 s per 256-pixel photo on 2 cores; slow).
 
 For each dataset, features and matches are computed once (priors, where the dataset has
-them, choose and filter the pairs), then every method maps the same database. Printed per
-method: total time (extraction + matching + mapping), registered photos, median rotation
+them, choose and filter the pairs), then every method maps the same database. Where the
+chosen pairs are not all pairs, the baseline ``incremental-exhaustive`` (COLMAP's usual
+recipe: every pair matched, then incremental mapping) gets its own database, and the
+speed-up of ``adaptive`` end to end over it is printed. Printed per method: total time (extraction + matching + mapping), registered photos, median rotation
 error (degrees) and median camera-centre error after Sim3 alignment to the truth (in the
 truth's units; metres for both datasets). Results also go to ``--out``/results.json.
 """
@@ -64,8 +66,9 @@ def aerial(out: Path, n: int, resolution: int, gps_sigma: float) -> Dataset:
     return Dataset("aerial", folder / "images", truth, str(folder / "priors.json"))
 
 
-def prepare(ds: Dataset, work: Path, args):
-    """Features and verified matches of a dataset: (database, config, photos, priors, seconds)."""
+def prepare(ds: Dataset, work: Path, args, exhaustive: bool = False):
+    """Features and verified matches of a dataset: (database, config, photos, priors, seconds).
+    ``exhaustive``: every pair, whatever the priors say."""
     from core.sfm.config import SfmConfig
     from core.sfm.inputs import find_photos
     from core.sfm.pipeline import features_and_matches
@@ -74,6 +77,8 @@ def prepare(ds: Dataset, work: Path, args):
 
     cfg = SfmConfig(images=ds.images, out=work / "unused", priors=ds.priors, threads=args.threads,
                     workers=args.workers, cluster_size=args.cluster_size)
+    if exhaustive:
+        cfg.exhaustive_max = 10**9
     photos = find_photos(ds.images)
     priors = read_priors(ds.priors, photos.root, photos.names)
     work.mkdir(parents=True, exist_ok=True)
@@ -89,20 +94,10 @@ def map_method(method: str, db: Path, cfg, photos, priors, work: Path):
     """The method's reconstruction of the prepared database."""
     import dataclasses
 
-    import pycolmap
-
     from core.sfm.config import Method
-    from core.sfm.mapping import largest
     from core.sfm.pipeline import map_scene
     from core.sfm.report import Report
 
-    if method == "hierarchical":
-        options = pycolmap.HierarchicalPipelineOptions()
-        options.num_threads = cfg.threads
-        options.num_workers = cfg.workers
-        options.clustering_options.leaf_max_num_images = cfg.cluster_size
-        (work / "hierarchical").mkdir(parents=True, exist_ok=True)
-        return largest(pycolmap.hierarchical_mapping(db, photos.root, work / "hierarchical", options))
     cfg = dataclasses.replace(cfg, method=Method(method))
     return map_scene(db, photos.root, photos.names, priors, work, cfg, Report())
 
@@ -125,27 +120,41 @@ def run(ds: Dataset, methods: list[str], out: Path, args) -> list[dict]:
     pycolmap.logging.minloglevel = 2
     work = out / f"work_{ds.name}"
     db, cfg, photos, priors, prep_s = prepare(ds, work, args)
-    rows = []
-    for method in methods:
-        start = time.perf_counter()
-        try:
-            rec = map_method(method, db, cfg, photos, priors, work / method)
-            error = None
-        except Exception as e:  # a backend failing is a result, not a crash of the benchmark
-            rec, error = None, str(e)
-        mapping_s = time.perf_counter() - start
-        row = {"dataset": ds.name, "method": method, "photos": len(photos.names),
-               "features_matching_s": prep_s, "mapping_s": mapping_s, "total_s": prep_s + mapping_s,
-               **evaluate(rec, ds.truth), "error": error}
-        print(_format(row), flush=True)
-        rows.append(row)
+    rows = [_run_method(ds, method, db, cfg, photos, priors, prep_s, work / method) for method in methods]
+    n = len(photos.names)
+    if n > cfg.exhaustive_max and "incremental" in methods:
+        work_x = out / f"work_{ds.name}_exhaustive"
+        db_x, cfg_x, _, _, prep_x = prepare(ds, work_x, args, exhaustive=True)
+        base = _run_method(ds, "incremental", db_x, cfg_x, photos, priors, prep_x, work_x / "incremental")
+        base["method"] = "incremental-exhaustive"
+        rows.append(base)
+        for r in rows:
+            if r["method"] == "adaptive" and r["registered"]:
+                print(f"{ds.name}: adaptive end to end {base['total_s'] / r['total_s']:.2f}x faster than "
+                      f"incremental with exhaustive matching ({r['total_s']:.1f} s vs {base['total_s']:.1f} s)",
+                      flush=True)
     return rows
+
+
+def _run_method(ds, method, db, cfg, photos, priors, prep_s, work: Path) -> dict:
+    start = time.perf_counter()
+    try:
+        rec = map_method(method, db, cfg, photos, priors, work)
+        error = None
+    except Exception as e:  # a backend failing is a result, not a crash of the benchmark
+        rec, error = None, str(e)
+    mapping_s = time.perf_counter() - start
+    row = {"dataset": ds.name, "method": method, "photos": len(photos.names),
+           "features_matching_s": prep_s, "mapping_s": mapping_s, "total_s": prep_s + mapping_s,
+           **evaluate(rec, ds.truth), "error": error}
+    print(_format(row), flush=True)
+    return row
 
 
 def _format(r: dict) -> str:
     rot = "-" if r["rotation_deg"] is None else f"{r['rotation_deg']:.3f}"
     ctr = "-" if r["center"] is None else f"{r['center']:.4f}"
-    return (f"{r['dataset']:7s} {r['method']:12s} total {r['total_s']:7.1f} s (features+matching "
+    return (f"{r['dataset']:7s} {r['method']:22s} total {r['total_s']:7.1f} s (features+matching "
             f"{r['features_matching_s']:.1f} s, mapping {r['mapping_s']:.1f} s)  registered "
             f"{r['registered']}/{r['photos']}  median rotation error {rot} deg  median centre error {ctr}"
             + (f"  [{r['error']}]" if r["error"] else ""))

@@ -14,6 +14,7 @@ class Method(enum.Enum):
 
     INCREMENTAL = "incremental"  # COLMAP's incremental mapper
     GLOBAL = "global"  # GLOMAP's global mapper (rotation averaging + global positioning)
+    HIERARCHICAL = "hierarchical"  # COLMAP's hierarchical mapper (its clusters, merged)
     ADAPTIVE = "adaptive"  # AdaSfM: guidance, clusters mapped in parallel, aligned and merged
 
     def __str__(self) -> str:  # argparse shows choices by str()
@@ -26,9 +27,11 @@ class SfmConfig:
 
     images: Path = field(help="folder of input photos (PNG/JPEG), searched recursively")
     out: Path = field(help="output scene folder (images/, sparse/0, transforms.json, report.json)")
-    method: Method = field(Method.INCREMENTAL, help="mapping backend")
+    method: Method = field(Method.ADAPTIVE, help="mapping backend")
     priors: str = field("", help="position priors: a JSON file {image_name: [x, y, z]} or 'exif' (GPS)")
-    workers: int = field(1, help="processes mapping clusters in parallel (adaptive)")
+    prior_sigma: float = field(3.0, help="standard deviation of the position priors (their units, metres for GPS) "
+                               "in the final bundle adjustment; 0: priors only choose pairs and the frame")
+    workers: int = field(1, help="processes mapping clusters in parallel (adaptive, hierarchical)")
     threads: int = field(-1, help="threads per COLMAP stage (-1: all cores)")
     max_image_size: int = field(1600, help="images are downscaled to this larger side for features")
     max_features: int = field(8192, help="SIFT features per image at most")

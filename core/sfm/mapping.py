@@ -1,4 +1,5 @@
-"""The COLMAP mappers exposed as they are: incremental (COLMAP) and global (GLOMAP).
+"""The COLMAP mappers exposed as they are: incremental (COLMAP), global (GLOMAP) and
+COLMAP's hierarchical mapper (clusters mapped incrementally and merged; its own clustering).
 
 Each maps the images of a database (or a subset ``names``) and returns the largest
 reconstruction; the image ids of the result are the database's.
@@ -71,6 +72,21 @@ def map_global(db_path: Path, image_dir: Path, work: Path, cfg: MapperConfig, na
 
     work.mkdir(parents=True, exist_ok=True)
     return largest(pycolmap.global_mapping(db_path, image_dir, work, global_options(cfg, names)))
+
+
+def map_hierarchical(db_path: Path, image_dir: Path, work: Path, cfg: MapperConfig, workers: int,
+                     cluster_size: int):
+    """COLMAP's hierarchical mapper (``workers`` clusters at a time, leaves of at most
+    ``cluster_size`` images); the largest model, or None."""
+    import pycolmap
+
+    o = pycolmap.HierarchicalPipelineOptions()
+    o.num_threads = cfg.threads
+    o.num_workers = workers
+    o.incremental_options = incremental_options(cfg)
+    o.clustering_options.leaf_max_num_images = cluster_size
+    work.mkdir(parents=True, exist_ok=True)
+    return largest(pycolmap.hierarchical_mapping(db_path, image_dir, work, o))
 
 
 def require(rec, method: str, n_images: int):

@@ -11,11 +11,12 @@ from ..errors import TesseraError
 from .align import AlignConfig, align_sim3
 from .config import Method, SfmConfig
 from .inputs import Photos, find_photos
-from .mapping import MapperConfig, map_global, map_incremental, require
+from .mapping import MapperConfig, map_global, map_hierarchical, map_incremental, require
 from .matching import database_stats, extract, match
 from .output import write_scene
 from .pairs import choose_pairs
 from .poses import camera_poses, centers, to_pycolmap
+from .prior_ba import prior_bundle_adjustment
 from .priors import read_priors
 from .report import Report, reconstruction_stats
 
@@ -49,6 +50,9 @@ def map_scene(db: Path, image_dir: Path, names: list[str], priors: dict, work: P
         from .adaptive import map_adaptive
 
         rec = map_adaptive(db, image_dir, names, priors, work / "adaptive", cfg, report)
+    elif cfg.method is Method.HIERARCHICAL:
+        with report.stage("mapping"):
+            rec = map_hierarchical(db, image_dir, work / cfg.method.value, mcfg, cfg.workers, cfg.cluster_size)
     else:
         mapper = map_incremental if cfg.method is Method.INCREMENTAL else map_global
         with report.stage("mapping"):
@@ -88,6 +92,9 @@ def run_sfm(cfg: SfmConfig) -> dict:
         rec = map_scene(db, photos.root, photos.names, priors, work, cfg, report)
         if priors:
             georegister(rec, priors, report)
+            if cfg.prior_sigma > 0 and report.stats["georegistered"]:
+                with report.stage("prior_bundle_adjustment"):
+                    report.stats["prior_bundle_adjustment"] = prior_bundle_adjustment(rec, priors, cfg.prior_sigma)
         report.stats["reconstruction"] = reconstruction_stats(rec)
         report.stats["unregistered"] = sorted(set(photos.names) - set(camera_poses(rec)))
         with report.stage("output"):
@@ -101,6 +108,8 @@ def check_config(cfg: SfmConfig) -> None:
         raise TesseraError(f"--workers must be at least 1, got {cfg.workers}")
     if cfg.cluster_size < 3:
         raise TesseraError(f"--cluster-size must be at least 3, got {cfg.cluster_size}")
+    if cfg.prior_sigma < 0:
+        raise TesseraError(f"--prior-sigma must be >= 0, got {cfg.prior_sigma}")
     if not 0 <= cfg.overlap <= 1:
         raise TesseraError(f"--overlap must be within [0, 1], got {cfg.overlap}")
 

@@ -9,7 +9,7 @@ import pytest
 
 from core.sfm.adaptive import map_adaptive
 from core.sfm.config import Method, SfmConfig
-from core.sfm.mapping import MapperConfig, map_global, map_incremental
+from core.sfm.mapping import MapperConfig, map_global, map_hierarchical, map_incremental
 from core.sfm.poses import camera_poses, compare_poses
 from core.sfm.report import Report
 
@@ -21,6 +21,9 @@ def _map(method: Method, scene, work, **adaptive):
         return map_incremental(scene.database, scene.root, work, MAPPER), None
     if method is Method.GLOBAL:
         return map_global(scene.database, scene.root, work, MAPPER), None
+    if method is Method.HIERARCHICAL:
+        return map_hierarchical(scene.database, scene.root, work, MAPPER, workers=1,
+                                cluster_size=adaptive.get("cluster_size", 40)), None
     priors = adaptive.pop("priors", {})
     cfg = SfmConfig(images=scene.root, out=work / "out", method=method, threads=2, **adaptive)
     report = Report()

@@ -28,7 +28,7 @@ def test_cli_writes_a_scene_folder(herz_photos, tmp_path, capsys):
     assert "registered 8/8 photos, 1 skipped" in capsys.readouterr().out
     report = json.loads((out / "report.json").read_text())
     assert list(report["skipped"]) == ["broken.jpg"] and "cannot decode" in report["skipped"]["broken.jpg"]
-    assert {"extraction", "matching", "mapping"} <= set(report["timings_s"])
+    assert {"extraction", "matching", "guidance", "clusters", "merge"} <= set(report["timings_s"])  # adaptive, the default
     scene = read_scene(out)  # transforms.json, undistorted images/ and sparse/0 agree
     assert len(scene.frames) == 8 and len(scene.points) > 100
     assert all(f.image_path.is_file() and not f.camera.has_distortion for f in scene.frames)
@@ -36,6 +36,26 @@ def test_cli_writes_a_scene_folder(herz_photos, tmp_path, capsys):
     est = {f.name: f.camera.cam_from_world for f in scene.frames}
     errors = compare_poses(est, herz_photos[1])
     assert errors["registered"] == 8 and np.max(errors["rotation_deg"]) < 1.0
+
+
+def test_position_priors_set_the_frame_and_enter_bundle_adjustment(herz_photos, tmp_path, capsys):
+    """Priors = true centres + 1 cm noise (metres): the written cameras sit on them after the
+    final bundle adjustment with prior terms."""
+    root, truth = herz_photos
+    rng = np.random.default_rng(0)
+    centres = {n: -T[:3, :3].T @ T[:3, 3] for n, T in truth.items()}
+    priors = {n: (c + rng.normal(0, 0.01, 3)).tolist() for n, c in centres.items()}
+    (tmp_path / "priors.json").write_text(json.dumps(priors))
+    out = tmp_path / "scene"
+    argv = ["sfm", "--images", str(root), "--out", str(out), "--threads", "2", "--priors",
+            str(tmp_path / "priors.json"), "--prior-sigma", "0.01"]
+    assert main(argv) == 0
+    stats = json.loads((out / "report.json").read_text())["prior_bundle_adjustment"]
+    assert stats["applied"] and stats["images_with_priors"] == 8 and stats["prior_residual_median"] < 0.03
+    scene = read_scene(out)
+    errors = [np.linalg.norm(-f.camera.cam_from_world[:3, :3].T @ f.camera.cam_from_world[:3, 3] - centres[f.name])
+              for f in scene.frames]
+    assert len(errors) == 8 and np.median(errors) < 0.03  # metres, no alignment: the priors' frame
 
 
 def _run_error(argv, capsys) -> str:

@@ -62,3 +62,48 @@ def test_exif_gps_to_local_enu(tmp_path):
     assert np.allclose(enu_from_lla(origin[None], origin), 0)
     with pytest.raises(TesseraError, match="no photo has EXIF GPS"):
         read_priors("exif", tmp_path, ["nogps.jpg"])
+
+
+def _synthetic_model(seed: int = 0):
+    import pycolmap
+
+    options = pycolmap.SyntheticDatasetOptions(
+        num_rigs=1, num_cameras_per_rig=1, num_frames_per_rig=16, num_points3D=400,
+        camera_model_id=pycolmap.CameraModelId.SIMPLE_PINHOLE, camera_params=[1280.0, 512.0, 384.0])
+    pycolmap.set_random_seed(seed)
+    truth = pycolmap.synthesize_dataset(options)
+    pycolmap.synthesize_noise(pycolmap.SyntheticNoiseOptions(point2D_stddev=0.5), truth)
+    return truth
+
+
+@pytest.mark.parametrize("outlier", [False, True])
+def test_prior_bundle_adjustment_moves_model_onto_priors(outlier):
+    """A model in an arbitrary similarity frame ends on the true centres (priors = truth +
+    2 cm noise, one of them 5 m off when ``outlier``), reprojection error unchanged."""
+    import pycolmap
+
+    from core.sfm.prior_ba import prior_bundle_adjustment
+
+    truth = _synthetic_model()
+    centers = {im.name: im.projection_center() for im in truth.images.values()}
+    rec = pycolmap.Reconstruction(truth)
+    q = np.array([0.1, 0.3, -0.2, 0.9])
+    rec.transform(pycolmap.Sim3d(2.5, pycolmap.Rotation3d(q / np.linalg.norm(q)), np.array([3.0, -1.0, 2.0])))
+    rng = np.random.default_rng(0)
+    priors = {n: c + rng.normal(0, 0.02, 3) for n, c in centers.items()}
+    if outlier:
+        priors[sorted(priors)[0]] = priors[sorted(priors)[0]] + np.array([5.0, 0.0, 0.0])
+    before = np.median([np.linalg.norm(im.projection_center() - centers[im.name]) for im in rec.images.values()])
+    stats = prior_bundle_adjustment(rec, priors, sigma=0.02)
+    errors = [np.linalg.norm(im.projection_center() - centers[im.name]) for im in rec.images.values()]
+    assert stats["applied"] and stats["images_with_priors"] == 16 and before > 1.0
+    assert np.median(errors) < 0.01 and np.max(errors) < 0.02  # the wrong prior does not pull
+    assert rec.compute_mean_reprojection_error() < 1.0
+
+
+def test_prior_bundle_adjustment_needs_three_priors():
+    from core.sfm.prior_ba import prior_bundle_adjustment
+
+    rec = _synthetic_model()
+    name = next(iter(rec.images.values())).name
+    assert prior_bundle_adjustment(rec, {name: np.zeros(3)}, 1.0) == {"images_with_priors": 1, "applied": False}
