@@ -6,7 +6,8 @@ Classes are registered in the order of ``classes`` and unregistered in reverse.
 import bpy
 
 from . import jobs, panels, preferences, properties
-from .operators import cancel_job, export_gaussians, import_gaussians, reconstruct, train_gaussians
+from .operators import (cancel_job, export_gaussians, import_gaussians, reconstruct, render_dataset,
+                        train_gaussians)
 
 classes = (
     preferences.TESSERA_AP_preferences,
@@ -16,9 +17,11 @@ classes = (
     train_gaussians.TESSERA_OT_train_gaussians,
     reconstruct.TESSERA_OT_reconstruct,
     cancel_job.TESSERA_OT_cancel_job,
+    render_dataset.TESSERA_OT_render_dataset,
     panels.TESSERA_PT_main,
     panels.TESSERA_PT_reconstruct,
     panels.TESSERA_PT_train,
+    panels.TESSERA_PT_render_dataset,
     panels.TESSERA_PT_gaussians,
 )
 
@@ -47,6 +50,7 @@ def unregister():
     if _cancel_jobs in bpy.app.handlers.load_pre:
         bpy.app.handlers.load_pre.remove(_cancel_jobs)
     jobs.cancel_all()
+    render_dataset.discard_all()
     for menu, entry in reversed(MENUS):
         menu.remove(entry)
     properties.unregister()

@@ -3,6 +3,7 @@
 import bpy
 
 from . import training
+from .operators.render_dataset import current_run
 from .gaussians_object import is_gaussians_object
 
 
@@ -64,6 +65,36 @@ class TESSERA_PT_train(bpy.types.Panel):
         row.prop(settings, "workers")
         col.prop(settings, "extra_args")
         draw_job(layout, job, "tessera.train_gaussians", "PLAY")
+
+
+class TESSERA_PT_render_dataset(bpy.types.Panel):
+    bl_label = "Render Dataset"
+    bl_idname = "TESSERA_PT_render_dataset"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Tessera"
+    bl_parent_id = "TESSERA_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout, settings = self.layout, context.scene.tessera_dataset
+        run = current_run(context.scene)
+        col = layout.column()
+        col.enabled = run is None
+        col.prop(settings, "out_dir")
+        col.prop(settings, "cameras")
+        if settings.cameras == "COLLECTION":
+            col.prop(settings, "collection")
+        col.prop(settings, "use_scene_resolution")
+        if not settings.use_scene_resolution:
+            col.prop(settings, "resolution_percentage")
+        row = col.row(align=True)
+        row.prop(settings, "samples")
+        row.prop(settings, "depth")
+        if run is None:
+            layout.operator("tessera.render_dataset", icon="RENDER_STILL")
+        else:
+            layout.progress(factor=run.fraction, type="BAR", text=f"{run.status} (Esc cancels)")
 
 
 class TESSERA_PT_gaussians(bpy.types.Panel):

@@ -9,6 +9,7 @@ import bpy
 
 from ..core.errors import TesseraError
 from .jobs import TrainRequest
+from .operators.render_dataset import DatasetRequest
 from .reconstruction import SfmRequest
 
 
@@ -78,14 +79,55 @@ class TESSERA_PG_sfm(bpy.types.PropertyGroup):
         return SfmRequest(images, out, self.method, priors)
 
 
-classes = (TESSERA_PG_train, TESSERA_PG_sfm)
+class TESSERA_PG_dataset(bpy.types.PropertyGroup):
+    out_dir: bpy.props.StringProperty(
+        name="Output", subtype="DIR_PATH",
+        description="Scene folder to write: images/, depth/, transforms.json, sparse/0 (empty: work folder / "
+                    "scene name + _dataset); an earlier dataset there is replaced")
+    cameras: bpy.props.EnumProperty(
+        name="Cameras", default="ALL",
+        items=[("ALL", "All Cameras", "Every camera of the scene"),
+               ("COLLECTION", "Collection", "The cameras of one collection (and of its children)")])
+    collection: bpy.props.PointerProperty(
+        name="Collection", type=bpy.types.Collection, description="The collection whose cameras are rendered")
+    use_scene_resolution: bpy.props.BoolProperty(
+        name="Scene Resolution", default=True,
+        description="Render at the scene's resolution and percentage (off: at the percentage below)")
+    resolution_percentage: bpy.props.IntProperty(
+        name="Resolution %", default=100, min=1, max=1000, subtype="PERCENTAGE",
+        description="Percentage of the scene's resolution to render at")
+    samples: bpy.props.IntProperty(
+        name="Samples", default=0, min=0, description="Samples per pixel (0: the scene's own)")
+    depth: bpy.props.BoolProperty(
+        name="Depth", default=True, description="Also write each camera's z depth (OpenEXR, scene units)")
+
+    def request(self, work_dir: str = "") -> DatasetRequest:
+        """The settings as a ``DatasetRequest`` (absolute paths); ``TesseraError`` if incomplete."""
+        if self.out_dir:
+            out = Path(bpy.path.abspath(self.out_dir))
+        elif work_dir:
+            out = Path(bpy.path.abspath(work_dir)) / f"{bpy.path.clean_name(self.id_data.name)}_dataset"
+        else:
+            raise TesseraError("choose an output folder (or a work folder in the preferences)")
+        collection = None
+        if self.cameras == "COLLECTION":
+            if self.collection is None:
+                raise TesseraError("choose the collection whose cameras to render")
+            collection = self.collection.name
+        pct = None if self.use_scene_resolution else self.resolution_percentage
+        return DatasetRequest(out, collection, pct, self.samples, self.depth)
+
+
+classes = (TESSERA_PG_train, TESSERA_PG_sfm, TESSERA_PG_dataset)
 
 
 def register():
     bpy.types.Scene.tessera_train = bpy.props.PointerProperty(type=TESSERA_PG_train)
     bpy.types.Scene.tessera_sfm = bpy.props.PointerProperty(type=TESSERA_PG_sfm)
+    bpy.types.Scene.tessera_dataset = bpy.props.PointerProperty(type=TESSERA_PG_dataset)
 
 
 def unregister():
+    del bpy.types.Scene.tessera_dataset
     del bpy.types.Scene.tessera_sfm
     del bpy.types.Scene.tessera_train

@@ -3,6 +3,10 @@
 Runs in a render worker (``python -m datagen`` with the bpy module, or inside Blender).
 Blender's world is Z-up; a camera object's ``matrix_world`` is camera-to-world in OpenGL
 axes, converted from our OpenCV ``cam_from_world`` by ``core.cameras`` (the one edge).
+
+The add-on reuses ``render_active`` inside Blender, where ``core`` is the extension's
+subpackage rather than a top-level package, so ``core`` is imported only by the functions
+that need it (``set_camera``), never when this module loads.
 """
 
 from __future__ import annotations
@@ -10,16 +14,18 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import bpy
 import numpy as np
 from mathutils import Matrix
 
-from core.cameras import Camera, blender_lens_from_intrinsics, opengl_from_cam_from_world
-
 from .materials import MaterialSpec
 from .shading import build_material
 from .shapes import Mesh
+
+if TYPE_CHECKING:
+    from core.cameras import Camera
 
 
 @dataclass
@@ -130,6 +136,8 @@ def add_camera(scene):
 
 def set_camera(scene, obj, camera: Camera) -> None:
     """Pose ``obj`` and set its lens so that it renders exactly ``camera`` (pinhole, OpenCV)."""
+    from core.cameras import blender_lens_from_intrinsics, opengl_from_cam_from_world
+
     lens = blender_lens_from_intrinsics(camera.K, camera.width, camera.height)
     data = obj.data
     data.lens, data.sensor_fit = lens.lens, lens.sensor_fit
@@ -141,19 +149,28 @@ def set_camera(scene, obj, camera: Camera) -> None:
     obj.matrix_world = Matrix(opengl_from_cam_from_world(camera.cam_from_world).tolist())
 
 
-def render(scene, color_path: Path, passes_path: Path, alpha: bool) -> None:
+def render(scene, color_path: Path, passes_path: Path | None, alpha: bool) -> None:
     """Render the scene: the colour-managed image to ``color_path`` (PNG) and every pass,
-    linear, to ``passes_path`` (multilayer OpenEXR). Raises RuntimeError if Blender fails."""
+    linear, to ``passes_path`` (multilayer OpenEXR; None: no passes file). Raises
+    RuntimeError if Blender fails."""
     bpy.ops.render.render(write_still=False)
     result = bpy.data.images["Render Result"]
     settings = scene.render.image_settings
     _set_format(settings, "PNG", multilayer=False)
     settings.color_mode, settings.color_depth = ("RGBA" if alpha else "RGB"), "8"
     result.save_render(str(color_path), scene=scene)
-    _set_format(settings, "OPEN_EXR_MULTILAYER", multilayer=True)
-    settings.color_depth, settings.exr_codec = "32", "NONE"  # a temporary file: fast to write and read
-    result.save_render(str(passes_path), scene=scene)
-    if not (color_path.is_file() and passes_path.is_file()):
+    if passes_path is not None:
+        _set_format(settings, "OPEN_EXR_MULTILAYER", multilayer=True)
+        settings.color_depth, settings.exr_codec = "32", "NONE"  # a temporary file: fast to write and read
+        # Blender cannot write a multilayer EXR of non-square pixels (its parts' pixelAspectRatio
+        # attributes conflict); the pixels are the same, so the passes file says square.
+        r, aspect = scene.render, (scene.render.pixel_aspect_x, scene.render.pixel_aspect_y)
+        r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+        try:
+            result.save_render(str(passes_path), scene=scene)
+        finally:
+            r.pixel_aspect_x, r.pixel_aspect_y = aspect
+    if not (color_path.is_file() and (passes_path is None or passes_path.is_file())):
         raise RuntimeError(f"Blender wrote no image to {color_path.parent}")
 
 
@@ -166,17 +183,30 @@ def _set_format(settings, file_format: str, multilayer: bool) -> None:
 def render_view(scene, obj, camera: Camera, color_path: Path, depth_path: Path, mask_path: Path | None,
                 work_dir: Path) -> None:
     """Render ``camera``: colour PNG (RGBA when ``mask_path`` is given), metric depth EXR, mask PNG."""
+    set_camera(scene, obj, camera)
+    render_active(scene, color_path, depth_path, mask_path, work_dir, alpha=mask_path is not None)
+
+
+def render_active(scene, color_path: Path, depth_path: Path | None, mask_path: Path | None, work_dir: Path,
+                  alpha: bool) -> None:
+    """Render the scene from its active camera with its settings as they are: colour PNG
+    (RGBA when ``alpha``), metric depth EXR and mask PNG (each skipped when its path is None;
+    depth needs the view layer's Z pass on). ``work_dir`` holds the passes file meanwhile."""
     from .outputs import metric_depth, read_passes, write_depth, write_mask
 
-    set_camera(scene, obj, camera)
-    work_dir.mkdir(parents=True, exist_ok=True)
-    passes_path = work_dir / f"{color_path.stem}.exr"
+    passes_path = None
+    if depth_path is not None or mask_path is not None:
+        work_dir.mkdir(parents=True, exist_ok=True)
+        passes_path = work_dir / f"{color_path.stem}.exr"
     try:
-        render(scene, color_path, passes_path, alpha=mask_path is not None)
+        render(scene, color_path, passes_path, alpha)
     except RuntimeError as e:
         raise RuntimeError(f"view {color_path.stem}: render failed: {e}") from None
+    if passes_path is None:
+        return
     passes = read_passes(passes_path)
-    write_depth(depth_path, metric_depth(passes["Depth"]))
+    if depth_path is not None:
+        write_depth(depth_path, metric_depth(passes["Depth"]))
     if mask_path is not None:
         write_mask(mask_path, passes["Alpha"])
     passes_path.unlink()

@@ -9,8 +9,9 @@ import bpy
 from tests.addon.conftest import disable, enable
 
 # bpy.__file__ is <version>/scripts/modules/bpy/__init__.py inside the wheel.
-PANELS = ("TESSERA_PT_main", "TESSERA_PT_train", "TESSERA_PT_gaussians")
-OPERATORS = ("import_gaussians", "export_gaussians", "train_gaussians", "cancel_job")
+PANELS = ("TESSERA_PT_main", "TESSERA_PT_reconstruct", "TESSERA_PT_train", "TESSERA_PT_render_dataset",
+          "TESSERA_PT_gaussians")
+OPERATORS = ("import_gaussians", "export_gaussians", "train_gaussians", "reconstruct", "render_dataset", "cancel_job")
 BLENDER_EXT = Path(bpy.__file__).parents[2] / "addons_core" / "bl_pkg" / "cli" / "blender_ext.py"
 
 
@@ -29,7 +30,7 @@ def test_register_unregister_twice(extension_repo):
         disable(extension_repo)
         for panel in PANELS:
             assert not hasattr(bpy.types, panel)
-        assert not hasattr(bpy.types.Scene, "tessera_train")
+        assert not any(hasattr(bpy.types.Scene, p) for p in ("tessera_train", "tessera_sfm", "tessera_dataset"))
         assert not hasattr(bpy.types, "TESSERA_OT_import_gaussians")
 
 
