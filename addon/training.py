@@ -6,7 +6,7 @@ scene has at most one job (``jobs.JOBS`` keyed by the scene's pointer).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import bpy
@@ -47,6 +47,19 @@ def work_dir(context) -> str:
     return addon.preferences.work_dir if addon else ""
 
 
+def device(context) -> str:
+    """The ``device`` preference (cpu, cuda, mps) that training jobs run on."""
+    addon = context.preferences.addons.get(ADDON_PACKAGE)
+    return addon.preferences.device if addon else "cpu"
+
+
+def train_request(context) -> jobs.TrainRequest:
+    """The scene's training settings as a request, on the preferred device (the scene's own
+    options come later on the command line, so a ``--device`` there wins)."""
+    req = context.scene.tessera_train.request(work_dir(context))
+    return replace(req, extra=("--device", device(context)) + req.extra)
+
+
 def start_job(context, req, label: str) -> jobs.Job:
     """Start the job of request ``req`` (anything with ``argv(python)``) for the scene."""
     scene = context.scene
@@ -63,7 +76,7 @@ def start_job(context, req, label: str) -> jobs.Job:
 
 def start(context) -> jobs.Job:
     """Start ``python -m core train`` with the scene's settings; ``TesseraError`` if it cannot."""
-    req = context.scene.tessera_train.request(work_dir(context))
+    req = train_request(context)
     return start_job(context, req, f"training on {req.scene_dir}")
 
 

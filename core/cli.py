@@ -27,9 +27,10 @@ def _demo(args) -> int:
 
 def _train(args) -> int:
     from .config import dataclass_from_args
-    from .splat.trainer import TrainConfig, train
+    from .splat.trainer import TrainConfig, train, training_device
 
     cfg = dataclass_from_args(TrainConfig, args)
+    training_device(cfg)  # an unusable --device fails here, before any work
     if cfg.blocks > 1 or cfg.workers > 1:
         return _train_blocks(cfg)
     trainer = train(cfg)

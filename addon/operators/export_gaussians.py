@@ -30,11 +30,7 @@ def export_gaussians(obj, path: str) -> list[str]:
     T = np.array(obj.matrix_world)
     g, exact = transform_gaussians(gaussians_from_object(obj), T)
     (write_splat if p.suffix.lower() == ".splat" else write_ply)(p, g)
-    warnings = [] if exact else [f"{obj.name}: scale not uniform (or mirrored), splat shapes approximated"]
-    rotated = not np.allclose(T[:3, :3] / np.cbrt(abs(np.linalg.det(T[:3, :3])) or 1.0), np.eye(3), atol=1e-6)
-    if rotated and g.sh_degree > 0:
-        warnings.append(f"{obj.name}: rotated, but view-dependent colour (SH degree {g.sh_degree}) is not")
-    return warnings
+    return [] if exact else [f"{obj.name}: scale not uniform (or mirrored), splat shapes approximated"]
 
 
 class TESSERA_OT_export_gaussians(bpy.types.Operator, ExportHelper):

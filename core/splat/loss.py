@@ -56,7 +56,7 @@ def blur(maps: torch.Tensor, size: int = 11, sigma: float = 1.5, compiled: bool 
         compiled = _compiled_available(maps)
     if compiled:
         return _Blur.apply(maps, g.numpy())
-    c = maps.shape[0]
+    c, g = maps.shape[0], g.to(maps.device)
     kx = g.view(1, 1, 1, size).expand(c, 1, 1, size).contiguous()
     ky = g.view(1, 1, size, 1).expand(c, 1, size, 1).contiguous()
     return F.conv2d(F.conv2d(maps[None], kx, padding=(0, size // 2), groups=c), ky,

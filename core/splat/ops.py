@@ -38,4 +38,4 @@ def select(params, optimizers, keep: torch.Tensor) -> None:
 def append(params, optimizers, new_rows: dict[str, torch.Tensor]) -> None:
     """Append Gaussians (``new_rows[name] [M, ...]``); their optimizer state starts at zero."""
     update_gaussians(params, optimizers, lambda n, p: torch.cat([p, new_rows[n]]),
-                     lambda n, s: torch.cat([s, torch.zeros((len(new_rows[n]),) + s.shape[1:], dtype=s.dtype)]))
+                     lambda n, s: torch.cat([s, torch.zeros((len(new_rows[n]),) + s.shape[1:], dtype=s.dtype, device=s.device)]))

@@ -5,13 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-C0 = 0.28209479177387814
-C1 = 0.4886025119029199
-C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792,
-      0.5462742152960396)
-C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154,
-      -0.4570457994644658, 1.445305721320277, -0.5900435899266435)
-
+from ..gaussians import SH_C0 as C0, SH_C1 as C1, SH_C2 as C2, SH_C3 as C3  # one set of constants
 
 def sh_basis(degree: int, dirs: Tensor) -> Tensor:
     """SH basis functions at unit directions ``dirs [..., 3]`` → ``[..., (degree + 1)²]``."""

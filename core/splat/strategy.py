@@ -40,21 +40,23 @@ class DensifyState:
     radii: torch.Tensor  # [N] largest screen radius seen, as a fraction of the image size
 
     @staticmethod
-    def zeros(n: int) -> "DensifyState":
-        return DensifyState(torch.zeros(n), torch.zeros(n), torch.zeros(n))
+    def zeros(n: int, device=None) -> "DensifyState":
+        return DensifyState(*(torch.zeros(n, device=device) for _ in range(3)))
 
     def state_dict(self) -> dict:
         return dict(grad2d=self.grad2d, count=self.count, radii=self.radii)
 
 
 class DefaultStrategy:
-    def __init__(self, cfg: DensifyConfig, scene_extent: float, n: int, tags: torch.Tensor | None = None):
-        self.cfg, self.extent = cfg, scene_extent
-        self.state = DensifyState.zeros(n)
+    def __init__(self, cfg: DensifyConfig, scene_extent: float, n: int, tags: torch.Tensor | None = None,
+                 device=None):
+        self.cfg, self.extent, self.device = cfg, scene_extent, torch.device(device or "cpu")
+        self.state = DensifyState.zeros(n, self.device)
         # [N] int64 per-Gaussian tag carried through every row edit; rows tagged ≥ 0 are
         # frozen (the blockwise trainer's shared Gaussians): never pruned or split, and
         # where they would grow they are cloned into an untagged (local) copy
-        self.tags = torch.full((n,), -1, dtype=torch.long) if tags is None else tags.clone()
+        self.tags = torch.full((n,), -1, dtype=torch.long, device=self.device) if tags is None \
+            else tags.to(self.device, copy=True)
 
     def pre_backward(self, out) -> None:
         """Keep the gradient of the screen-space means (``out.means2d``) for statistics."""
@@ -70,7 +72,7 @@ class DefaultStrategy:
         report = {}
         if cfg.refine_start < step <= cfg.refine_stop and step % cfg.refine_every == 0:
             report = self._refine(step, params, optimizers)
-            self.state = DensifyState.zeros(len(params["means"]))
+            self.state = DensifyState.zeros(len(params["means"]), self.device)
         if step <= cfg.refine_stop and step % cfg.reset_every == 0 and step > 0:
             self._reset_opacity(params, optimizers)
         return report
@@ -80,7 +82,7 @@ class DefaultStrategy:
         if g is None:
             return
         vis = out.visible
-        scale = torch.tensor([width / 2.0, height / 2.0])  # pixels → NDC units, as the reference
+        scale = torch.tensor([width / 2.0, height / 2.0], device=g.device)  # pixels → NDC units, as the reference
         # dense ops, no boolean indexing: hidden Gaussians have zero gradient and add nothing
         self.state.grad2d += torch.where(vis, (g * scale).norm(dim=-1), 0.0)
         self.state.count += vis
@@ -108,13 +110,13 @@ class DefaultStrategy:
         split &= torch.cumsum(split, 0) <= max(0, room - int(clone.sum()))
         n_clone, n_split = int(clone.sum()), int(split.sum())
         self._clone(params, optimizers, clone)
-        self._split(params, optimizers, torch.cat([split, torch.zeros(n_clone, dtype=torch.bool)]))
+        self._split(params, optimizers, torch.cat([split, torch.zeros(n_clone, dtype=torch.bool, device=split.device)]))
         return dict(cloned=n_clone, split=n_split, pruned=n_pruned)
 
     def _clone(self, params, optimizers, mask):
         if mask.any():
             ops.append(params, optimizers, {n: p.data[mask] for n, p in params.items()})
-            self.tags = torch.cat([self.tags, torch.full((int(mask.sum()),), -1, dtype=torch.long)])
+            self.tags = torch.cat([self.tags, self._untagged(int(mask.sum()))])
 
     def _split(self, params, optimizers, mask):
         """Each masked Gaussian → two, sampled from it, scales divided by 1.6 (reference)."""
@@ -123,14 +125,17 @@ class DefaultStrategy:
         g = torch.Generator().manual_seed(int(mask.nonzero()[0]) + len(mask))
         scales = torch.exp(params["log_scales"].data[mask])
         R = quat_to_rotmat(params["quats"].data[mask])
-        offsets = torch.randn(2, len(scales), 3, generator=g) * scales
+        offsets = torch.randn(2, len(scales), 3, generator=g).to(scales.device) * scales  # same draw on any device
         new_means = (R @ offsets[..., None]).squeeze(-1) + params["means"].data[mask]
         rows = {n: p.data[mask].repeat(2, *[1] * (p.ndim - 1)) for n, p in params.items()}
         rows["means"] = new_means.reshape(-1, 3)
         rows["log_scales"] = torch.log(scales / 1.6).repeat(2, 1)
         ops.select(params, optimizers, ~mask)
         ops.append(params, optimizers, rows)
-        self.tags = torch.cat([self.tags[~mask], torch.full((2 * int(mask.sum()),), -1, dtype=torch.long)])
+        self.tags = torch.cat([self.tags[~mask], self._untagged(2 * int(mask.sum()))])
+
+    def _untagged(self, n: int) -> torch.Tensor:
+        return torch.full((n,), -1, dtype=torch.long, device=self.tags.device)
 
     def _prune_mask(self, step, params) -> torch.Tensor:
         """[N] True for transparent Gaussians and, once opacity was reset, oversized ones."""

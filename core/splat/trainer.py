@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +30,7 @@ from .render import rasterize
 from .strategy import DefaultStrategy, DensifyConfig
 
 BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
+DEVICES = ("cpu", "cuda", "mps")
 
 
 @dataclass
@@ -59,6 +60,7 @@ class TrainConfig:
     progress_json: bool = field(False, "one JSON object per line on stdout instead of a progress bar")
     resume: bool = field(False, "continue from OUT/checkpoint.pt")
     threads: int = field(0, "CPU threads (0: all cores)")
+    device: str = field("cpu", "torch device of parameters and images: cpu, cuda or mps")
     densify: DensifyConfig = field(DensifyConfig, "adaptive density control")
     blocks: int = field(1, "blockwise training: number of blocks K")
     workers: int = field(1, "blockwise training: worker processes on this machine")
@@ -67,13 +69,34 @@ class TrainConfig:
     consensus: ConsensusConfig = field(ConsensusConfig, "ADMM consensus of shared Gaussians")
 
 
+def training_device(cfg: TrainConfig) -> torch.device:
+    """The torch device of ``cfg.device``; ``TesseraError`` if unknown, absent or unsupported."""
+    if cfg.device not in DEVICES:
+        raise TesseraError(f"unknown device {cfg.device!r} (cpu, cuda or mps)")
+    if cfg.device != "cpu" and (cfg.blocks > 1 or cfg.workers > 1):
+        raise TesseraError(f"blockwise training (--blocks/--workers > 1) runs on the CPU only, "
+                           f"not --device {cfg.device}: use --device cpu")
+    mps = getattr(torch.backends, "mps", None)
+    available = dict(cpu=True, cuda=torch.cuda.is_available(), mps=mps is not None and mps.is_available())
+    if not available[cfg.device]:
+        raise TesseraError(f"device {cfg.device!r} is not available to this torch "
+                           f"({torch.__version__}): use --device cpu")
+    return torch.device(cfg.device)
+
+
+def _view_on(view: View, device: torch.device) -> View:
+    alpha = None if view.alpha is None else view.alpha.to(device)
+    return replace(view, image=view.image.to(device), alpha=alpha)
+
+
 class Trainer:
     def __init__(self, cfg: TrainConfig, train_views: list[View] | None = None,
                  test_views: list[View] | None = None, init=None, tags: torch.Tensor | None = None):
         if cfg.background not in BACKGROUNDS:
             raise TesseraError(f"unknown background {cfg.background!r} (white or black)")
         self.cfg = cfg
-        self.bg = torch.tensor(BACKGROUNDS[cfg.background])
+        self.device = training_device(cfg)
+        self.bg = torch.tensor(BACKGROUNDS[cfg.background], device=self.device)
         scene = None
         if train_views is None:
             scene = read_scene(cfg.scene)
@@ -83,12 +106,14 @@ class Trainer:
             test_views = load_views(scene, None, cfg.downscale, bg, test_f)
         if not train_views:
             raise TesseraError("no training views", cfg.scene)
-        self.train_views, self.test_views = train_views, test_views or []
+        self.train_views = [_view_on(v, self.device) for v in train_views]
+        self.test_views = [_view_on(v, self.device) for v in test_views or []]
         self.extent = scene_extent([v.camera for v in train_views])
         g = init if init is not None else self._initial_gaussians(scene)
-        self.params = params_from_gaussians(g, cfg.sh_degree)
+        self.params = {n: torch.nn.Parameter(p.data.to(self.device))
+                       for n, p in params_from_gaussians(g, cfg.sh_degree).items()}
         self.optimizers = self._optimizers()
-        self.strategy = DefaultStrategy(cfg.densify, self.extent, len(g), tags)
+        self.strategy = DefaultStrategy(cfg.densify, self.extent, len(g), tags, self.device)
         self.step_count = 0
         self.log: list[dict] = []
         self.extra_loss = None  # optional callable(params) -> scalar added to the loss
@@ -137,7 +162,8 @@ class Trainer:
         p = self.params
         degree = self.cfg.sh_degree if sh_degree is None else sh_degree
         return rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
-                         view.K, view.cam_from_world, view.camera.width, view.camera.height,
+                         view.K.to(self.device), view.cam_from_world.to(self.device),
+                         view.camera.width, view.camera.height,
                          background=self.bg, sh_degree=degree)
 
     def step(self) -> dict:
@@ -188,7 +214,7 @@ class Trainer:
 
     def restore(self, path: Path) -> None:
         try:
-            state = torch.load(path, weights_only=False)
+            state = torch.load(path, map_location=self.device, weights_only=False)
         except Exception as e:
             raise TesseraError(f"cannot read checkpoint: {e}", path) from None
         self.params = {n: torch.nn.Parameter(t.clone()) for n, t in state["params"].items()}

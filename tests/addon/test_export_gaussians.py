@@ -6,12 +6,14 @@ import math
 
 import numpy as np
 import pytest
+import torch
 from mathutils import Euler, Matrix, Vector
 
 import bpy
 from core.gaussians import Gaussians
 from core.io.ply import read_ply, write_ply
 from core.io.splat import read_splat
+from core.splat.sh import sh_to_color
 from tests.addon.helpers import object_names, remove_objects
 
 
@@ -45,18 +47,29 @@ def place(obj, scale: float) -> np.ndarray:
     return np.array(obj.matrix_world)
 
 
+def colors(g: Gaussians, dirs: np.ndarray) -> np.ndarray:
+    """[N, 3] raw SH colour of each Gaussian along its direction ``dirs [N, 3]``."""
+    return sh_to_color(g.sh_degree, torch.from_numpy(dirs), torch.from_numpy(g.sh.astype(np.float64))).numpy()
+
+
 def test_export_ply_applies_the_object_transform(imported, tmp_path, capsys):
     g, obj = imported
     T = place(obj, 1.7)
     assert bpy.ops.tessera.export_gaussians(filepath=str(tmp_path / "out.ply")) == {"FINISHED"}
-    assert "view-dependent colour (SH degree 2) is not" in capsys.readouterr().out
+    assert "Warning" not in capsys.readouterr().out
     out = read_ply(tmp_path / "out.ply")
     np.testing.assert_allclose(out.means, g.means @ T[:3, :3].T + T[:3, 3], atol=1e-5)
     A = T[:3, :3]
     np.testing.assert_allclose(covariances(out), A @ covariances(g) @ A.T, rtol=1e-4, atol=1e-9)
     np.testing.assert_allclose(out.log_scales, g.log_scales + np.log(1.7), atol=1e-5)
     np.testing.assert_allclose(out.opacity_logits, g.opacity_logits, atol=1e-3)
-    np.testing.assert_allclose(out.sh, g.sh, atol=1e-6)  # SH is not rotated yet: a warning says so
+    # view-dependent colour turns with the object: along d in world, as along R⁻¹d in the object
+    R = A / 1.7
+    d = np.random.default_rng(0).normal(size=(len(g), 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    np.testing.assert_allclose(colors(out, d), colors(g, d @ R), atol=1e-5)
+    np.testing.assert_array_equal(out.sh[:, 0], g.sh[:, 0])
+    assert not np.allclose(out.sh[:, 1:], g.sh[:, 1:], atol=1e-2)
 
 
 def test_export_identity_round_trips(imported, tmp_path, capsys):
@@ -101,10 +114,9 @@ def test_bad_export_requests_are_reported(imported, tmp_path):
         bpy.data.objects.remove(cube)
 
 
-def test_quaternion_helpers_match_mathutils(tessera):
-    import importlib
+def test_quaternion_helpers_match_mathutils():
+    from core import gaussians as t
 
-    t = importlib.import_module(f"{tessera.__name__}.addon.transform")
     for angles in [(0.3, -0.7, 1.1), (math.pi, 0, 0), (0, math.pi, 0.2), (3.0, 0.1, -2.9)]:
         q = Euler(angles).to_quaternion()
         got = t.quat_from_rotation(np.array(q.to_matrix()))

@@ -152,3 +152,18 @@ def test_missing_interpreter_is_reported(training, tmp_path, extension_repo):
             bpy.ops.tessera.train_gaussians()
     finally:
         prefs.python = ""
+
+
+def test_command_line_has_the_preferred_device(training, tmp_path, extension_repo):
+    configure(tmp_path, tmp_path / "out", steps=5)
+    prefs = bpy.context.preferences.addons[extension_repo].preferences
+    assert prefs.device == "cpu"
+    argv = training.train_request(bpy.context).argv("py")
+    assert argv[argv.index("--device") + 1] == "cpu"
+    prefs.device = "cuda"
+    try:
+        argv = training.train_request(bpy.context).argv("py")
+        assert argv[argv.index("--device") + 1] == "cuda"
+        assert argv[-4:] == OPTIONS.split()  # the scene's own options last: they may override it
+    finally:
+        prefs.device = "cpu"

@@ -117,3 +117,25 @@ def test_densify_surgery_keeps_optimizer_rows_aligned():
         assert ids == [0, 1, 4, 5, 0, 0, 0]  # kept rows keep their state, new rows start at 0
     kids = params["log_scales"].data[-2:]
     torch.testing.assert_close(kids, (parent - np.log(1.6)).expand(2, 3))
+
+
+def test_unavailable_device_is_a_clean_cli_error(scene, tmp_path, capsys, monkeypatch):
+    from core.cli import main
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # as on this CPU machine
+    base = ["train", "--scene", str(scene), "--out", str(tmp_path / "o"), "--steps", "1"]
+    assert main(base + ["--device", "cuda"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "'cuda' is not available" in err and len(err.strip().splitlines()) == 1
+    assert main(base + ["--device", "cuda", "--blocks", "2"]) == 2
+    assert "blockwise training" in capsys.readouterr().err
+    assert main(base + ["--device", "tpu"]) == 2
+    assert "unknown device 'tpu'" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_trainer_puts_parameters_and_images_on_its_device(scene, tmp_path):
+    trainer = Trainer(config(scene, tmp_path, device="cpu"))
+    assert trainer.device == torch.device("cpu") and trainer.cfg.device == "cpu"
+    assert all(p.device.type == "cpu" for p in trainer.params.values())
+    assert trainer.train_views[0].image.device.type == "cpu"
