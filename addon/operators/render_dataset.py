@@ -254,14 +254,10 @@ class DatasetRender:
         self.settings.restore()
         write_transforms(self.tmp / "transforms.json", self.frames)
         message = f"rendered {len(self.frames)} cameras into {self.req.out_dir}"
-        try:
-            from ...core.io.colmap import SparseModel, write_colmap
+        from ...core.io.colmap_text import write_colmap_text  # numpy only: fine inside Blender
 
-            points, colors = surface_points(context, self.req.points)
-            write_colmap(self.tmp / "sparse" / "0", SparseModel(self.frames, points, colors),
-                         self.tmp / "images", text=True)
-        except ImportError:  # pycolmap is in the project's environment, not always in Blender's
-            message += " (no COLMAP model: pycolmap is not available in this Blender)"
+        points, colors = surface_points(context, self.req.points)
+        write_colmap_text(self.tmp / "sparse" / "0", self.frames, points, colors, self.tmp / "images")
         with contextlib.suppress(FileNotFoundError):
             (self.tmp / ".passes").rmdir()
         self._stack.close()  # moves the temporary folder into place

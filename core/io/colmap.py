@@ -117,7 +117,13 @@ def build_reconstruction(model: SparseModel, images_dir: Path):
 
 def write_colmap(model_dir: str | os.PathLike, model: SparseModel, images_dir: str | os.PathLike,
                  text: bool = False) -> None:
-    """Write ``model`` as a COLMAP model folder (binary, or text), replacing it atomically."""
+    """Write ``model`` as a COLMAP model folder (binary, or text), replacing it atomically.
+    Text needs numpy only (``colmap_text``); binary goes through pycolmap."""
+    if text:
+        from .colmap_text import write_colmap_text
+
+        write_colmap_text(model_dir, model.frames, model.points, model.colors, images_dir)
+        return
     rec = build_reconstruction(model, Path(images_dir).resolve())
     with atomic_dir(model_dir) as tmp:
-        (rec.write_text if text else rec.write_binary)(str(tmp))
+        rec.write_binary(str(tmp))

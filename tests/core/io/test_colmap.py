@@ -86,3 +86,24 @@ def test_numpy_points_reader_with_tracks(tmp_path):
     (tmp_path / "points3D.bin").write_bytes(blob[:-5])
     with pytest.raises(TesseraError, match="truncated"):
         read_points3d(tmp_path)
+
+
+def test_text_writer_needs_no_pycolmap(tmp_path):
+    """The add-on writes text models inside Blender, where pycolmap is absent."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['pycolmap'] = None\n"
+            "import numpy as np\n"
+            "from core.io.colmap import SparseModel, write_colmap\n"
+            "from core.io.transforms import Frame\n"
+            "from tests.helpers.scenes import ring_cameras\n"
+            "from pathlib import Path\n"
+            f"root = Path({str(tmp_path)!r})\n"
+            "frames = [Frame(root / 'images' / f'{i}.png', c) for i, c in enumerate(ring_cameras(3))]\n"
+            "write_colmap(root / 'sparse', SparseModel(frames, np.ones((2, 3)), np.zeros((2, 3), np.uint8)),"
+            " root / 'images', text=True)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    back = read_colmap(tmp_path / "sparse", tmp_path / "images")
+    assert len(back.frames) == 3 and back.points.shape == (2, 3)
