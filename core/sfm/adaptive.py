@@ -293,8 +293,11 @@ def per_worker_threads(threads: int, workers: int) -> int:
 
 
 def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work: Path, cfg: SfmConfig,
-                 report: Report):
-    """AdaSfM on a matched database; the merged pycolmap Reconstruction, or None."""
+                 report: Report, cluster_mapper=None):
+    """AdaSfM on a matched database; the merged pycolmap Reconstruction, or None.
+    ``cluster_mapper(tasks, workers)`` maps the clusters (default: a local process pool;
+    ``distributed.ClusterGroup.map`` under torchrun)."""
+    map_clusters_ = cluster_mapper or map_clusters
     mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
     with report.stage("guidance"):
         guidance = global_guidance(db, image_dir, work / "guidance", mcfg, priors)
@@ -304,13 +307,13 @@ def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work
                          refine_intrinsics=not guidance.calibrated)
     tasks = [ClusterTask(k, db, image_dir, g, work / f"cluster_{k}", local) for k, g in enumerate(groups)]
     with report.stage("clusters"):
-        results = map_clusters(tasks, cfg.workers)
+        results = map_clusters_(tasks, cfg.workers)
     with report.stage("alignment"):
         recs, placed, status = _place(results, guidance, cfg.seed)
     retry = [_retry_task(t) for t in tasks if status[t.index] in ("rejected", "failed")]
     if retry:  # a broken local model: map it once more with another seed
         with report.stage("clusters"):
-            for r in map_clusters(retry, cfg.workers):
+            for r in map_clusters_(retry, cfg.workers):
                 results[r.index] = r
         with report.stage("alignment"):
             recs, placed, status = _place(results, guidance, cfg.seed)
@@ -346,7 +349,7 @@ def adaptive_stats(guidance: Guidance, groups: list, results: list, placed: dict
     clusters = []
     for k, (g, r) in enumerate(zip(groups, results)):
         p = placed.get(k)
-        clusters.append({"images": len(g), "registered": r.registered, "guidance": status[k],
+        clusters.append({"images": len(g), "registered": r.registered, "rank": r.rank, "guidance": status[k],
                          "aligned_by": p.via if p else None,
                          "align_inliers": p.inliers if p else 0, "align_common": p.common if p else 0,
                          "align_threshold": p.threshold if p else None})

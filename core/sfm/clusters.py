@@ -30,6 +30,7 @@ class ClusterResult:
     index: int
     model: Path | None
     registered: int
+    rank: int = 0  # the torch.distributed rank that mapped it (0 without torchrun)
 
 
 def reconstruct_cluster(task: ClusterTask) -> ClusterResult:

@@ -46,3 +46,4 @@ class SfmConfig:
     overlap: float = field(0.3, help="adaptive: overlap images added per cluster, fraction of its size")
     undistort: bool = field(True, help="write undistorted PINHOLE images (else the photos and model as is)")
     seed: int = field(0, help="random seed of the mappers and RANSAC")
+    rank_timeout_s: float = field(7200.0, help="under torchrun: how long a rank waits for the others, seconds")

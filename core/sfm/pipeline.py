@@ -10,6 +10,7 @@ import numpy as np
 from ..errors import TesseraError
 from .align import AlignConfig, align_sim3
 from .config import Method, SfmConfig
+from .distributed import ClusterGroup, launched
 from .inputs import Photos, find_photos
 from .mapping import MapperConfig, map_global, map_hierarchical, map_incremental, require
 from .matching import database_stats, extract, match
@@ -43,13 +44,14 @@ def features_and_matches(db: Path, work: Path, photos: Photos, priors: dict, cfg
 
 
 def map_scene(db: Path, image_dir: Path, names: list[str], priors: dict, work: Path, cfg: SfmConfig,
-              report: Report):
-    """The chosen backend's reconstruction of the database's images (pycolmap Reconstruction)."""
+              report: Report, cluster_mapper=None):
+    """The chosen backend's reconstruction of the database's images (pycolmap Reconstruction);
+    ``cluster_mapper``: how adaptive maps its clusters (see ``map_adaptive``)."""
     mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
     if cfg.method is Method.ADAPTIVE:  # times its own stages
         from .adaptive import map_adaptive
 
-        rec = map_adaptive(db, image_dir, names, priors, work / "adaptive", cfg, report)
+        rec = map_adaptive(db, image_dir, names, priors, work / "adaptive", cfg, report, cluster_mapper)
     elif cfg.method is Method.HIERARCHICAL:
         with report.stage("mapping"):
             rec = map_hierarchical(db, image_dir, work / cfg.method.value, mcfg, cfg.workers, cfg.cluster_size)
@@ -77,8 +79,25 @@ def georegister(rec, priors: dict[str, np.ndarray], report: Report) -> None:
 
 
 def run_sfm(cfg: SfmConfig) -> dict:
-    """Reconstruct ``cfg.images`` into scene folder ``cfg.out``; returns the report (also report.json)."""
+    """Reconstruct ``cfg.images`` into scene folder ``cfg.out``; returns the report (also report.json).
+
+    Under torchrun (several ranks) rank 0 runs the pipeline and the adaptive method's
+    clusters are mapped by every rank (``distributed``); the other ranks return
+    ``{"rank": r, "clusters_mapped": n}``. Paths must be the same on every machine."""
     check_config(cfg)
+    launch = launched()
+    if launch is None:
+        return _run_sfm(cfg, None)
+    group = ClusterGroup(*launch, cfg.workers, cfg.rank_timeout_s)
+    if group.rank != 0:
+        return {"rank": group.rank, "clusters_mapped": group.serve()}
+    try:
+        return _run_sfm(cfg, group.map)
+    finally:
+        group.close()
+
+
+def _run_sfm(cfg: SfmConfig, cluster_mapper) -> dict:
     report = Report()
     with report.stage("inputs"):
         photos = find_photos(cfg.images)
@@ -89,7 +108,7 @@ def run_sfm(cfg: SfmConfig) -> dict:
     with tempfile.TemporaryDirectory(prefix=".sfm-work-", dir=Path(cfg.out).resolve().parent) as tmp:
         work, db = Path(tmp), Path(tmp) / "database.db"
         features_and_matches(db, work, photos, priors, cfg, report)
-        rec = map_scene(db, photos.root, photos.names, priors, work, cfg, report)
+        rec = map_scene(db, photos.root, photos.names, priors, work, cfg, report, cluster_mapper)
         if priors:
             georegister(rec, priors, report)
             if cfg.prior_sigma > 0 and report.stats["georegistered"]:
@@ -116,6 +135,8 @@ def check_config(cfg: SfmConfig) -> None:
 
 def summary_line(report: dict, out: Path) -> str:
     """One line for the command line: what was registered, how long it took, where it went."""
+    if "clusters_mapped" in report:
+        return f"rank {report['rank']}: mapped {report['clusters_mapped']} clusters for rank 0"
     r = report["reconstruction"]
     skipped = f", {len(report['skipped'])} skipped" if report["skipped"] else ""
     return (f"{report['method']}: registered {r['registered_images']}/{report['photos']} photos{skipped}, "

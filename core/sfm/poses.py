@@ -43,9 +43,10 @@ def compare_poses(est: dict[str, np.ndarray], truth: dict[str, np.ndarray],
                   cfg: AlignConfig | None = None) -> dict:
     """Errors of estimated against true ``cam_from_world`` after Sim3 alignment of centres.
 
-    Returns registered count, rotation errors (degrees, [N], after the one world rotation that
+    Returns registered count, names, rotation errors (degrees, [N], after the one world rotation that
     best maps the estimated rotations onto the true ones; centres alone leave it uncertain for
-    cameras on a line or arc) and centre errors (true units, [N], after Sim3 alignment).
+    cameras on a line or arc), centre errors (true units, [N], after Sim3 alignment) and that
+    alignment (``truth_from_est``).
     """
     names = sorted(set(est) & set(truth))
     out = {"registered": len(names), "names": names}
@@ -59,4 +60,5 @@ def compare_poses(est: dict[str, np.ndarray], truth: dict[str, np.ndarray],
     rotation = mean_rotation(r_true @ np.swapaxes(r_est, 1, 2))  # best world rotation, not from centres alone
     out["rotation_deg"] = np.rad2deg(rotation_angles(rotation @ r_est, r_true))
     out["center"] = np.linalg.norm(truth_from_est.apply(src) - tgt, axis=1)
+    out["truth_from_est"] = truth_from_est  # the Sim3 of the centres
     return out
