@@ -93,10 +93,32 @@ def seed_intrinsics(db: Path, rec) -> int:
         database.close()
 
 
-def global_guidance(db: Path, image_dir: Path, work: Path, cfg: MapperConfig, priors: dict) -> Guidance:
-    """Guidance from the global mapper (and the priors, when given); its calibrated cameras are
-    written into the database for the clusters (``Guidance.calibrated``)."""
-    rec = map_global(db, image_dir, work, cfg)
+def guidance_subset(names: list[str], priors: dict, limit: int) -> list[str] | None:
+    """At most ``limit`` images spread over the capture for the global mapper (None: all).
+
+    With priors on every image: farthest-point sampling of the prior positions (the
+    priors already place every camera; the subset only has to calibrate the cameras and
+    give rotations everywhere); without: every k-th image in file order.
+    """
+    if limit <= 0 or len(names) <= limit:
+        return None
+    if all(n in priors for n in names):
+        pts = np.array([priors[n] for n in names], dtype=np.float64)
+        chosen, dist = [0], np.linalg.norm(pts - pts[0], axis=1)
+        for _ in range(limit - 1):
+            chosen.append(int(np.argmax(dist)))
+            dist = np.minimum(dist, np.linalg.norm(pts - pts[chosen[-1]], axis=1))
+        return [names[i] for i in sorted(set(chosen))]
+    step = len(names) / limit
+    return [names[int(i * step)] for i in range(limit)]
+
+
+def global_guidance(db: Path, image_dir: Path, work: Path, cfg: MapperConfig, priors: dict,
+                    names: list[str] | None = None) -> Guidance:
+    """Guidance from the global mapper on ``names`` (None: every image) and the priors, when
+    given; its calibrated cameras are written into the database for the clusters
+    (``Guidance.calibrated``)."""
+    rec = map_global(db, image_dir, work, cfg, names)
     poses = camera_poses(rec) if rec is not None else {}
     calibrated = rec is not None and seed_intrinsics(db, rec) > 0
     guidance = _guidance(poses, priors, cfg.seed)
@@ -141,6 +163,9 @@ def align_to_guidance(poses: dict[str, np.ndarray], guidance: Guidance,
     """Place a cluster by the guidance: (placement, "guidance"); (None, "weak") when it shares
     too few cameras with it; (None, "rejected") when most of them disagree (a broken cluster)."""
     names = sorted(n for n in poses if n in guidance.centers)
+    mapped = [n for n in names if n in guidance.rotations]  # placed by the global mapper, not raw priors
+    if len(mapped) >= MIN_COMMON:
+        names = mapped  # a guidance subset's own cameras are far more precise than GPS priors
     if len(names) < MIN_COMMON:
         return None, "weak"
     target = np.array([guidance.centers[n] for n in names])
@@ -284,6 +309,22 @@ def merge(db: Path, image_dir: Path, recs: dict[int, object], chosen: dict, work
     return rec
 
 
+def complete(db: Path, image_dir: Path, rec, work: Path, cfg: MapperConfig):
+    """``rec`` with the database's remaining images registered into it (COLMAP's mapper
+    continuing from an input model); ``rec`` itself if that fails or registers fewer."""
+    import pycolmap
+
+    from .mapping import incremental_options, largest
+
+    model = work / "input"
+    model.mkdir(parents=True, exist_ok=True)
+    rec.write_binary(str(model))
+    options = incremental_options(MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed, refine_intrinsics=False))
+    options.multiple_models = False
+    out = largest(pycolmap.incremental_mapping(db, image_dir, work / "mapper", options, input_path=model))
+    return out if out is not None and out.num_reg_images() >= rec.num_reg_images() else rec
+
+
 def per_worker_threads(threads: int, workers: int) -> int:
     """Threads for each of ``workers`` cluster processes sharing ``threads`` (-1: all cores)."""
     if workers <= 1:
@@ -300,7 +341,8 @@ def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work
     map_clusters_ = cluster_mapper or map_clusters
     mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
     with report.stage("guidance"):
-        guidance = global_guidance(db, image_dir, work / "guidance", mcfg, priors)
+        subset = guidance_subset(names, priors, cfg.guidance_max)
+        guidance = global_guidance(db, image_dir, work / "guidance", mcfg, priors, subset)
     with report.stage("partition"):
         groups = make_clusters(db, cfg)
     local = MapperConfig(per_worker_threads(cfg.threads, cfg.workers), cfg.min_inliers, cfg.seed,
@@ -324,7 +366,13 @@ def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work
     if len(chosen) + len(fallback) < 2:
         return None
     with report.stage("merge"):
-        return merge(db, image_dir, recs, chosen | fallback, work / "merged")
+        rec = merge(db, image_dir, recs, chosen | fallback, work / "merged")
+    missing = sorted(set(names) - set(camera_poses(rec)))
+    report.stats["adaptive"]["missing_after_merge"] = missing
+    if missing:  # lost by their cluster and not in the guidance: registered into the merged model
+        with report.stage("completion"):
+            rec = complete(db, image_dir, rec, work / "completion", mcfg)
+    return rec
 
 
 def _retry_task(task: ClusterTask) -> ClusterTask:

@@ -44,6 +44,8 @@ class SfmConfig:
     min_inliers: int = field(15, help="verified matches for a pair to count")
     cluster_size: int = field(40, help="adaptive: largest cluster before overlap")
     overlap: float = field(0.3, help="adaptive: overlap images added per cluster, fraction of its size")
+    guidance_max: int = field(60, help="adaptive: the global mapper's guidance uses at most this many images, "
+                              "spread over the capture (0: all)")
     undistort: bool = field(True, help="write undistorted PINHOLE images (else the photos and model as is)")
     seed: int = field(0, help="random seed of the mappers and RANSAC")
     rank_timeout_s: float = field(7200.0, help="under torchrun: how long a rank waits for the others, seconds")

@@ -47,6 +47,28 @@ def test_synthetic(method, synthetic, tmp_path):
         assert len(clusters) >= 2 and all(c["aligned_by"] for c in clusters)
 
 
+def test_adaptive_with_guidance_on_a_subset(synthetic, tmp_path):
+    """The global mapper guides with 6 of the 16 images; clusters align on those (no priors)."""
+    rec, report = _map(Method.ADAPTIVE, synthetic, tmp_path, cluster_size=6, overlap=0.4, guidance_max=6)
+    spread = np.median(np.linalg.norm(np.array(list(synthetic.centers.values())), axis=1))
+    _check(rec, synthetic, 0.5, 0.01 * spread)
+    stats = report.stats["adaptive"]
+    assert stats["guidance_images"] <= 6 and all(c["aligned_by"] for c in stats["clusters"])
+
+
+def test_guidance_subset_spreads_over_the_priors():
+    from core.sfm.adaptive import guidance_subset
+
+    names = [f"{i:03d}" for i in range(100)]
+    grid = {n: np.array([i % 10, i // 10, 0.0]) for i, n in enumerate(names)}  # 10 x 10 positions
+    subset = guidance_subset(names, grid, 9)
+    pts = np.array([grid[n] for n in subset])
+    nearest = [np.min(np.linalg.norm(pts - p, axis=1)) for p in grid.values()]
+    assert len(subset) == 9 and max(nearest) <= 3.0  # every camera near a chosen one
+    assert guidance_subset(names, grid, 0) is None and guidance_subset(names[:5], grid, 9) is None
+    assert guidance_subset(names, {}, 10) == names[::10]  # no priors: every k-th
+
+
 def test_adaptive_without_guidance_chains_clusters(synthetic, tmp_path, monkeypatch):
     """With the global mapper failing, clusters are chained through their overlaps."""
     import core.sfm.adaptive as adaptive
