@@ -1,12 +1,13 @@
-"""``python -m core demo``: the pipeline on an embedded default scene, as far as it exists.
+"""``python -m core demo``: the whole pipeline on an embedded default scene.
 
-1. Photos: datagen renders a small procedural object (32 views, 128×128) with headless
-   Blender, in a subprocess (core itself never imports bpy).
-2. Cameras: today the renderer's ground-truth cameras (structure from motion joins here
-   when it lands: photos → cameras → Gaussians).
-3. Gaussians: trained from the object's sparse surface points, every 8th view held out.
-4. Report: held-out PSNR/SSIM, renders beside the photos, the training curve, in
-   ``OUT/report.md`` with its pictures.
+1. Photos: datagen renders a small procedural town from the air (40 photos, 256×192,
+   nadir and oblique, noisy GPS in their EXIF tags) with headless Blender, in a subprocess
+   (core itself never imports bpy).
+2. Cameras: structure from motion, ``adaptive`` (AdaSfM) with the EXIF GPS as priors; the
+   recovered cameras are compared with the renderer's true ones (plotted in the report).
+3. Gaussians: trained from the recovered cameras and sparse points, every 8th view held out.
+4. Report: held-out PSNR/SSIM, renders beside the photos, the training curve and the camera
+   plot, in ``OUT/report.md`` with its pictures.
 """
 
 from __future__ import annotations
@@ -24,22 +25,73 @@ from .splat.evaluate import EvalConfig, evaluate_file
 from .splat.strategy import DensifyConfig
 from .splat.trainer import TrainConfig, train
 
-OBJECT = dict(category="mug", seed=3, views=32, resolution=128, samples=16)
+CAPTURE = dict(layout="aerial", images=40, resolution=256, blocks=2, samples=16, seed=0, gps_sigma=3.0)
 STEPS = 1500
 
 
 def render_photos(out: Path) -> Path:
-    """The demo object's photos and cameras (a datagen object folder)."""
-    cmd = [sys.executable, "-m", "datagen", "objects", "--out", str(out), "--count", "1",
-           "--views", str(OBJECT["views"]), "--resolution", str(OBJECT["resolution"]),
-           "--seed", str(OBJECT["seed"]), "--samples", str(OBJECT["samples"]),
-           "--categories", OBJECT["category"]]
+    """The demo capture (a datagen scene folder: images/ with EXIF GPS, true cameras)."""
+    cmd = [sys.executable, "-m", "datagen", "scene", "--out", str(out)]
+    for key, value in CAPTURE.items():
+        cmd += [f"--{key.replace('_', '-')}", str(value)]
     root = Path(__file__).resolve().parents[1]
     r = subprocess.run(cmd, cwd=root)
-    objects = sorted((out / "objects").glob("*"))
-    if r.returncode != 0 or not objects:
+    if r.returncode != 0 or not (out / "transforms.json").is_file():
         raise TesseraError("rendering the demo photos failed (see the messages above)", out)
-    return objects[0]
+    return out
+
+
+def recover_cameras(capture: Path, out: Path) -> dict:
+    """Structure from motion on the photos alone (+ EXIF GPS): the scene folder ``out``."""
+    from .sfm.config import Method, SfmConfig
+    from .sfm.pipeline import run_sfm, summary_line
+
+    if (out / "report.json").is_file():  # resumable: the scene folder is written atomically
+        return json.loads((out / "report.json").read_text())
+    report = run_sfm(SfmConfig(images=capture / "images", out=out, method=Method.ADAPTIVE, priors="exif",
+                               workers=2, cluster_size=16))
+    print(summary_line(report, out))
+    return report
+
+
+def camera_errors(scene: Path, capture: Path) -> dict:
+    """Recovered against true cameras after a similarity: errors and both sets of centres."""
+    from .io.scene import read_scene
+    from .io.transforms import read_transforms
+    from .sfm.poses import compare_poses
+
+    est = {f.name: f.camera.cam_from_world for f in read_scene(scene).frames}
+    truth = {f.name: f.camera.cam_from_world for f in read_transforms(capture / "transforms.json")}
+    e = compare_poses(est, truth)
+    names = e["names"]
+    centre = lambda T: -T[:3, :3].T @ T[:3, 3]  # noqa: E731
+    aligned = e["truth_from_est"].apply(np.array([centre(est[n]) for n in names]))
+    return dict(registered=e["registered"], photos=len(truth), rotation_deg=float(np.median(e["rotation_deg"])),
+                center_m=float(np.median(e["center"])), names=names, aligned=aligned,
+                true=np.array([centre(truth[n]) for n in names]))
+
+
+def camera_plot(errors: dict, path: Path) -> None:
+    """Top view of the true camera centres and the recovered ones (after the similarity)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 5))
+    t, a = errors["true"], errors["aligned"]
+    ax.scatter(t[:, 0], t[:, 1], s=40, facecolors="none", edgecolors="tab:blue", label="true")
+    ax.scatter(a[:, 0], a[:, 1], s=8, color="tab:orange", label="recovered (SfM, aligned)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{errors['registered']}/{errors['photos']} cameras, median error "
+                 f"{errors['center_m']:.2f} m, {errors['rotation_deg']:.2f}°")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, frameon=False)
+    fig.tight_layout()
+    with atomic_write(path) as f:
+        fig.savefig(f, format="png", dpi=100)
+    plt.close(fig)
 
 
 def contact_sheet(renders_dir: Path, path: Path, columns: int = 2) -> None:
@@ -59,14 +111,23 @@ def contact_sheet(renders_dir: Path, path: Path, columns: int = 2) -> None:
         Image.fromarray(sheet).save(f, format="PNG")
 
 
-def write_report(out: Path, report: dict, scene: Path) -> Path:
+def write_report(out: Path, report: dict, sfm: dict, errors: dict) -> Path:
+    c = CAPTURE
+    t = sfm["timings_s"]
     lines = [
         "# Tessera demo",
         "",
-        f"Scene: procedural {OBJECT['category']} rendered by datagen ({OBJECT['views']} views, "
-        f"{OBJECT['resolution']}×{OBJECT['resolution']}), `{scene}`.",
-        "Cameras: the renderer's ground truth (structure from motion is not wired in yet).",
-        f"Gaussians: {report['gaussians']} after {STEPS} steps, `train/gaussians.ply`.",
+        f"Photos: a procedural town rendered by datagen from the air ({c['images']} photos, "
+        f"{c['resolution']}×{c['resolution'] * 3 // 4}, GPS in EXIF with σ = {c['gps_sigma']} m), `capture/`.",
+        f"Cameras: structure from motion (`adaptive`, EXIF GPS as priors) in {sfm['total_s']:.0f} s "
+        f"(features {t.get('extraction', 0):.0f} s, matching {t.get('matching', 0):.0f} s): "
+        f"**{errors['registered']}/{errors['photos']} registered, median rotation error "
+        f"{errors['rotation_deg']:.3f}°, median centre error {errors['center_m']:.3f} m** against the "
+        "renderer's true cameras (after a similarity), `scene/`.",
+        "",
+        "![cameras](cameras.png)",
+        "",
+        f"Gaussians: {report['gaussians']} after {STEPS} steps on the recovered cameras, `train/gaussians.ply`.",
         "",
         f"**Held-out PSNR {report['psnr']:.2f} dB, SSIM {report['ssim']:.4f}** "
         f"on {len(report['views'])} views (every 8th).",
@@ -85,19 +146,21 @@ def write_report(out: Path, report: dict, scene: Path) -> Path:
 
 def main(out: Path) -> int:
     out = Path(out)
-    scene = render_photos(out / "photos")
-    print(f"photos and cameras: {scene}")
-    cfg = TrainConfig(scene=scene, out=out / "train", steps=STEPS, background="white", sh_degree=2,
+    capture = render_photos(out / "capture")
+    sfm = recover_cameras(capture, out / "scene")
+    errors = camera_errors(out / "scene", capture)
+    camera_plot(errors, out / "cameras.png")
+    print(f"cameras: {errors['registered']}/{errors['photos']} registered, median rotation error "
+          f"{errors['rotation_deg']:.3f} deg, centre error {errors['center_m']:.3f} m")
+    cfg = TrainConfig(scene=out / "scene", out=out / "train", steps=STEPS, sh_degree=2,
                       checkpoint_every=500, resume=True,
                       densify=DensifyConfig(refine_start=300, refine_stop=1200, reset_every=10**9))
     train(cfg)
-    report = evaluate_file(EvalConfig(scene=scene, gaussians=out / "train" / "gaussians.ply",
-                                      background="white"))
+    report = evaluate_file(EvalConfig(scene=out / "scene", gaussians=out / "train" / "gaussians.ply"))
     contact_sheet(out / "train" / "eval" / "renders", out / "held_out.png")
-    atomic_write_text(out / "report.json", json.dumps(report, indent=2))
-    path = write_report(out, report, scene)
+    summary = dict(report, cameras={k: v for k, v in errors.items() if k not in ("names", "aligned", "true")})
+    atomic_write_text(out / "report.json", json.dumps(summary, indent=2))
+    path = write_report(out, report, sfm, errors)
     print(f"held-out PSNR {report['psnr']:.2f} dB, SSIM {report['ssim']:.4f}")
     print(f"report: {path}")
-    print("not yet in the demo: photos → cameras by structure from motion (the cameras are the"
-          " renderer's ground truth).")
     return 0
