@@ -16,6 +16,26 @@ from ..jobs import State
 TIMER_S = 0.5
 
 
+def show_progress(context, fraction: float, text: str) -> None:
+    """Progress bar, status text and a redraw of the sidebar (modal operators)."""
+    context.window_manager.progress_update(int(100 * fraction))
+    if context.workspace is not None:
+        context.workspace.status_text_set(text)
+    for area in context.screen.areas if context.screen else ():
+        if area.type == "VIEW_3D":
+            area.tag_redraw()
+
+
+def close_progress(context, timer) -> None:
+    """Remove the modal ``timer`` (if any), the progress bar and the status text; returns None."""
+    wm = context.window_manager
+    if timer is not None:
+        wm.event_timer_remove(timer)
+    wm.progress_end()
+    if context.workspace is not None:
+        context.workspace.status_text_set(None)
+
+
 class JobOperator:
     api = None  # the job module (training, reconstruction)
 
@@ -65,21 +85,10 @@ class JobOperator:
         return self._finish(outcome)
 
     def _show(self, context, fraction: float, text: str) -> None:
-        context.window_manager.progress_update(int(100 * fraction))
-        if context.workspace is not None:
-            context.workspace.status_text_set(text)
-        for area in context.screen.areas if context.screen else ():
-            if area.type == "VIEW_3D":
-                area.tag_redraw()
+        show_progress(context, fraction, text)
 
     def _close(self, context) -> None:
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        wm.progress_end()
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
+        self._timer = close_progress(context, self._timer)
 
     def cancel(self, context):  # Blender ends the operator (file load, quit)
         self.api.cancel(context.scene)

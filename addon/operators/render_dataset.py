@@ -32,6 +32,7 @@ from ...core.io.atomic import atomic_dir
 from ...core.io.transforms import Frame, write_transforms
 from ...datagen.blender import render_active
 from ...datagen.shapes import Mesh, surface_samples
+from .job_operator import close_progress, show_progress
 
 TIMER_S = 0.05
 POINTS = 20_000  # sparse points sampled on the meshes' surfaces (COLMAP points3D)
@@ -363,18 +364,8 @@ class TESSERA_OT_render_dataset(bpy.types.Operator):
         self.end(context)
 
     def _show(self, context, run: DatasetRender) -> None:
-        context.window_manager.progress_update(int(100 * run.fraction))
-        if context.workspace is not None:
-            context.workspace.status_text_set(f"Tessera: {run.status} (Esc cancels)")
-        for area in context.screen.areas if context.screen else ():
-            if area.type == "VIEW_3D":
-                area.tag_redraw()
+        show_progress(context, run.fraction, f"Tessera: {run.status} (Esc cancels)")
 
     def _close(self, context) -> None:
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-            wm.progress_end()
-            if context.workspace is not None:
-                context.workspace.status_text_set(None)
+        if self._timer is not None:  # the progress bar exists only in modal runs
+            self._timer = close_progress(context, self._timer)

@@ -85,12 +85,9 @@ def read_colmap(model_dir: str | os.PathLike, images_dir: str | os.PathLike | No
 def _colmap_camera(c: Camera, camera_id: int):
     import pycolmap
 
-    if not c.has_distortion:
-        model, params = "PINHOLE", [c.fx, c.fy, c.cx, c.cy]
-    elif c.dist[4] == 0:
-        model, params = "OPENCV", [c.fx, c.fy, c.cx, c.cy, *c.dist[:4]]
-    else:
-        model, params = "FULL_OPENCV", [c.fx, c.fy, c.cx, c.cy, *c.dist, 0, 0, 0]
+    from .colmap_text import camera_model
+
+    model, params = camera_model(c)
     return pycolmap.Camera(model=model, width=c.width, height=c.height, params=params,
                            camera_id=camera_id)
 

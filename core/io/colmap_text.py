@@ -19,14 +19,19 @@ from ..gaussians import quat_from_rotation
 from .atomic import atomic_dir
 
 
-def camera_line(camera_id: int, c: Camera) -> str:
-    """One cameras.txt line: PINHOLE, OPENCV or FULL_OPENCV as the distortion needs."""
+def camera_model(c: Camera) -> tuple[str, list[float]]:
+    """COLMAP model name and parameters of ``c``: PINHOLE, OPENCV or FULL_OPENCV as its
+    distortion needs."""
     if not c.has_distortion:
-        model, params = "PINHOLE", [c.fx, c.fy, c.cx, c.cy]
-    elif c.dist[4] == 0:
-        model, params = "OPENCV", [c.fx, c.fy, c.cx, c.cy, *c.dist[:4]]
-    else:
-        model, params = "FULL_OPENCV", [c.fx, c.fy, c.cx, c.cy, *c.dist, 0, 0, 0]
+        return "PINHOLE", [c.fx, c.fy, c.cx, c.cy]
+    if c.dist[4] == 0:
+        return "OPENCV", [c.fx, c.fy, c.cx, c.cy, *c.dist[:4]]
+    return "FULL_OPENCV", [c.fx, c.fy, c.cx, c.cy, *c.dist, 0, 0, 0]
+
+
+def camera_line(camera_id: int, c: Camera) -> str:
+    """One cameras.txt line."""
+    model, params = camera_model(c)
     return f"{camera_id} {model} {c.width} {c.height} " + " ".join(repr(float(p)) for p in params)
 
 

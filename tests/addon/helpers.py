@@ -1,6 +1,9 @@
-"""Helpers for add-on tests: a Blender camera from an OpenCV camera, object bookkeeping."""
+"""Helpers for add-on tests: a Blender camera from an OpenCV camera, object bookkeeping, a
+stand-in that drives a modal operator with fake events."""
 
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import bpy
 from mathutils import Matrix
@@ -49,3 +52,20 @@ def addon_module(tessera, name: str):
         job.cancel()
     mod.jobs.JOBS.clear()
     remove_objects(object_names() - before)
+
+
+class Modal:
+    """An operator's methods on a stand-in instance, to drive ``modal`` with fake events."""
+
+    def __init__(self, cls):
+        self.cls, self._timer, self.reports = cls, None, []
+
+    def __getattr__(self, name):
+        value = getattr(self.cls, name)
+        return value.__get__(self) if hasattr(value, "__get__") and callable(value) else value
+
+    def report(self, kind, message):
+        self.reports.append((kind, message))
+
+    def event(self, kind: str):
+        return self.cls.modal(self, bpy.context, SimpleNamespace(type=kind))

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import importlib
 import re
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -22,6 +21,7 @@ from core.info import describe
 from core.io.scene import read_scene
 from core.io.transforms import read_transforms
 from datagen.outputs import read_depth
+from tests.addon.helpers import Modal
 
 CUBE = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
 # name: location, lens (mm), sensor fit, shift x, shift y, object scale
@@ -30,23 +30,6 @@ CAMERAS = {
     "cam_a": ((-3.5, -3.0, 1.0), 40.0, "VERTICAL", 0.08, -0.05, 2.0),
     "cam_c": ((0.5, 4.0, 3.0), 60.0, "HORIZONTAL", -0.05, 0.1, 1.0),
 }
-
-
-class Modal:
-    """The operator's methods on a stand-in instance, to drive ``modal`` with fake events."""
-
-    def __init__(self, cls):
-        self.cls, self._timer, self.reports = cls, None, []
-
-    def __getattr__(self, name):
-        value = getattr(self.cls, name)
-        return value.__get__(self) if hasattr(value, "__get__") and callable(value) else value
-
-    def report(self, kind, message):
-        self.reports.append((kind, message))
-
-    def event(self, kind: str):
-        return self.cls.modal(self, bpy.context, SimpleNamespace(type=kind))
 
 
 def checkered_cube(scene):

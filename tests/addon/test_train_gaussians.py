@@ -10,13 +10,12 @@ import importlib
 import os
 import sys
 import time
-from types import SimpleNamespace
 
 import pytest
 
 import bpy
 from core.io.ply import read_ply
-from tests.addon.helpers import addon_module, object_names
+from tests.addon.helpers import Modal, addon_module, object_names
 from tests.helpers.splat_scene import make_scene
 
 OPTIONS = "--init-points 500 --threads 1"  # a small, polite job
@@ -37,23 +36,6 @@ def configure(scene_dir, out_dir, steps: int, **kw):
     s.scene_dir, s.out_dir, s.steps, s.extra_args = str(scene_dir), str(out_dir), steps, OPTIONS
     for k, v in kw.items():
         setattr(s, k, v)
-
-
-class Modal:
-    """The train operator's methods on a stand-in instance, to drive ``modal`` with fake events."""
-
-    def __init__(self, cls):
-        self.cls, self._timer, self.reports = cls, None, []
-
-    def __getattr__(self, name):
-        value = getattr(self.cls, name)
-        return value.__get__(self) if hasattr(value, "__get__") and callable(value) else value
-
-    def report(self, kind, message):
-        self.reports.append((kind, message))
-
-    def event(self, kind: str):
-        return self.cls.modal(self, bpy.context, SimpleNamespace(type=kind))
 
 
 def operator(tessera):
