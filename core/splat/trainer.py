@@ -25,7 +25,7 @@ from ..io.ply import write_ply
 from ..io.scene import read_scene
 from .data import View, load_views, scene_extent, split_train_test
 from .loss import photometric_loss, psnr, ssim
-from .model import gaussians_from_params, init_from_points, params_from_gaussians, random_points_in_view, sh_of
+from .model import gaussians_from_params, init_from_points, params_from_gaussians, random_points_in_view
 from .render import rasterize
 from .strategy import DefaultStrategy, DensifyConfig
 
