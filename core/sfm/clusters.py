@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import multiprocessing
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,13 +38,31 @@ def reconstruct_cluster(task: ClusterTask) -> ClusterResult:
     """Incremental SfM of the cluster's images; the largest model is written to ``task.out/model``."""
     from .mapping import map_incremental
 
-    rec = map_incremental(task.database, task.image_dir, task.out / "mapper", task.mapper, task.names)
+    rec = _retry_locked(lambda: map_incremental(task.database, task.image_dir, task.out / "mapper", task.mapper,
+                                                task.names), task.index)
     if rec is None or rec.num_reg_images() < 3:
         return ClusterResult(task.index, None, 0 if rec is None else rec.num_reg_images())
     model = task.out / "model"
     model.mkdir(parents=True, exist_ok=True)
     rec.write_binary(str(model))
     return ClusterResult(task.index, model, rec.num_reg_images())
+
+
+def _retry_locked(run, index: int, tries: int = 8):
+    """``run()``, retried while the shared database is locked by another worker opening it.
+
+    COLMAP opens the database for writing (it creates missing tables), so workers that open
+    it at the same moment can fail with "database is locked" / "No registered database
+    factory succeeded"; the lock lasts only while opening. Backoff with a per-task offset.
+    """
+    for attempt in range(tries):
+        try:
+            return run()
+        except RuntimeError as e:
+            if "database" not in str(e).lower() or attempt == tries - 1:
+                raise
+            time.sleep(0.1 * (2**attempt) * (1 + 0.37 * (index % 5)))
+    raise AssertionError("unreachable")
 
 
 def map_clusters(tasks: list[ClusterTask], workers: int) -> list[ClusterResult]:

@@ -102,3 +102,21 @@ def test_adaptive_with_priors_only_in_a_process_pool(synthetic, tmp_path, monkey
     assert stats["guidance"] == "priors"
     assert all(c["aligned_by"].startswith("guidance") for c in stats["clusters"])
     _check(rec, synthetic, 0.5, 0.01 * spread)
+
+
+def test_cluster_worker_retries_a_locked_database(monkeypatch):
+    """Workers opening the shared database at once can find it locked (seen in CI)."""
+    import core.sfm.clusters as clusters
+
+    monkeypatch.setattr(clusters.time, "sleep", lambda s: None)
+    calls = []
+
+    def flaky():
+        calls.append(1)
+        if len(calls) < 3:
+            raise RuntimeError("No registered database factory succeeded.")
+        return "model"
+
+    assert clusters._retry_locked(flaky, index=1) == "model" and len(calls) == 3
+    with pytest.raises(RuntimeError, match="other"):
+        clusters._retry_locked(lambda: (_ for _ in ()).throw(RuntimeError("other failure")), index=0)
