@@ -58,17 +58,16 @@ def camera_errors(scene: Path, capture: Path) -> dict:
     """Recovered against true cameras after a similarity: errors and both sets of centres."""
     from .io.scene import read_scene
     from .io.transforms import read_transforms
-    from .sfm.poses import compare_poses
+    from .sfm.poses import centers, compare_poses
 
     est = {f.name: f.camera.cam_from_world for f in read_scene(scene).frames}
     truth = {f.name: f.camera.cam_from_world for f in read_transforms(capture / "transforms.json")}
     e = compare_poses(est, truth)
     names = e["names"]
-    centre = lambda T: -T[:3, :3].T @ T[:3, 3]  # noqa: E731
-    aligned = e["truth_from_est"].apply(np.array([centre(est[n]) for n in names]))
+    aligned = e["truth_from_est"].apply(centers(est, names))
     return dict(registered=e["registered"], photos=len(truth), rotation_deg=float(np.median(e["rotation_deg"])),
                 center_m=float(np.median(e["center"])), names=names, aligned=aligned,
-                true=np.array([centre(truth[n]) for n in names]))
+                true=centers(truth, names))
 
 
 def camera_plot(errors: dict, path: Path) -> None:

@@ -16,6 +16,15 @@ from ..jobs import State
 TIMER_S = 0.5
 
 
+def open_progress(context, operator, interval_s: float = TIMER_S):
+    """Run ``operator`` modally on a timer of ``interval_s`` with a progress bar; returns the timer."""
+    wm = context.window_manager
+    timer = wm.event_timer_add(interval_s, window=context.window)
+    wm.modal_handler_add(operator)
+    wm.progress_begin(0, 100)
+    return timer
+
+
 def show_progress(context, fraction: float, text: str) -> None:
     """Progress bar, status text and a redraw of the sidebar (modal operators)."""
     context.window_manager.progress_update(int(100 * fraction))
@@ -58,10 +67,7 @@ class JobOperator:
             return self.execute(context)
         if not self._start(context):
             return {"CANCELLED"}
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(TIMER_S, window=context.window)
-        wm.modal_handler_add(self)
-        wm.progress_begin(0, 100)
+        self._timer = open_progress(context, self)
         return {"RUNNING_MODAL"}
 
     def execute(self, context):

@@ -32,7 +32,7 @@ from ...core.io.atomic import atomic_dir
 from ...core.io.transforms import Frame, write_transforms
 from ...datagen.blender import render_active
 from ...datagen.shapes import Mesh, surface_samples
-from .job_operator import close_progress, show_progress
+from .job_operator import close_progress, open_progress, show_progress
 
 TIMER_S = 0.05
 POINTS = 20_000  # sparse points sampled on the meshes' surfaces (COLMAP points3D)
@@ -305,10 +305,7 @@ class TESSERA_OT_render_dataset(bpy.types.Operator):
             return self.execute(context)
         if not self.begin(context):
             return {"CANCELLED"}
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(TIMER_S, window=context.window)
-        wm.modal_handler_add(self)
-        wm.progress_begin(0, 100)
+        self._timer = open_progress(context, self, TIMER_S)
         self._show(context, RUNS[self._key])
         return {"RUNNING_MODAL"}
 

@@ -26,7 +26,7 @@ import numpy as np
 from .align import AlignConfig, Sim3, align_sim3
 from .clusters import ClusterTask, map_clusters
 from .config import SfmConfig
-from .mapping import MapperConfig, map_global
+from .mapping import MapperConfig, incremental_options, largest, map_global
 from .matching import view_graph
 from .partition import affinity, expand, partition
 from .poses import camera_poses, centers, world_from_cam_rotations
@@ -314,12 +314,10 @@ def complete(db: Path, image_dir: Path, rec, work: Path, cfg: MapperConfig):
     continuing from an input model); ``rec`` itself if that fails or registers fewer."""
     import pycolmap
 
-    from .mapping import incremental_options, largest
-
     model = work / "input"
     model.mkdir(parents=True, exist_ok=True)
     rec.write_binary(str(model))
-    options = incremental_options(MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed, refine_intrinsics=False))
+    options = incremental_options(dataclasses.replace(cfg, refine_intrinsics=False))
     options.multiple_models = False
     out = largest(pycolmap.incremental_mapping(db, image_dir, work / "mapper", options, input_path=model))
     return out if out is not None and out.num_reg_images() >= rec.num_reg_images() else rec

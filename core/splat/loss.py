@@ -39,13 +39,9 @@ def _blur_numpy(maps, g):
 
 
 def _compiled_available(t: torch.Tensor) -> bool:
-    if t.is_cuda:
-        return False
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    from .render import default_backend
+
+    return not t.is_cuda and default_backend() == "numba"
 
 
 def blur(maps: torch.Tensor, size: int = 11, sigma: float = 1.5, compiled: bool | None = None) -> torch.Tensor:

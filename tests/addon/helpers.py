@@ -3,6 +3,7 @@ stand-in that drives a modal operator with fake events."""
 
 from __future__ import annotations
 
+import os
 from types import SimpleNamespace
 
 import bpy
@@ -69,3 +70,12 @@ class Modal:
 
     def event(self, kind: str):
         return self.cls.modal(self, bpy.context, SimpleNamespace(type=kind))
+
+
+def gone(pid: int) -> bool:
+    """Whether process ``pid`` no longer exists."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import importlib
 import json
-import os
 import sys
 import time
 
 import pytest
+
+from tests.addon.helpers import gone
 
 
 @pytest.fixture
@@ -18,14 +19,6 @@ def jobs(tessera):
 
 def child(code: str) -> list[str]:
     return [sys.executable, "-c", code]
-
-
-def gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    return False
 
 
 PROGRESS = "\n".join([

@@ -7,7 +7,6 @@ There is no event loop in bpy module mode, so the modal operator's timer step
 from __future__ import annotations
 
 import importlib
-import os
 import sys
 import time
 
@@ -15,7 +14,7 @@ import pytest
 
 import bpy
 from core.io.ply import read_ply
-from tests.addon.helpers import Modal, addon_module, object_names
+from tests.addon.helpers import Modal, addon_module, gone, object_names
 from tests.helpers.splat_scene import make_scene
 
 OPTIONS = "--init-points 500 --threads 1"  # a small, polite job
@@ -41,14 +40,6 @@ def configure(scene_dir, out_dir, steps: int, **kw):
 def operator(tessera):
     module = importlib.import_module(f"{tessera.__name__}.addon.operators.train_gaussians")
     return Modal(module.TESSERA_OT_train_gaussians)
-
-
-def gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    return False
 
 
 @pytest.mark.slow

@@ -120,3 +120,18 @@ def test_cluster_worker_retries_a_locked_database(monkeypatch):
     assert clusters._retry_locked(flaky, index=1) == "model" and len(calls) == 3
     with pytest.raises(RuntimeError, match="other"):
         clusters._retry_locked(lambda: (_ for _ in ()).throw(RuntimeError("other failure")), index=0)
+
+
+def test_completion_registers_an_image_the_merge_lost(synthetic, tmp_path):
+    """An image missing from the merged model is registered into it (COLMAP's mapper
+    continuing from the model), at its true pose."""
+    from core.sfm.adaptive import complete
+
+    rec = map_incremental(synthetic.database, synthetic.root, tmp_path / "full", MAPPER)
+    lost = sorted(rec.images)[5]
+    name = rec.images[lost].name
+    rec.deregister_frame(rec.images[lost].frame_id)
+    assert name not in camera_poses(rec)
+    done = complete(synthetic.database, synthetic.root, rec, tmp_path / "completion", MAPPER)
+    assert name in camera_poses(done)
+    _check(done, synthetic, 0.5, 0.01 * np.median(np.linalg.norm(np.array(list(synthetic.centers.values())), axis=1)))
