@@ -10,8 +10,11 @@
    centres (and rotations where the guidance has them); clusters the guidance cannot place
    are chained through their overlap with clusters already aligned.
 5. Merge: each image takes its pose from the cluster that observes most points through it;
-   tracks are unified by retriangulating from the database's matches; a final bundle
-   adjustment refines everything.
+   tracks are unified by retriangulating from the database's matches; images no cluster
+   kept are registered into the merged model.
+6. Optionally (``--covisible``), the merged model says which images see the same ground but
+   were never matched; those pairs are matched and the points retriangulated.
+7. A final bundle adjustment under a robust loss refines everything.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from .mapping import MapperConfig, incremental_options, largest, map_global
 from .matching import view_graph
 from .partition import affinity, expand, partition
 from .poses import camera_poses, centers, world_from_cam_rotations
+from .prior_ba import robust_bundle_adjustment
 from .report import Report
 
 
@@ -280,9 +284,9 @@ def guidance_poses(guidance: Guidance, skip) -> dict[str, tuple[int, np.ndarray]
     return out
 
 
-def merge(db: Path, image_dir: Path, recs: dict[int, object], chosen: dict, work: Path, rounds: int = 1):
-    """One reconstruction of the chosen poses: retriangulated from the database's matches (one
-    track per point across clusters) and bundle-adjusted, ``rounds`` times."""
+def merge(db: Path, image_dir: Path, recs: dict[int, object], chosen: dict, work: Path):
+    """One reconstruction of the chosen poses, triangulated from the database's matches (one
+    track per point across clusters); not yet bundle-adjusted (``prior_ba.robust_bundle_adjustment``)."""
     import pycolmap
 
     database = pycolmap.Database.open(str(db))
@@ -300,13 +304,28 @@ def merge(db: Path, image_dir: Path, recs: dict[int, object], chosen: dict, work
         im = images[name]
         image = pycolmap.Image(name=name, camera_id=im.camera_id, image_id=im.image_id)
         rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(T[:3, :4]))
+    return triangulate(rec, db, image_dir, work)
+
+
+def triangulate(rec, db: Path, image_dir: Path, work: Path):
+    """``rec``'s points rebuilt from all of the database's matches at its (fixed) poses."""
+    import pycolmap
+
     work.mkdir(parents=True, exist_ok=True)
-    options = pycolmap.BundleAdjustmentOptions()
-    options.print_summary = False
-    for _ in range(rounds):  # clusters disagree slightly: retriangulate once they agree better
-        rec = pycolmap.triangulate_points(rec, db, image_dir, work, clear_points=True)
-        pycolmap.bundle_adjustment(rec, options)
-    return rec
+    return pycolmap.triangulate_points(rec, db, image_dir, work, clear_points=True)
+
+
+def match_covisible(db: Path, names: list[str], rec, work: Path, cfg: SfmConfig) -> dict:
+    """Match the pairs whose views ``rec`` says overlap but that were never matched (see
+    ``covisible``); statistics for the report."""
+    from .covisible import covisible_pairs
+    from .matching import match, matched_pairs
+
+    pairs, stats = covisible_pairs(rec, names, matched_pairs(db, names), cfg.covisible, seed=cfg.seed)
+    if len(pairs):
+        work.mkdir(parents=True, exist_ok=True)
+        match(db, names, pairs, work, cfg)
+    return stats
 
 
 def complete(db: Path, image_dir: Path, rec, work: Path, cfg: MapperConfig):
@@ -370,6 +389,15 @@ def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work
     if missing:  # lost by their cluster and not in the guidance: registered into the merged model
         with report.stage("completion"):
             rec = complete(db, image_dir, rec, work / "completion", mcfg)
+    new_pairs = 0
+    if cfg.covisible > 0:
+        with report.stage("covisible"):
+            stats = match_covisible(db, names, rec, work / "covisible", cfg)
+        report.stats["adaptive"]["covisible"], new_pairs = stats, stats["proposed"]
+    with report.stage("final_bundle_adjustment"):
+        if missing or new_pairs:  # tracks from the completed poses and the new matches
+            rec = triangulate(rec, db, image_dir, work / "final")
+        robust_bundle_adjustment(rec)
     return rec
 
 

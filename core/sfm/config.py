@@ -46,6 +46,8 @@ class SfmConfig:
     overlap: float = field(0.3, help="adaptive: overlap images added per cluster, fraction of its size")
     guidance_max: int = field(60, help="adaptive: the global mapper's guidance uses at most this many images, "
                               "spread over the capture (0: all)")
+    covisible: int = field(0, help="adaptive: after the merge, match each image with up to this many images "
+                           "its recovered view overlaps but that were not matched (0: off)")
     undistort: bool = field(True, help="write undistorted PINHOLE images (else the photos and model as is)")
     seed: int = field(0, help="random seed of the mappers and RANSAC")
     rank_timeout_s: float = field(7200.0, help="under torchrun: how long a rank waits for the others, seconds")

@@ -74,6 +74,26 @@ def view_graph(db_path: Path, min_inliers: int = 1) -> ViewGraph:
                      np.array(inliers, np.int64))
 
 
+def matched_pairs(db_path: Path, names: list[str]) -> np.ndarray:
+    """Pairs ``[K, 2]`` (indices into ``names``) that the database holds matches for, verified
+    or not: the pairs tried already."""
+    import pycolmap
+
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        id_to_name = {im.image_id: im.name for im in db.read_all_images()}
+        pair_ids, _ = db.read_num_matches()
+    finally:
+        db.close()
+    index = {n: k for k, n in enumerate(names)}
+    pairs = []
+    for pid in pair_ids:
+        a, b = (id_to_name.get(i) for i in pycolmap.pair_id_to_image_pair(pid))
+        if a in index and b in index:
+            pairs.append((index[a], index[b]))
+    return np.array(pairs, np.int64).reshape(-1, 2)
+
+
 def database_stats(db_path: Path) -> dict:
     """Counts for the report: images, keypoints, matched and verified pairs."""
     import pycolmap
