@@ -1,14 +1,14 @@
 """Structure-from-motion backends on scenes with ground truth: time, registration, accuracy.
 
     .venv/bin/python -m benchmarks.sfm [--datasets herz,aerial]
-        [--methods incremental,global,hierarchical,adaptive]
+        [--methods incremental,global,hierarchical,adaptive[,adaptive+covisible4]]
 
 Datasets:
 - ``herz``: Strecha's Herz-Jesus-P8 (8 photos, 3072x2048, ../shared/data/strecha), downscaled
   to ``--herz-size`` pixels; truth from ``gt_dense_cameras``.
 - ``aerial``: a datagen town seen from the air (``--aerial-images`` >= 200 photos at
   ``--aerial-resolution``, noisy GPS priors with ``--gps-sigma`` m), rendered into
-  ``out/bench_sfm/aerial`` if absent (about 1-2 s per 256-pixel photo on 2 cores; slow).
+  ``--out``/aerial_N_RESpx_gpsSIGMA if absent (about 1-2 s per 256-pixel photo on 2 cores; slow).
 
 For each dataset, features and matches are computed once (priors, where the dataset has
 them, choose and filter the pairs), then every method maps the same database. Where the
@@ -16,7 +16,9 @@ chosen pairs are not all pairs, the baseline ``incremental-exhaustive`` (COLMAP'
 recipe: every pair matched, then incremental mapping) gets its own database, and the
 speed-up of ``adaptive`` end to end over it is printed. Printed per method: total time (extraction + matching + mapping), registered photos, median rotation
 error (degrees) and median camera-centre error after Sim3 alignment to the truth (in the
-truth's units; metres for both datasets). Results also go to ``--out``/results.json.
+truth's units; metres for both datasets). ``adaptive+covisibleK`` is adaptive with
+``--covisible K``. Each method maps its own copy of the database. Results also go to
+``--out``/results.json.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ def herz(out: Path, size: int) -> Dataset:
 def aerial(out: Path, n: int, resolution: int, gps_sigma: float) -> Dataset:
     from core.io.transforms import read_transforms
 
-    folder = out / "aerial"
+    folder = out / f"aerial_{n}_{resolution}px_gps{gps_sigma:g}"
     if not (folder / "transforms.json").is_file():
         cmd = [sys.executable, "-m", "datagen", "scene", "--layout", "aerial", "--out", str(folder),
                "--images", str(n), "--resolution", str(resolution), "--gps-sigma", str(gps_sigma),
@@ -91,14 +93,20 @@ def prepare(ds: Dataset, work: Path, args, exhaustive: bool = False):
 
 
 def map_method(method: str, db: Path, cfg, photos, priors, work: Path):
-    """The method's reconstruction of the prepared database."""
+    """The method's reconstruction of a copy of the prepared database (adaptive writes into its
+    database: calibrated cameras, co-visible matches; the next method must not see them)."""
     import dataclasses
+    import shutil
 
     from core.sfm.config import Method
     from core.sfm.pipeline import map_scene
     from core.sfm.report import Report
 
-    cfg = dataclasses.replace(cfg, method=Method(method))
+    base, _, covisible = method.partition("+covisible")  # "adaptive+covisible4": --covisible 4
+    cfg = dataclasses.replace(cfg, method=Method(base), covisible=int(covisible or 0))
+    work.mkdir(parents=True, exist_ok=True)
+    shutil.copy(db, work / "database.db")
+    db = work / "database.db"
     return map_scene(db, photos.root, photos.names, priors, work, cfg, Report())
 
 
@@ -129,8 +137,8 @@ def run(ds: Dataset, methods: list[str], out: Path, args) -> list[dict]:
         base["method"] = "incremental-exhaustive"
         rows.append(base)
         for r in rows:
-            if r["method"] == "adaptive" and r["registered"]:
-                print(f"{ds.name}: adaptive end to end {base['total_s'] / r['total_s']:.2f}x faster than "
+            if r["method"].startswith("adaptive") and r["registered"]:
+                print(f"{ds.name}: {r['method']} end to end {base['total_s'] / r['total_s']:.2f}x faster than "
                       f"incremental with exhaustive matching ({r['total_s']:.1f} s vs {base['total_s']:.1f} s)",
                       flush=True)
     return rows
@@ -163,10 +171,11 @@ def _format(r: dict) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--datasets", default="herz,aerial", help="comma-separated: herz, aerial")
-    p.add_argument("--methods", default=",".join(METHODS), help="comma-separated: " + ", ".join(METHODS))
+    p.add_argument("--methods", default=",".join(METHODS),
+                   help="comma-separated: " + ", ".join(METHODS) + ", adaptive+covisibleK")
     p.add_argument("--out", type=Path, default=ROOT / "out" / "bench_sfm")
     p.add_argument("--herz-size", type=int, default=1024, help="larger side of the downscaled photos")
-    p.add_argument("--aerial-images", type=int, default=200)
+    p.add_argument("--aerial-images", type=int, default=300, help="photos of the aerial set (>= 200)")
     p.add_argument("--aerial-resolution", type=int, default=256)
     p.add_argument("--gps-sigma", type=float, default=3.0)
     p.add_argument("--threads", type=int, default=-1)
