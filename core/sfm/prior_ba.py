@@ -60,7 +60,8 @@ def prior_bundle_adjustment(rec, priors: dict[str, np.ndarray], sigma: float) ->
     summary = adjuster.solve()
     residuals = prior_residuals(rec, priors)
     return {"images_with_priors": len(pose_priors), "applied": True,
-            "termination": summary.termination_type.name, "usable": summary.is_solution_usable(),
+            "termination": summary.termination_type.name, "max_iterations": ROBUST_ITERATIONS,
+            "usable": summary.is_solution_usable(),
             "prior_residual_median": float(np.median(residuals)), "prior_residual_max": float(np.max(residuals))}
 
 
