@@ -382,8 +382,16 @@ def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work
     report.stats["adaptive"]["images_from_guidance"] = sorted(fallback)
     if len(chosen) + len(fallback) < 2:
         return None
+    return merge_and_refine(db, image_dir, names, recs, chosen | fallback, work, cfg, report)
+
+
+def merge_and_refine(db: Path, image_dir: Path, names: list[str], recs: dict[int, object], chosen: dict,
+                     work: Path, cfg: SfmConfig, report: Report):
+    """Steps 5-7: the merged model of the ``chosen`` poses, completed, optionally with
+    co-visible pairs matched, then robustly bundle-adjusted."""
     with report.stage("merge"):
-        rec = merge(db, image_dir, recs, chosen | fallback, work / "merged")
+        rec = merge(db, image_dir, recs, chosen, work / "merged")
+    mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
     missing = sorted(set(names) - set(camera_poses(rec)))
     report.stats["adaptive"]["missing_after_merge"] = missing
     if missing:  # lost by their cluster and not in the guidance: registered into the merged model
