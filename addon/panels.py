@@ -16,23 +16,25 @@ def draw_job(layout, job, operator: str, icon: str) -> None:
     layout.operator("tessera.cancel_job", icon="CANCEL")
 
 
-class TESSERA_PT_main(bpy.types.Panel):
-    bl_label = "Tessera"
-    bl_idname = "TESSERA_PT_main"
+class SidebarPanel:
+    """Where every Tessera panel lives: the 3D viewport's sidebar, tab "Tessera"."""
+
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "Tessera"
+
+
+class TESSERA_PT_main(SidebarPanel, bpy.types.Panel):
+    bl_label = "Tessera"
+    bl_idname = "TESSERA_PT_main"
 
     def draw(self, context):
         self.layout.label(text="Photos → cameras → Gaussians")
 
 
-class TESSERA_PT_reconstruct(bpy.types.Panel):
+class TESSERA_PT_reconstruct(SidebarPanel, bpy.types.Panel):
     bl_label = "Import Photos & Reconstruct"
     bl_idname = "TESSERA_PT_reconstruct"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Tessera"
     bl_parent_id = "TESSERA_PT_main"
 
     def draw(self, context):
@@ -45,12 +47,9 @@ class TESSERA_PT_reconstruct(bpy.types.Panel):
         draw_job(layout, job, "tessera.reconstruct", "CAMERA_DATA")
 
 
-class TESSERA_PT_train(bpy.types.Panel):
+class TESSERA_PT_train(SidebarPanel, bpy.types.Panel):
     bl_label = "Train Gaussians"
     bl_idname = "TESSERA_PT_train"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Tessera"
     bl_parent_id = "TESSERA_PT_main"
 
     def draw(self, context):
@@ -67,12 +66,9 @@ class TESSERA_PT_train(bpy.types.Panel):
         draw_job(layout, job, "tessera.train_gaussians", "PLAY")
 
 
-class TESSERA_PT_render_dataset(bpy.types.Panel):
+class TESSERA_PT_render_dataset(SidebarPanel, bpy.types.Panel):
     bl_label = "Render Dataset"
     bl_idname = "TESSERA_PT_render_dataset"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Tessera"
     bl_parent_id = "TESSERA_PT_main"
     bl_options = {"DEFAULT_CLOSED"}
 
@@ -97,12 +93,9 @@ class TESSERA_PT_render_dataset(bpy.types.Panel):
             layout.progress(factor=run.fraction, type="BAR", text=f"{run.status} (Esc cancels)")
 
 
-class TESSERA_PT_gaussians(bpy.types.Panel):
+class TESSERA_PT_gaussians(SidebarPanel, bpy.types.Panel):
     bl_label = "Gaussians"
     bl_idname = "TESSERA_PT_gaussians"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Tessera"
     bl_parent_id = "TESSERA_PT_main"
 
     def draw(self, context):

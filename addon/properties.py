@@ -13,6 +13,15 @@ from .operators.render_dataset import DatasetRequest
 from .reconstruction import SfmRequest
 
 
+def output_folder(out_dir: str, work_dir: str, name: str) -> Path:
+    """The chosen output folder, else ``work_dir / name``; ``TesseraError`` if neither is set."""
+    if out_dir:
+        return Path(bpy.path.abspath(out_dir))
+    if work_dir:
+        return Path(bpy.path.abspath(work_dir)) / name
+    raise TesseraError("choose an output folder (or a work folder in the preferences)")
+
+
 class TESSERA_PG_train(bpy.types.PropertyGroup):
     scene_dir: bpy.props.StringProperty(
         name="Scene", subtype="DIR_PATH",
@@ -37,12 +46,7 @@ class TESSERA_PG_train(bpy.types.PropertyGroup):
         scene = Path(bpy.path.abspath(self.scene_dir))
         if not scene.is_dir():
             raise TesseraError("scene folder does not exist", scene)
-        if self.out_dir:
-            out = Path(bpy.path.abspath(self.out_dir))
-        elif work_dir:
-            out = Path(bpy.path.abspath(work_dir)) / scene.name
-        else:
-            raise TesseraError("choose an output folder (or a work folder in the preferences)")
+        out = output_folder(self.out_dir, work_dir, scene.name)
         try:
             extra = tuple(shlex.split(self.extra_args))
         except ValueError as e:
@@ -69,12 +73,7 @@ class TESSERA_PG_sfm(bpy.types.PropertyGroup):
         images = Path(bpy.path.abspath(self.images_dir))
         if not images.is_dir():
             raise TesseraError("photo folder does not exist", images)
-        if self.out_dir:
-            out = Path(bpy.path.abspath(self.out_dir))
-        elif work_dir:
-            out = Path(bpy.path.abspath(work_dir)) / f"{images.name}_scene"
-        else:
-            raise TesseraError("choose an output folder (or a work folder in the preferences)")
+        out = output_folder(self.out_dir, work_dir, f"{images.name}_scene")
         priors = self.priors if self.priors in ("", "exif") else str(Path(bpy.path.abspath(self.priors)))
         return SfmRequest(images, out, self.method, priors)
 
@@ -103,12 +102,7 @@ class TESSERA_PG_dataset(bpy.types.PropertyGroup):
 
     def request(self, work_dir: str = "") -> DatasetRequest:
         """The settings as a ``DatasetRequest`` (absolute paths); ``TesseraError`` if incomplete."""
-        if self.out_dir:
-            out = Path(bpy.path.abspath(self.out_dir))
-        elif work_dir:
-            out = Path(bpy.path.abspath(work_dir)) / f"{bpy.path.clean_name(self.id_data.name)}_dataset"
-        else:
-            raise TesseraError("choose an output folder (or a work folder in the preferences)")
+        out = output_folder(self.out_dir, work_dir, f"{bpy.path.clean_name(self.id_data.name)}_dataset")
         collection = None
         if self.cameras == "COLLECTION":
             if self.collection is None:
