@@ -7,6 +7,7 @@ no traceback reaches the user.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -46,6 +47,9 @@ def _train_blocks(cfg) -> int:
     from .splat.evaluate import EvalConfig, evaluate_file
 
     ply = train_blocks(cfg)
+    if int(os.environ.get("RANK", "0")) != 0:  # under torchrun: rank 0 merges and evaluates
+        print(f"rank {os.environ['RANK']}: blocks trained; rank 0 writes {ply}", file=sys.stderr)
+        return 0
     report = evaluate_file(EvalConfig(scene=cfg.scene, gaussians=ply, downscale=cfg.downscale,
                                       background=cfg.background, test_every=cfg.test_every))
     print(f"held-out PSNR {report['psnr']:.2f} dB, SSIM {report['ssim']:.4f} ({len(report['views'])} views)")

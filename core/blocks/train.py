@@ -11,6 +11,7 @@ taken from the consensus z, and one ``gaussians.ply`` is written and evaluated.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -26,6 +27,7 @@ import torch.distributed as dist
 from ..errors import TesseraError
 from ..gaussians import Gaussians
 from ..io.atomic import atomic_write, atomic_write_text
+from ..io.outdir import claim_output
 from ..io.ply import read_ply, write_ply
 from ..io.scene import read_scene
 from ..splat.data import load_views, split_train_test
@@ -88,12 +90,47 @@ def consensus_start(cfg: TrainConfig) -> int:
     return cfg.consensus.start if cfg.consensus.start >= 0 else cfg.densify.refine_stop
 
 
-def worker(rank: int, world: int, cfg: TrainConfig, init_method: str | None) -> None:
-    """Train this rank's blocks (b ≡ rank mod world) with consensus; rank 0 merges."""
+def worker(rank: int, world: int, cfg: TrainConfig, init_method: str | None, claim: bool = False) -> None:
+    """Train this rank's blocks (b ≡ rank mod world) with consensus; rank 0 merges.
+    ``claim``: rank 0 claims the output folder (``claim_output``) before any rank writes."""
     distributed = world > 1
     if distributed:
         dist.init_process_group("gloo", rank=rank, world_size=world, init_method=init_method,
                                 timeout=timedelta(seconds=cfg.timeout_s))
+    with _claimed(cfg, rank, distributed, claim):
+        _work(rank, world, cfg, distributed)
+
+
+@contextlib.contextmanager
+def _claimed(cfg: TrainConfig, rank: int, distributed: bool, claim: bool):
+    """Rank 0 claims the output (when asked); every rank learns whether that worked."""
+    held, error = None, None
+    if claim and rank == 0:
+        try:
+            held = claim_output(cfg.out, "train", [cfg.scene])
+        except TesseraError as e:
+            error = e
+    if claim and distributed:
+        flag = torch.tensor([0 if error is None else 1])
+        dist.broadcast(flag, 0)
+        if flag.item() and error is None:
+            dist.destroy_process_group()
+            raise TesseraError("rank 0 could not claim the output folder (its message says why)", cfg.out)
+    if error is not None:
+        if distributed:
+            dist.destroy_process_group()
+        raise error
+    try:
+        yield
+    except BaseException:
+        if held is not None:
+            held.release(failed=True)
+        raise
+    if held is not None:
+        held.release()
+
+
+def _work(rank: int, world: int, cfg: TrainConfig, distributed: bool) -> None:
     threads = cfg.threads or max(1, (os.cpu_count() or 1) // world)  # share the cores among workers
     torch.set_num_threads(threads)
     from ..splat.kernels import set_threads
@@ -227,12 +264,17 @@ def train_blocks(cfg: TrainConfig) -> Path:
     if cfg.blocks < 1 or cfg.workers < 1:
         raise TesseraError(f"--blocks {cfg.blocks} and --workers {cfg.workers} must be at least 1")
     if "RANK" in os.environ and "WORLD_SIZE" in os.environ:  # launched by torchrun
-        worker(int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"]), cfg, "env://")
+        worker(int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"]), cfg, "env://", claim=True)
         return Path(cfg.out) / "gaussians.ply"
     world = min(cfg.workers, cfg.blocks)
     if world == 1:
-        worker(0, 1, cfg, None)
+        worker(0, 1, cfg, None, claim=True)
         return Path(cfg.out) / "gaussians.ply"
+    with claim_output(cfg.out, "train", [cfg.scene]):
+        return _spawn(cfg, world)
+
+
+def _spawn(cfg: TrainConfig, world: int) -> Path:
     import torch.multiprocessing as mp
     from torch.multiprocessing.spawn import ProcessException
 
@@ -244,7 +286,3 @@ def train_blocks(cfg: TrainConfig) -> Path:
         raise TesseraError(f"worker {e.error_index} (blocks {blocks}) failed: {str(e).strip().splitlines()[-1]}; "
                            "rerun with --resume to continue from the last checkpoint", cfg.out) from None
     return Path(cfg.out) / "gaussians.ply"
-
-
-def write_summary(cfg: TrainConfig, report: dict) -> None:
-    atomic_write_text(Path(cfg.out) / "blocks" / "summary.json", json.dumps(report, indent=2))

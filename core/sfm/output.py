@@ -1,5 +1,6 @@
 """The scene folder an SfM run writes: undistorted PINHOLE images, the COLMAP model,
-transforms.json and report.json, all built in a temporary folder and renamed at the end."""
+transforms.json and report.json, all built in the output's work folder and moved into
+place at the end (report.json last: a folder without it is not a finished scene)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ import json
 import shutil
 from pathlib import Path
 
-from ..io.atomic import atomic_dir
 from ..io.colmap import read_colmap
 from ..io.transforms import write_transforms
 
@@ -34,15 +34,28 @@ def _copied(rec, model_dir: Path, image_dir: Path, tmp: Path) -> None:
     shutil.copytree(model_dir, tmp / "sparse" / "0")
 
 
-def write_scene(out: Path, rec, image_dir: Path, report: dict, undistort: bool = True) -> None:
-    """Write ``rec`` (a pycolmap Reconstruction of photos in ``image_dir``) as scene ``out``."""
-    with atomic_dir(out) as tmp:
-        model_dir = tmp / ".model"
-        model_dir.mkdir()
-        rec.write_binary(str(model_dir))
-        (_undistorted if undistort else _copied)(rec, model_dir, image_dir, tmp)
-        shutil.rmtree(model_dir)
-        frames = read_colmap(tmp / "sparse" / "0", tmp / "images").frames
-        write_transforms(tmp / "transforms.json", frames)
-        (tmp / "report.json").write_text(json.dumps(report, indent=2))
-    # paths inside transforms.json are relative, so the renamed folder stays valid
+SCENE_ENTRIES = ("report.json", "images", "sparse", "transforms.json")
+
+
+def write_scene(out: Path, work: Path, rec, image_dir: Path, report: dict, undistort: bool = True) -> None:
+    """Write ``rec`` (a pycolmap Reconstruction of photos in ``image_dir``) as scene ``out``
+    (a folder claimed by ``claim_output``), built in ``work`` (inside ``out``) first."""
+    tmp = work / "scene"
+    tmp.mkdir()
+    model_dir = tmp / ".model"
+    model_dir.mkdir()
+    rec.write_binary(str(model_dir))
+    (_undistorted if undistort else _copied)(rec, model_dir, image_dir, tmp)
+    shutil.rmtree(model_dir)
+    frames = read_colmap(tmp / "sparse" / "0", tmp / "images").frames
+    write_transforms(tmp / "transforms.json", frames)
+    (tmp / "report.json").write_text(json.dumps(report, indent=2))
+    for name in SCENE_ENTRIES:  # an earlier run's scene goes first: report.json first of all
+        old = out / name
+        if old.is_dir():
+            shutil.rmtree(old)
+        elif old.exists():
+            old.unlink()
+    for name in reversed(SCENE_ENTRIES):
+        (tmp / name).rename(out / name)
+    # paths inside transforms.json are relative, so the moved folder stays valid

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import tempfile
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import TesseraError
+from ..io.outdir import WORK, claim_output
 from .align import AlignConfig, align_sim3
 from .config import Method, SfmConfig
 from .distributed import ClusterGroup, launched
@@ -104,9 +105,17 @@ def _run_sfm(cfg: SfmConfig, cluster_mapper) -> dict:
         priors = read_priors(cfg.priors, photos.root, photos.names, photos.skipped)
     report.stats.update(method=cfg.method.value, photos=len(photos.names), skipped=photos.skipped,
                         priors=len(priors))
-    Path(cfg.out).resolve().parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=".sfm-work-", dir=Path(cfg.out).resolve().parent) as tmp:
-        work, db = Path(tmp), Path(tmp) / "database.db"
+    inputs = [cfg.images] + ([Path(cfg.priors)] if cfg.priors not in ("", "exif") else [])
+    with claim_output(cfg.out, "sfm", inputs, inside_ok=False):
+        return _reconstruct(cfg, photos, priors, report, cluster_mapper)
+
+
+def _reconstruct(cfg: SfmConfig, photos: Photos, priors: dict, report: Report, cluster_mapper) -> dict:
+    """Features to scene folder, in the claimed output's work folder."""
+    work = Path(cfg.out) / WORK
+    work.mkdir()
+    try:
+        db = work / "database.db"
         features_and_matches(db, work, photos, priors, cfg, report)
         rec = map_scene(db, photos.root, photos.names, priors, work, cfg, report, cluster_mapper)
         if priors:
@@ -117,7 +126,9 @@ def _run_sfm(cfg: SfmConfig, cluster_mapper) -> dict:
         report.stats["reconstruction"] = reconstruction_stats(rec)
         report.stats["unregistered"] = sorted(set(photos.names) - set(camera_poses(rec)))
         with report.stage("output"):
-            write_scene(Path(cfg.out), rec, photos.root, report.as_json(), cfg.undistort)
+            write_scene(Path(cfg.out), work, rec, photos.root, report.as_json(), cfg.undistort)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
     return report.as_json()
 
 

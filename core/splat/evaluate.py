@@ -13,6 +13,7 @@ import torch
 from ..config import field
 from ..errors import TesseraError
 from ..io.atomic import atomic_write, atomic_write_text
+from ..io.outdir import claim_output
 from ..io.ply import read_ply
 from ..io.scene import read_scene
 from .data import load_views, split_train_test
@@ -73,8 +74,13 @@ def evaluate_file(cfg: EvalConfig) -> dict:
     bg = np.array(BACKGROUNDS[cfg.background], np.float32)
     views = load_views(scene, None, cfg.downscale, bg, test_frames)
     g = read_ply(cfg.gaussians)
-    p = params_from_gaussians(g, g.sh_degree)
     out_dir = Path(cfg.out) if cfg.out else Path(cfg.gaussians).parent / "eval"
+    with claim_output(out_dir, "eval", [cfg.scene, cfg.gaussians]):
+        return _evaluate(cfg, views, g, bg, out_dir)
+
+
+def _evaluate(cfg: EvalConfig, views, g, bg, out_dir: Path) -> dict:
+    p = params_from_gaussians(g, g.sh_degree)
     per_view = []
     for v in views:
         o = rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], sh_of(p), v.K,

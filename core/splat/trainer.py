@@ -21,6 +21,7 @@ from ..blocks.consensus import ConsensusConfig
 from ..config import field, to_jsonable
 from ..errors import TesseraError
 from ..io.atomic import atomic_write, atomic_write_text
+from ..io.outdir import claim_output
 from ..io.ply import write_ply
 from ..io.scene import read_scene
 from .data import View, load_views, scene_extent, split_train_test
@@ -241,6 +242,11 @@ def train(cfg: TrainConfig) -> Trainer:
         from .kernels import set_threads
 
         set_threads(cfg.threads)
+    with claim_output(cfg.out, "train", [cfg.scene]):
+        return _train(cfg)
+
+
+def _train(cfg: TrainConfig) -> Trainer:
     trainer = Trainer(cfg)
     ckpt = Path(cfg.out) / "checkpoint.pt"
     if cfg.resume and ckpt.is_file():
