@@ -32,7 +32,7 @@ from ..io.ply import read_ply, write_ply
 from ..io.scene import read_scene
 from ..splat.data import load_views, split_train_test
 from ..splat.model import PARAM_NAMES, gaussians_from_params, init_from_points
-from ..splat.trainer import BACKGROUNDS, TrainConfig, Trainer
+from ..splat.trainer import BACKGROUNDS, StepRecord, TrainConfig, Trainer, TrainHooks
 from .consensus import BlockDual, Consensus, shared_width
 from .partition import Block, Partition, partition
 
@@ -65,14 +65,15 @@ def make_plan(cfg: TrainConfig, scene, train_frames) -> Plan:
     return Plan(part, part.blocks, shared, int((members >= 2).sum()))
 
 
-def block_trainer(cfg: TrainConfig, scene, train_frames, plan: Plan, b: int) -> Trainer:
+def block_trainer(cfg: TrainConfig, scene, train_frames, plan: Plan, b: int,
+                  hooks: TrainHooks | None = None) -> Trainer:
     blk = plan.blocks[b]
     bg = np.array(BACKGROUNDS[cfg.background], np.float32)
     views = load_views(scene, None, cfg.downscale, bg, [train_frames[i] for i in blk.cameras])
     g = init_from_points(scene.points[blk.points], scene.colors[blk.points])
     tags = torch.from_numpy(plan.shared_of_point[blk.points]).long()
     bcfg = dataclasses.replace(cfg, out=Path(cfg.out) / "blocks" / f"block_{b}")
-    return Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags)
+    return Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags, hooks=hooks)
 
 
 def _dual(trainer: Trainer, dual: BlockDual | None) -> BlockDual:
@@ -140,8 +141,16 @@ def _work(rank: int, world: int, cfg: TrainConfig, distributed: bool) -> None:
     train_frames, _ = split_train_test(scene, cfg.test_every)
     plan = make_plan(cfg, scene, train_frames)
     mine = [b for b in range(len(plan.blocks)) if b % world == rank]
-    trainers = {b: block_trainer(cfg, scene, train_frames, plan, b) for b in mine}
-    duals = {b: _dual(t, None) for b, t in trainers.items()}
+    duals: dict[int, BlockDual] = {}
+    consensus: Consensus | None = None
+
+    def hooks(b: int) -> TrainHooks:  # the penalty reads this block's dual and ρ at each step
+        decay_from = consensus_start(cfg) if plan.n_shared > 0 else None
+        return TrainHooks(extra_loss=lambda params: duals[b].penalty(params, consensus.rho),
+                          decay_from=decay_from, decay_to=cfg.consensus.lr_decay)
+
+    trainers = {b: block_trainer(cfg, scene, train_frames, plan, b, hooks(b)) for b in mine}
+    duals.update({b: _dual(t, None) for b, t in trainers.items()})
     width = shared_width(next(iter(trainers.values())).params)
     consensus = Consensus(cfg.consensus, plan.n_shared, width, distributed)
     state_path = Path(cfg.out) / "blocks" / f"consensus_rank{rank}.pt"
@@ -160,10 +169,6 @@ def _work(rank: int, world: int, cfg: TrainConfig, distributed: bool) -> None:
 def _train_loop(cfg, trainers, duals, consensus, state_path, rank):
     start = consensus_start(cfg)
     step = min(t.step_count for t in trainers.values())
-    for b, t in trainers.items():
-        t.extra_loss = (lambda d: lambda params: d.penalty(params, consensus.rho))(duals[b])
-        if plan_has_consensus(consensus):
-            t.decay_from, t.decay_to = start, cfg.consensus.lr_decay
     while step < cfg.steps:
         for b, t in trainers.items():
             _dual(t, duals[b])
@@ -178,10 +183,10 @@ def _train_loop(cfg, trainers, duals, consensus, state_path, rank):
         if step % cfg.checkpoint_every == 0 or step == cfg.steps:
             _checkpoint(trainers, duals, consensus, state_path)
         if rank == 0 and cfg.progress_json and (step % cfg.progress_every == 0 or step == cfg.steps):
-            recs = [t.log[-1] for t in trainers.values()]
-            print(json.dumps(dict(step=step, total=cfg.steps, loss=float(np.mean([r["loss"] for r in recs])),
-                                  psnr=float(np.mean([r["psnr"] for r in recs])),
-                                  gaussians=int(sum(r["gaussians"] for r in recs)))), flush=True)
+            recs: list[StepRecord] = [t.log[-1] for t in trainers.values()]
+            print(json.dumps(dict(step=step, total=cfg.steps, loss=float(np.mean([r.loss for r in recs])),
+                                  psnr=float(np.mean([r.psnr for r in recs])),
+                                  gaussians=int(sum(r.gaussians for r in recs)))), flush=True)
 
 
 def plan_has_consensus(consensus: Consensus) -> bool:

@@ -10,6 +10,7 @@ import torch
 from ..cameras import Camera
 from ..errors import TesseraError
 from ..io.scene import Scene
+from ..io.transforms import Frame
 
 
 @dataclass
@@ -18,6 +19,7 @@ class View:
     camera: Camera  # at the training resolution
     image: torch.Tensor  # [H, W, 3] float32 in [0, 1], composited on the background
     alpha: torch.Tensor | None  # [H, W] when the image had an alpha channel
+    frame: Frame | None = None  # the scene's frame (full-resolution camera, image path)
 
     @property
     def K(self) -> torch.Tensor:
@@ -58,7 +60,7 @@ def load_views(scene: Scene, split_names: set[str] | None, downscale: float, bac
             raise TesseraError("distorted camera: undistort the images first (the SfM step does)", f.image_path)
         rgb, alpha = load_image(f.image_path, (cam.width, cam.height), background)
         views.append(View(f.image_path.stem, cam, torch.from_numpy(rgb),
-                          None if alpha is None else torch.from_numpy(alpha)))
+                          None if alpha is None else torch.from_numpy(alpha), f))
     return views
 
 

@@ -16,7 +16,7 @@ from ..io.atomic import atomic_write, atomic_write_text
 from ..io.outdir import claim_output
 from ..io.ply import read_ply
 from ..io.scene import read_scene
-from .data import load_views, split_train_test
+from .data import load_views, scene_extent, split_train_test
 from .loss import psnr, ssim
 from .model import params_from_gaussians, sh_of
 from .render import rasterize
@@ -33,6 +33,9 @@ class EvalConfig:
     background: str = field("white", "background colour: white or black")
     test_every: int = field(8, "hold out every n-th view when the scene has no test split")
     out: Path | None = field(None, "report folder (default: beside the PLY, eval/)")
+    refine_test_poses: bool = field(False, "also score each held-out view after fitting its pose with the "
+                                    "Gaussians frozen (BARF's protocol); the report gives both")
+    test_pose_steps: int = field(100, "Adam steps per held-out view with --refine-test-poses")
 
 
 def save_png(path: Path, image: np.ndarray) -> None:
@@ -79,17 +82,46 @@ def evaluate_file(cfg: EvalConfig) -> dict:
         return _evaluate(cfg, views, g, bg, out_dir)
 
 
-def _evaluate(cfg: EvalConfig, views, g, bg, out_dir: Path) -> dict:
-    p = params_from_gaussians(g, g.sh_degree)
-    per_view = []
+def test_time_cameras(render, views, steps: int, extent: float) -> list[torch.Tensor]:
+    """Each held-out view's ``cam_from_world`` fitted with the scene frozen (``poses.fit_pose``);
+    ``render(K, cam_from_world, width, height) -> rgb``."""
+    from .poses import fit_pose
+
+    out = []
     for v in views:
-        o = rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], sh_of(p), v.K,
-                      v.cam_from_world, v.camera.width, v.camera.height, background=torch.tensor(bg))
-        per_view.append(dict(view=v.name, psnr=psnr(o.rgb, v.image), ssim=float(ssim(o.rgb, v.image))))
-        save_png(out_dir / "renders" / f"{v.name}.png", np.concatenate([v.image.numpy(), o.rgb.numpy()], 1))
+        w, h = v.camera.width, v.camera.height
+        with torch.enable_grad():
+            out.append(fit_pose(lambda K, V: render(K, V, w, h), v.K, v.cam_from_world, v.image, steps, extent))
+    return out
+
+
+def _evaluate(cfg: EvalConfig, views, g, bg, out_dir: Path) -> dict:
+    p = {n: t.detach() for n, t in params_from_gaussians(g, g.sh_degree).items()}
+
+    def render(K, V, w, h):
+        return rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], sh_of(p), K, V, w, h,
+                         background=torch.tensor(bg)).rgb
+
+    fitted = None
+    if cfg.refine_test_poses:
+        extent = scene_extent([v.camera for v in views])
+        fitted = test_time_cameras(render, views, cfg.test_pose_steps, extent)
+    per_view = []
+    for i, v in enumerate(views):
+        rgb = render(v.K, v.cam_from_world, v.camera.width, v.camera.height)
+        rec = dict(view=v.name, psnr=psnr(rgb, v.image), ssim=float(ssim(rgb, v.image)))
+        if fitted is not None:
+            rgb = render(v.K, fitted[i], v.camera.width, v.camera.height)
+            rec.update(psnr_test_pose=psnr(rgb, v.image), ssim_test_pose=float(ssim(rgb, v.image)))
+        per_view.append(rec)
+        save_png(out_dir / "renders" / f"{v.name}.png", np.concatenate([v.image.numpy(), rgb.numpy()], 1))
     report = dict(psnr=float(np.mean([r["psnr"] for r in per_view])),
                   ssim=float(np.mean([r["ssim"] for r in per_view])), views=per_view,
                   gaussians=len(g), scene=str(cfg.scene), downscale=cfg.downscale)
+    if fitted is not None:
+        report.update(psnr_test_pose=float(np.mean([r["psnr_test_pose"] for r in per_view])),
+                      ssim_test_pose=float(np.mean([r["ssim_test_pose"] for r in per_view])),
+                      test_pose_steps=cfg.test_pose_steps)
     log_path = Path(cfg.gaussians).parent / "log.json"
     if log_path.is_file():
         plot_curve(json.loads(log_path.read_text()), out_dir / "training_curve.png")

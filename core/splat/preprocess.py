@@ -201,26 +201,35 @@ def _forward_one(i, means, quats, log_scales, logits, sh0, shr, degree, Rt, t, c
         out_radii[i, 0], out_radii[i, 1] = rx, ry
 
 
+POSE_TERMS = 15  # per block: dL/dR through p and T (9), dL/dp summed (3), dL/dcampos summed (3)
+
+
 @njit(parallel=True, cache=True)
 def backward(means, quats, log_scales, sh0, shr, degree, R, t, campos, fx, fy, cx, cy, width, height,
              col, op, radii, g_m2d, g_conic, g_col, g_op, g_dep,
-             gr_means, gr_quats, gr_logs, gr_logits, gr_sh0, gr_shr):
-    """Gradients wrt the Gaussian parameters, written into the zeroed ``gr_*`` outputs."""
+             gr_means, gr_quats, gr_logs, gr_logits, gr_sh0, gr_shr, gr_pose):
+    """Gradients wrt the Gaussian parameters, written into the ``gr_*`` outputs; with
+    ``gr_pose`` of shape [blocks, POSE_TERMS] (else [0, POSE_TERMS]) each block's partial
+    sums for the camera gradient too (``pose_gradient`` turns them into dL/d cam_from_world)."""
     n = means.shape[0]
     lims = _clamp_lims(fx, fy, cx, cy, width, height)
     Rt = _camera_tuple(R)
+    pose = gr_pose.shape[0] > 0
     for blk in prange((n + BLOCK - 1) // BLOCK):
         basis, coef = np.empty(16, np.float64), np.empty(16, np.float64)
+        acc = np.zeros(POSE_TERMS, np.float64)
         for i in range(blk * BLOCK, min(n, (blk + 1) * BLOCK)):
             _backward_one(i, means, quats, log_scales, sh0, shr, degree, Rt, t, campos, fx, fy, lims, col, op,
                           radii, g_m2d, g_conic, g_col, g_op, g_dep, gr_means, gr_quats, gr_logs,
-                          gr_logits, gr_sh0, gr_shr, basis, coef)
+                          gr_logits, gr_sh0, gr_shr, basis, coef, pose, acc)
+        if pose:
+            gr_pose[blk, :] = acc
 
 
 @njit(cache=True)
 def _backward_one(i, means, quats, log_scales, sh0, shr, degree, Rt, t, campos, fx, fy, lims, col, op,
                   radii, g_m2d, g_conic, g_col, g_op, g_dep, gr_means, gr_quats, gr_logs,
-                  gr_logits, gr_sh0, gr_shr, basis, coef):
+                  gr_logits, gr_sh0, gr_shr, basis, coef, pose, acc):
     gr_logits[i] = g_op[i] * op[i] * (1.0 - op[i])
     gmx, gmy, gmz = _backward_color(i, means, sh0, shr, degree, campos, col, g_col, gr_sh0, gr_shr, basis, coef)
     mx, my, mz = means[i, 0], means[i, 1], means[i, 2]
@@ -229,10 +238,19 @@ def _backward_one(i, means, quats, log_scales, sh0, shr, degree, Rt, t, campos, 
     gp = (0.0, 0.0, g_dep[i])
     if radii[i, 0] > 0 and radii[i, 1] > 0:
         gp = _backward_projection(i, p, gp, quats, log_scales, Rt, fx, fy, lims, g_m2d, g_conic,
-                                  gr_quats, gr_logs)
+                                  gr_quats, gr_logs, pose, acc)
     else:
         gr_quats[i, 0] = gr_quats[i, 1] = gr_quats[i, 2] = gr_quats[i, 3] = 0.0
         gr_logs[i, 0] = gr_logs[i, 1] = gr_logs[i, 2] = 0.0
+    if pose:  # p = R μ + t: dL/dR += gp μᵀ; the view direction's dL/dcampos = −dL/dμ (colour part)
+        for r in range(3):
+            acc[3 * r] += gp[r] * mx
+            acc[3 * r + 1] += gp[r] * my
+            acc[3 * r + 2] += gp[r] * mz
+            acc[9 + r] += gp[r]
+        acc[12] -= gmx
+        acc[13] -= gmy
+        acc[14] -= gmz
     gr_means[i, 0] = gmx + Rt[0] * gp[0] + Rt[3] * gp[1] + Rt[6] * gp[2]
     gr_means[i, 1] = gmy + Rt[1] * gp[0] + Rt[4] * gp[1] + Rt[7] * gp[2]
     gr_means[i, 2] = gmz + Rt[2] * gp[0] + Rt[5] * gp[1] + Rt[8] * gp[2]
@@ -262,8 +280,10 @@ def _backward_color(i, means, sh0, shr, degree, campos, col, g_col, gr_sh0, gr_s
 
 
 @njit(cache=True)
-def _backward_projection(i, p, gp, quats, log_scales, Rt, fx, fy, lims, g_m2d, g_conic, gr_quats, gr_logs):
-    """Chain μ₂ and conic gradients to the camera point (returned), quaternion and log-scales."""
+def _backward_projection(i, p, gp, quats, log_scales, Rt, fx, fy, lims, g_m2d, g_conic, gr_quats, gr_logs,
+                         pose, acc):
+    """Chain μ₂ and conic gradients to the camera point (returned), quaternion and log-scales
+    (and, with ``pose``, to the camera rotation through T = J R, added into ``acc[:9]``)."""
     lxp, lxn, lyp, lyn = lims
     x, y, z = p
     gpx, gpy, gpz = gp
@@ -308,6 +328,12 @@ def _backward_projection(i, p, gp, quats, log_scales, Rt, fx, fy, lims, g_m2d, g
     gJ02 = gT0[0] * Rt[6] + gT0[1] * Rt[7] + gT0[2] * Rt[8]
     gJ11 = gT1[0] * Rt[3] + gT1[1] * Rt[4] + gT1[2] * Rt[5]
     gJ12 = gT1[0] * Rt[6] + gT1[1] * Rt[7] + gT1[2] * Rt[8]
+    if pose:  # dL/dR = Jᵀ dL/dT, J = [[fx/z, 0, −fx u/z²], [0, fy/z, −fy v/z²]]
+        ja, jb, jc, jd = fx / z, fy / z, -fx * u / (z * z), -fy * v / (z * z)
+        for k in range(3):
+            acc[k] += ja * gT0[k]
+            acc[3 + k] += jb * gT1[k]
+            acc[6 + k] += jc * gT0[k] + jd * gT1[k]
     gpz += (-fx * gJ00 + 2 * fx * u / z * gJ02 - fy * gJ11 + 2 * fy * v / z * gJ12) / (z * z)
     g_u, g_v = -fx / (z * z) * gJ02, -fy / (z * z) * gJ12
     if rx < -lxn or rx > lxp:
@@ -362,6 +388,7 @@ class Preprocess(torch.autograd.Function):
         cam = (Kn[0, 0], Kn[1, 1], Kn[0, 2], Kn[1, 2], width, height)
         forward(*arrays, degree, R, t, campos, *cam, near, far, radius_sigma, m2d, conic, col, op, dep, radii)
         ctx.state = (arrays, degree, R, t, campos, cam, col, op, radii)
+        ctx.pose_dtype = cam_from_world.dtype
         out = [torch.from_numpy(x) for x in (m2d, conic, col, op, dep)]
         radii_t = torch.from_numpy(radii)
         ctx.mark_non_differentiable(radii_t)
@@ -373,5 +400,21 @@ class Preprocess(torch.autograd.Function):
         means, quats, log_scales, logits, sh0, sh_rest = arrays
         grads = [np.empty_like(a) for a in arrays]  # every entry is written by the kernel
         g = [np.ascontiguousarray(x.numpy()) for x in (g_m2d, g_conic, g_col, g_op, g_dep)]
-        backward(means, quats, log_scales, sh0, sh_rest, degree, R, t, campos, *cam, col, op, radii, *g, *grads)
-        return (*(torch.from_numpy(x) for x in grads), None, None, None, None, None, None, None, None)
+        want_pose = ctx.needs_input_grad[7]
+        blocks = (len(means) + BLOCK - 1) // BLOCK if want_pose else 0
+        gr_pose = np.zeros((blocks, POSE_TERMS), np.float64)
+        backward(means, quats, log_scales, sh0, sh_rest, degree, R, t, campos, *cam, col, op, radii, *g, *grads,
+                 gr_pose)
+        g_pose = pose_gradient(gr_pose.sum(0), R, t, ctx.pose_dtype) if want_pose else None
+        return (*(torch.from_numpy(x) for x in grads), None, g_pose, None, None, None, None, None, None)
+
+
+def pose_gradient(terms: np.ndarray, R: np.ndarray, t: np.ndarray, dtype) -> torch.Tensor:
+    """dL/d cam_from_world ``[4, 4]`` from the summed kernel terms: dL/dR (through p and T),
+    dL/dt = Σ dL/dp, and the view direction's dL/dcampos with campos = −Rᵀ t."""
+    gR, gt, gc = terms[:9].reshape(3, 3), terms[9:12].copy(), terms[12:15]
+    gR = gR - np.outer(t, gc)  # campos_k = −Σ_j R_jk t_j
+    gt = gt - R @ gc
+    out = np.zeros((4, 4))
+    out[:3, :3], out[:3, 3] = gR, gt
+    return torch.from_numpy(out).to(dtype)

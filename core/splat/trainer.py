@@ -11,8 +11,9 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -27,6 +28,7 @@ from ..io.scene import read_scene
 from .data import View, load_views, scene_extent, split_train_test
 from .loss import photometric_loss, psnr, ssim
 from .model import gaussians_from_params, init_from_points, params_from_gaussians, random_points_in_view
+from .poses import CameraPoses, PoseConfig, blur, fit_increment
 from .render import rasterize
 from .strategy import DefaultStrategy, DensifyConfig
 
@@ -63,6 +65,8 @@ class TrainConfig:
     threads: int = field(0, "CPU threads (0: all cores)")
     device: str = field("cpu", "torch device of parameters and images: cpu, cuda or mps")
     densify: DensifyConfig = field(DensifyConfig, "adaptive density control")
+    refine_poses: bool = field(False, "optimise the training cameras' poses with the Gaussians")
+    pose: PoseConfig = field(PoseConfig, "pose refinement (with --refine-poses)")
     blocks: int = field(1, "blockwise training: number of blocks K")
     workers: int = field(1, "blockwise training: worker processes on this machine")
     overlap: float = field(0.2, "blockwise training: block enlargement ratio on each side")
@@ -85,6 +89,28 @@ def training_device(cfg: TrainConfig) -> torch.device:
     return torch.device(cfg.device)
 
 
+@dataclass
+class TrainHooks:
+    """What a caller (blockwise training) adds to a trainer, given at construction."""
+
+    extra_loss: Callable[[dict], torch.Tensor] | None = None  # params -> scalar added to the loss
+    decay_from: int | None = None  # from this step every lr decays exponentially ...
+    decay_to: float = 0.1  # ... to this fraction of itself by the last step
+
+
+@dataclass
+class StepRecord:
+    """One training step, as the log, the progress output and blockwise training read it."""
+
+    step: int
+    loss: float
+    psnr: float
+    gaussians: int
+    cloned: int = 0
+    split: int = 0
+    pruned: int = 0
+
+
 def _view_on(view: View, device: torch.device) -> View:
     alpha = None if view.alpha is None else view.alpha.to(device)
     return replace(view, image=view.image.to(device), alpha=alpha)
@@ -92,7 +118,8 @@ def _view_on(view: View, device: torch.device) -> View:
 
 class Trainer:
     def __init__(self, cfg: TrainConfig, train_views: list[View] | None = None,
-                 test_views: list[View] | None = None, init=None, tags: torch.Tensor | None = None):
+                 test_views: list[View] | None = None, init=None, tags: torch.Tensor | None = None,
+                 hooks: TrainHooks | None = None):
         if cfg.background not in BACKGROUNDS:
             raise TesseraError(f"unknown background {cfg.background!r} (white or black)")
         self.cfg = cfg
@@ -116,10 +143,14 @@ class Trainer:
         self.optimizers = self._optimizers()
         self.strategy = DefaultStrategy(cfg.densify, self.extent, len(g), tags, self.device)
         self.step_count = 0
-        self.log: list[dict] = []
-        self.extra_loss = None  # optional callable(params) -> scalar added to the loss
-        self.decay_from: int | None = None  # from this step all lrs decay to decay_to by the end
-        self.decay_to = 0.1
+        self.log: list[StepRecord] = []
+        self.hooks = hooks or TrainHooks()
+        self.poses = None
+        if cfg.refine_poses:
+            if len(self.train_views) < 2:
+                raise TesseraError(f"--refine-poses needs at least 2 training views, the scene has "
+                                   f"{len(self.train_views)}", cfg.scene)
+            self.poses = CameraPoses(len(self.train_views), cfg.pose, self.extent, cfg.steps, self.device)
 
     def _initial_gaussians(self, scene):
         if scene is not None and scene.points is not None and len(scene.points) >= 4:
@@ -137,12 +168,12 @@ class Trainer:
         return {n: torch.optim.Adam([p], lr=lrs[n], eps=1e-15, fused=fused) for n, p in self.params.items()}
 
     def _set_lrs(self, step: int) -> None:
-        """Position lr on its schedule; with ``decay_from`` (ADMM consensus needs shrinking
+        """Position lr on its schedule; with ``hooks.decay_from`` (ADMM consensus needs shrinking
         local steps to converge) every lr also decays exponentially to ``decay_to`` by the end."""
-        scale = 1.0
-        if self.decay_from is not None and step >= self.decay_from:
-            t = (step - self.decay_from) / max(self.cfg.steps - self.decay_from, 1)
-            scale = self.decay_to ** min(t, 1.0)
+        scale, h = 1.0, self.hooks
+        if h.decay_from is not None and step >= h.decay_from:
+            t = (step - h.decay_from) / max(self.cfg.steps - h.decay_from, 1)
+            scale = h.decay_to ** min(t, 1.0)
         for n, opt in self.optimizers.items():
             lr = self.means_lr(step) if n == "means" else self.base_lrs[n]
             opt.param_groups[0]["lr"] = lr * scale
@@ -153,61 +184,130 @@ class Trainer:
         c = self.cfg
         return math.exp((1 - t) * math.log(c.lr_means) + t * math.log(c.lr_means_final)) * self.extent
 
-    def view_at(self, step: int) -> View:
+    def index_at(self, step: int) -> int:
         """Deterministic shuffled order: a permutation per epoch, seeded by (seed, epoch)."""
         n = len(self.train_views)
         perm = np.random.default_rng((self.cfg.seed, step // n)).permutation(n)
-        return self.train_views[perm[step % n]]
+        return int(perm[step % n])
 
-    def render(self, view: View, sh_degree: int | None = None):
+    def view_at(self, step: int) -> View:
+        return self.train_views[self.index_at(step)]
+
+    def camera(self, view: View, index: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``K [3, 3]``, ``cam_from_world [4, 4]`` of a view; training view ``index`` refined."""
+        K, V = view.K.to(self.device), view.cam_from_world.to(self.device)
+        if self.poses is not None and index is not None:
+            return self.poses.camera(index, K, V)
+        return K, V
+
+    def render(self, view: View, sh_degree: int | None = None, index: int | None = None):
         p = self.params
         degree = self.cfg.sh_degree if sh_degree is None else sh_degree
+        K, V = self.camera(view, index)
         return rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
-                         view.K.to(self.device), view.cam_from_world.to(self.device),
-                         view.camera.width, view.camera.height,
-                         background=self.bg, sh_degree=degree)
+                         K, V, view.camera.width, view.camera.height, background=self.bg, sh_degree=degree)
 
-    def step(self) -> dict:
+    def sh_degree_at(self, step: int) -> int:
+        hold = self.cfg.pose.sh_hold if self.poses is not None else 0
+        return 0 if step < hold else min((step - hold) // self.cfg.sh_every, self.cfg.sh_degree)
+
+    def loss(self, rgb: torch.Tensor, target: torch.Tensor, step: int) -> torch.Tensor:
+        """Photometric loss (+ the hooks' extra term); coarse to fine: both images blurred early."""
+        pc = self.cfg.pose
+        if self.poses is not None and step < pc.blur_steps:
+            sigma = pc.blur_sigma * (1 - step / pc.blur_steps)
+            rgb, target = blur(rgb, sigma), blur(target, sigma)
+        loss = photometric_loss(rgb, target, self.cfg.ssim_weight)
+        if self.hooks.extra_loss is not None:
+            loss = loss + self.hooks.extra_loss(self.params)
+        return loss
+
+    def step(self) -> StepRecord:
         """One iteration: render a view, loss, backward, densify, Adam."""
         s = self.step_count
-        view = self.view_at(s)
-        for opt in self.optimizers.values():
+        index = self.index_at(s)
+        view = self.train_views[index]
+        for opt in self._all_optimizers():
             opt.zero_grad(set_to_none=True)
         self._set_lrs(s)
-        out = self.render(view, min(s // self.cfg.sh_every, self.cfg.sh_degree))
+        out = self.render(view, self.sh_degree_at(s), index)
         self.strategy.pre_backward(out)
-        loss = photometric_loss(out.rgb, view.image, self.cfg.ssim_weight)
-        if self.extra_loss is not None:
-            loss = loss + self.extra_loss(self.params)
+        loss = self.loss(out.rgb, view.image, s)
         loss.backward()
         for opt in self.optimizers.values():
             opt.step()
+        if self.poses is not None:
+            self.poses.step(s)
         self.step_count = s + 1
+        if self.poses is not None and self.step_count in self.sweep_steps():
+            self.pose_sweep()
         refined = self.strategy.post_backward(self.step_count, self.params, self.optimizers, out,
                                               view.camera.width, view.camera.height)
-        rec = dict(step=self.step_count, loss=loss.item(), psnr=psnr(out.rgb.detach(), view.image),
-                   gaussians=len(self.params["means"]), **refined)
+        rec = StepRecord(self.step_count, loss.item(), psnr(out.rgb.detach(), view.image),
+                         len(self.params["means"]), **refined)
         self.log.append(rec)
         return rec
 
+    def sweep_steps(self) -> set[int]:
+        """Steps after which a pose sweep runs: ``pose.sweeps`` of them spread over densification."""
+        k, stop = self.cfg.pose.sweeps, min(self.cfg.densify.refine_stop, self.cfg.steps)
+        return {round(stop * (j + 1) / (k + 1)) for j in range(k)} if k > 0 else set()
+
+    def pose_sweep(self) -> None:
+        """Every training camera fitted alone (Gaussians frozen), from its current correction."""
+        p = {n: t.detach() for n, t in self.params.items()}
+        degree = self.sh_degree_at(self.step_count)
+
+        def render(K, V, w, h):
+            return rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
+                             K, V, w, h, background=self.bg, sh_degree=degree).rgb
+
+        pc = self.cfg.pose
+        for i, view in enumerate(self.train_views):
+            w, h = view.camera.width, view.camera.height
+            fit_increment(self.poses.rot[i], self.poses.trans[i], lambda: self.camera(view, i),
+                          lambda K, V: render(K, V, w, h), view.image, pc.sweep_steps, pc.lr_rot, pc.lr_trans)
+
+    def _all_optimizers(self) -> list[torch.optim.Optimizer]:
+        return list(self.optimizers.values()) + ([self.poses.optimizer] if self.poses is not None else [])
+
     @torch.no_grad()
-    def evaluate(self, views: list[View] | None = None) -> dict:
-        """Mean PSNR and SSIM over ``views`` (default: the held-out ones)."""
+    def evaluate(self, views: list[View] | None = None, test_pose_steps: int = 0) -> dict:
+        """Mean PSNR and SSIM over ``views`` (default: the held-out ones); with
+        ``test_pose_steps``, after fitting each view's pose with the Gaussians frozen."""
         views = self.test_views if views is None else views
         if not views:
             return {}
-        scores = [(psnr(o.rgb, v.image), float(ssim(o.rgb, v.image)))
-                  for v in views for o in [self.render(v)]]
+        cams = [v.cam_from_world.to(self.device) for v in views]
+        if test_pose_steps > 0:
+            from .evaluate import test_time_cameras
+
+            p = {n: t.detach() for n, t in self.params.items()}
+            render = lambda K, V, w, h: rasterize(  # noqa: E731
+                p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]), K, V, w, h,
+                background=self.bg, sh_degree=self.cfg.sh_degree).rgb
+            cams = test_time_cameras(render, views, test_pose_steps, self.extent)
+        scores = []
+        for v, V in zip(views, cams):
+            rgb = self._render_at(v, V)
+            scores.append((psnr(rgb, v.image), float(ssim(rgb, v.image))))
         return dict(psnr=float(np.mean([s[0] for s in scores])), ssim=float(np.mean([s[1] for s in scores])),
                     views=len(views))
+
+    def _render_at(self, view: View, cam_from_world: torch.Tensor) -> torch.Tensor:
+        p = self.params
+        return rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
+                         view.K.to(self.device), cam_from_world, view.camera.width, view.camera.height,
+                         background=self.bg, sh_degree=self.cfg.sh_degree).rgb
 
     # --- checkpoints --------------------------------------------------------------------------
 
     def state_dict(self) -> dict:
         return dict(step=self.step_count, params={n: p.data for n, p in self.params.items()},
                     optimizers={n: o.state_dict() for n, o in self.optimizers.items()},
-                    strategy=self.strategy.state.state_dict(), tags=self.strategy.tags, log=self.log,
-                    config=to_jsonable(self.cfg))
+                    strategy=self.strategy.state.state_dict(), tags=self.strategy.tags,
+                    log=[asdict(r) for r in self.log], config=to_jsonable(self.cfg),
+                    poses=None if self.poses is None else self.poses.state_dict())
 
     def checkpoint(self, path: Path) -> None:
         with atomic_write(path) as f:
@@ -225,12 +325,19 @@ class Trainer:
         for k, v in state["strategy"].items():
             setattr(self.strategy.state, k, v)
         self.strategy.tags = state["tags"]
-        self.step_count, self.log = state["step"], state["log"]
+        self.step_count, self.log = state["step"], [StepRecord(**r) for r in state["log"]]
+        if self.poses is not None and state.get("poses") is not None:
+            self.poses.load_state_dict(state["poses"])
 
     def save_outputs(self) -> Path:
         out = Path(self.cfg.out)
-        write_ply(out / "gaussians.ply", gaussians_from_params(self.params))
-        atomic_write_text(out / "log.json", json.dumps(self.log))
+        g = gaussians_from_params(self.params)
+        if self.poses is not None:
+            from .refined import write_refined
+
+            g = write_refined(out, self.train_views, self.test_views, self.poses, g, self.extent)
+        write_ply(out / "gaussians.ply", g)
+        atomic_write_text(out / "log.json", json.dumps([asdict(r) for r in self.log]))
         atomic_write_text(out / "config.json", json.dumps(to_jsonable(self.cfg), indent=2))
         return out / "gaussians.ply"
 
@@ -273,18 +380,18 @@ class Progress:
 
             self.bar = tqdm(total=cfg.steps, initial=start, unit="step", dynamic_ncols=True)
 
-    def update(self, rec: dict) -> None:
-        step = rec["step"]
+    def update(self, rec: StepRecord) -> None:
+        step = rec.step
         if step % self.cfg.progress_every and step != self.cfg.steps:
             return
         rate = (step - self.start) / max(time.perf_counter() - self.t0, 1e-9)
         eta = (self.cfg.steps - step) / rate if rate > 0 else None
         if self.bar is not None:
             self.bar.update(step - self.bar.n)
-            self.bar.set_postfix(loss=f"{rec['loss']:.4f}", psnr=f"{rec['psnr']:.2f}", n=rec["gaussians"])
+            self.bar.set_postfix(loss=f"{rec.loss:.4f}", psnr=f"{rec.psnr:.2f}", n=rec.gaussians)
         else:
-            print(json.dumps(dict(step=step, total=self.cfg.steps, loss=round(rec["loss"], 6),
-                                  psnr=round(rec["psnr"], 3), gaussians=rec["gaussians"],
+            print(json.dumps(dict(step=step, total=self.cfg.steps, loss=round(rec.loss, 6),
+                                  psnr=round(rec.psnr, 3), gaussians=rec.gaussians,
                                   eta_s=None if eta is None else round(eta, 1))), flush=True)
 
     def close(self):

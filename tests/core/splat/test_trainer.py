@@ -53,11 +53,11 @@ def test_resume_is_exact(scene, tmp_path):
     assert resumed.step_count == 40
     while resumed.step_count < cfg.steps:
         resumed.step()
-    assert any(r.get("cloned") or r.get("split") for r in straight.log)  # densification happened
-    assert any(r.get("pruned") for r in resumed.log[40:])  # and after the resume point
+    assert any(r.cloned or r.split for r in straight.log)  # densification happened
+    assert any(r.pruned for r in resumed.log[40:])  # and after the resume point
     for name, p in straight.params.items():
         assert torch.equal(p.data, resumed.params[name].data), name
-    assert [r["loss"] for r in straight.log] == [r["loss"] for r in resumed.log]
+    assert [r.loss for r in straight.log] == [r.loss for r in resumed.log]
     g = read_ply(tmp_path / "a" / "gaussians.ply")
     np.testing.assert_array_equal(g.means, straight.params["means"].detach().numpy())
     assert g.sh_degree == 1

@@ -1,0 +1,126 @@
+"""Pose refinement on NeRF-synthetic lego: cameras perturbed, refined while training,
+scored against the truth and against training on the true poses (same process, same steps).
+
+    .venv/bin/python -m benchmarks.poses [--steps 3000] [--downscale 4] [--tiers a,b]
+
+Tiers: ``a`` every training camera rotated by 3° and moved by 3 % of the extent (SfM-like);
+``b`` BARF's protocol (se(3) noise, σ 0.15 per rotation component, 0.15 × extent per
+translation component: about 15° RMS). Every 8th view is held out; held-out PSNR is given
+with the test poses as they are and after test-time pose fitting (BARF's protocol).
+Needs ../shared/data/lego beside the checkout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from core.io.scene import read_scene
+from core.io.transforms import write_transforms
+from core.sfm.poses import compare_poses
+from core.splat.data import scene_extent, split_train_test
+from core.splat.poses import PoseConfig, perturb
+from core.splat.strategy import DensifyConfig
+from core.splat.trainer import TrainConfig, Trainer
+
+ROOT = Path(__file__).resolve().parents[1]
+TIERS = {"a": dict(rotation_deg=3.0, translation=0.03, protocol="fixed"),
+         "b": dict(rotation_deg=0.15, translation=0.15, protocol="barf")}
+
+
+def noisy_scene(data: Path, out: Path, tier: str, seed: int = 0) -> tuple[Path, dict, dict]:
+    """A scene folder whose training cameras are perturbed (held-out ones exact);
+    returns (folder, true cam_from_world of the training frames by name, perturbed ones)."""
+    scene = read_scene(data, load_points=False)
+    train, test = split_train_test(scene, 8)
+    V = np.stack([f.camera.cam_from_world for f in train])
+    extent = scene_extent([f.camera for f in train])
+    t = TIERS[tier]
+    scale = extent if t["protocol"] == "fixed" else extent
+    Vn = perturb(V, t["rotation_deg"], t["translation"] * scale, seed=seed, protocol=t["protocol"])
+    frames = [dataclasses.replace(f, camera=dataclasses.replace(f.camera, cam_from_world=v), split="train")
+              for f, v in zip(train, Vn)] + [dataclasses.replace(f, split="test") for f in test]
+    write_transforms(out / "transforms.json", frames)
+    return out, {f.name: f.camera.cam_from_world for f in train}, {f.name: v for f, v in zip(train, Vn)}
+
+
+def run(scene: Path, out: Path, args, refine: bool) -> tuple[Trainer, float]:
+    cfg = TrainConfig(scene=scene, out=out, steps=args.steps, downscale=args.downscale, background="white",
+                      init_points=args.init_points, refine_poses=refine, checkpoint_every=10 ** 9,
+                      pose=PoseConfig(sweeps=args.sweeps, sweep_steps=args.sweep_steps, blur_steps=args.blur_steps),
+                      densify=DensifyConfig(refine_stop=int(0.6 * args.steps), reset_every=3000))
+    trainer = Trainer(cfg)
+    t0 = time.perf_counter()
+    while trainer.step_count < cfg.steps:
+        trainer.step()
+    return trainer, time.perf_counter() - t0
+
+
+def errors(cams: dict, truth: dict, extent: float) -> dict:
+    e = compare_poses(cams, truth)
+    return dict(rot_median=float(np.median(e["rotation_deg"])), rot_mean=float(np.mean(e["rotation_deg"])),
+                trans_median_pct=float(100 * np.median(e["center"]) / extent))
+
+
+def refined_cams(trainer: Trainer) -> dict:
+    from core.splat.refined import refined_frames
+
+    frames, _, _ = refined_frames(trainer.train_views, trainer.poses)
+    return {f.name: f.camera.cam_from_world for f in frames}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--downscale", type=float, default=4)
+    ap.add_argument("--tiers", default="a,b")
+    ap.add_argument("--init-points", type=int, default=20_000)
+    ap.add_argument("--sweeps", type=int, default=2)
+    ap.add_argument("--sweep-steps", type=int, default=40)
+    ap.add_argument("--blur-steps", type=int, default=0)
+    ap.add_argument("--test-pose-steps", type=int, default=100)
+    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_poses")
+    args = ap.parse_args()
+    if not args.data.is_dir():
+        raise SystemExit(f"{args.data} is absent: this benchmark needs the reference data")
+    rows = []
+    gt, secs = run(args.data, args.out / "true", args, refine=False)
+    rows.append(dict(run="true poses", time_s=secs, **score(gt, args)))
+    print_row(rows[-1])
+    for tier in args.tiers.split(","):
+        folder = args.out / f"noisy_{tier}"
+        folder.mkdir(parents=True, exist_ok=True)
+        scene, truth, noisy = noisy_scene(args.data, folder, tier)
+        extent = gt.extent
+        before = errors(noisy, truth, extent)
+        trainer, secs = run(scene, args.out / f"refined_{tier}", args, refine=True)
+        after = errors(refined_cams(trainer), truth, extent)
+        rows.append(dict(run=f"tier {tier}", time_s=secs, before=before, after=after, **score(trainer, args)))
+        print_row(rows[-1])
+    (args.out / "bench.json").write_text(json.dumps(rows, indent=2))
+
+
+def score(trainer: Trainer, args) -> dict:
+    plain = trainer.evaluate()
+    fitted = trainer.evaluate(test_pose_steps=args.test_pose_steps)
+    return dict(psnr=plain["psnr"], psnr_test_pose=fitted["psnr"])
+
+
+def print_row(r: dict) -> None:
+    err = ""
+    if "after" in r:
+        b, a = r["before"], r["after"]
+        err = (f"  rotation median {b['rot_median']:.3f}° -> {a['rot_median']:.3f}° (mean {a['rot_mean']:.3f}°)"
+               f"  translation median {b['trans_median_pct']:.2f} % -> {a['trans_median_pct']:.3f} % of extent")
+    print(f"{r['run']:>10}: held-out PSNR {r['psnr']:.2f} dB, with test-time poses {r['psnr_test_pose']:.2f} dB, "
+          f"{r['time_s']:.0f} s{err}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

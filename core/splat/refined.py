@@ -1,0 +1,59 @@
+"""The outputs of pose refinement: the refined cameras as a scene folder and a report.
+
+``OUT/cameras/`` holds ``transforms.json`` and ``sparse/0`` (COLMAP text) with every frame of
+the scene at full resolution: training frames at their refined poses (and focal scale),
+held-out frames as they were; image paths point at the original photos. ``OUT/poses.json``
+lists each training camera's correction. Everything is in the initial cameras' frame
+(``poses.gauge_to_initial``); the Gaussians are moved into it too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..gaussians import Gaussians
+from ..io.atomic import atomic_write_text
+from ..io.colmap_text import write_colmap_text
+from ..io.transforms import Frame, write_transforms
+from .poses import CameraPoses, gauge_to_initial, pose_corrections
+
+
+def refined_frames(views, poses: CameraPoses) -> tuple[list[Frame], np.ndarray, np.ndarray]:
+    """(frames at full resolution with refined cameras, initial [C, 4, 4], gauge [4, 4])."""
+    initial = np.stack([v.frame.camera.cam_from_world for v in views]).astype(np.float64)
+    cams, gauge = gauge_to_initial(poses.refined(initial), initial)
+    frames = []
+    for v, V in zip(views, cams):
+        c = v.frame.camera
+        K = np.array(c.K, np.float64)
+        K[0, 0] *= poses.focal_scale()
+        K[1, 1] *= poses.focal_scale()
+        frames.append(dataclasses.replace(v.frame, camera=dataclasses.replace(c, K=K, cam_from_world=V)))
+    return frames, initial, gauge
+
+
+def write_refined(out: Path, train_views, test_views, poses: CameraPoses, g: Gaussians, extent: float,
+                  points: np.ndarray | None = None, colors: np.ndarray | None = None) -> Gaussians:
+    """Write ``OUT/cameras`` and ``OUT/poses.json``; returns ``g`` in the initial cameras' frame."""
+    frames, initial, gauge = refined_frames(train_views, poses)
+    held_out = [v.frame for v in test_views if v.frame is not None]
+    folder = out / "cameras"
+    write_transforms(folder / "transforms.json", frames + held_out)
+    images = Path(frames[0].image_path).parent
+    if points is None:
+        points, colors = np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
+    write_colmap_text(folder / "sparse" / "0", frames + held_out, points, colors, images)
+    corr = pose_corrections(np.stack([f.camera.cam_from_world for f in frames]), initial, extent)
+    report = dict(frame="initial cameras (Sim3 gauge: refined centres aligned onto the initial ones)",
+                  gauge_initial_from_refined=gauge.tolist(), focal_scale=poses.focal_scale(),
+                  extent=extent, cameras=[dict(name=f.name, rotation_deg=r, center=c, center_pct_extent=p)
+                                          for f, r, c, p in zip(frames, corr["rotation_deg"], corr["center"],
+                                                                corr["center_pct_extent"])],
+                  median_rotation_deg=float(np.median(corr["rotation_deg"])),
+                  median_center_pct_extent=float(np.median(corr["center_pct_extent"])))
+    atomic_write_text(out / "poses.json", json.dumps(report, indent=2))
+    return g.transformed(gauge)

@@ -1,0 +1,141 @@
+"""Pose refinement in training: se(3) exp, the gauge, learning, outputs, resume, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from core.cli import main
+from core.io.scene import read_scene
+from core.io.transforms import write_transforms
+from core.sfm.poses import compare_poses
+from core.splat.poses import PoseConfig, gauge_to_initial, perturb, se3_exp
+from core.splat.strategy import DensifyConfig
+from core.splat.trainer import TrainConfig, Trainer, train
+from tests.helpers.splat_scene import make_scene
+
+
+def test_se3_exp_matches_matrix_exponential():
+    rng = np.random.default_rng(0)
+    for scale in (1e-9, 1e-3, 0.5, 2.0):
+        d = rng.normal(size=6) * scale
+        A = np.zeros((4, 4))
+        A[:3, :3] = [[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]]
+        A[:3, 3] = d[3:]
+        ref = torch.linalg.matrix_exp(torch.tensor(A)).numpy()
+        np.testing.assert_allclose(se3_exp(torch.tensor(d)).numpy(), ref, atol=1e-12)
+
+
+def test_gauge_undoes_a_similarity_of_all_cameras():
+    """Refined cameras = initial ones seen from a moved, scaled world → gauge gives them back,
+    and the returned matrix maps points of the moved world back to the initial one."""
+    rng = np.random.default_rng(1)
+    initial = perturb(np.tile(np.eye(4), (6, 1, 1)), 30.0, 2.0, seed=3)
+    S = np.eye(4)
+    S[:3, :3] = 1.7 * se3_exp(torch.tensor([0.3, -0.2, 0.5, 0, 0, 0.0], dtype=torch.float64)).numpy()[:3, :3]
+    S[:3, 3] = rng.normal(size=3)
+    moved = initial @ np.linalg.inv(S)  # the same cameras in a world moved by S ...
+    moved[:, :3, :] *= 1.7  # ... with camera coordinates rescaled to stay rigid
+    cams, initial_from_moved = gauge_to_initial(moved, initial)
+    np.testing.assert_allclose(cams, initial, atol=1e-9)
+    np.testing.assert_allclose(initial_from_moved @ S, np.eye(4), atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def noisy(tmp_path_factory):
+    """A 24-view scene whose training cameras are rotated 2° and moved 3 % of the extent."""
+    root = tmp_path_factory.mktemp("poses")
+    src = read_scene(make_scene(root / "true", n_views=24, size=48, points=True))
+    train_f = [f for f in src.frames if f.split == "train"]
+    V = perturb(np.stack([f.camera.cam_from_world for f in train_f]), 2.0, 0.07, seed=1)
+    frames = [dataclasses.replace(f, camera=dataclasses.replace(f.camera, cam_from_world=v))
+              for f, v in zip(train_f, V)] + src.split("test")
+    write_transforms(root / "noisy" / "transforms.json", frames)
+    return root / "noisy", {f.name: f.camera.cam_from_world for f in train_f}
+
+
+def config(scene, out, **kw):
+    base = dict(scene=scene, out=out, steps=600, init_points=1500, sh_degree=0, checkpoint_every=300,
+                refine_poses=True, pose=PoseConfig(sweeps=1, sweep_steps=40), progress_json=True,
+                progress_every=10 ** 6, densify=DensifyConfig(refine_start=100, refine_every=100,
+                                                              reset_every=10 ** 6, refine_stop=300))
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_refinement_reduces_pose_error_and_writes_the_cameras(noisy, tmp_path):
+    """Gaussians started at the truth (so the poses are what is wrong): the refined cameras
+    are much nearer the true ones, written as a scene, in the initial cameras' frame."""
+    from tests.helpers.splat_scene import ground_truth
+
+    scene, truth = noisy
+    before = compare_poses({f.name: f.camera.cam_from_world for f in read_scene(scene).split("train")}, truth)
+    cfg = config(scene, tmp_path / "out", steps=300, pose=PoseConfig(sweeps=1, sweep_steps=40, warmup=20))
+    t = Trainer(cfg, init=ground_truth())
+    while t.step_count < cfg.steps:
+        t.step()
+    t.save_outputs()
+    refined = read_scene(tmp_path / "out" / "cameras")
+    assert len(refined.frames) == 24 and len(refined.split("test")) == 5
+    after = compare_poses({f.name: f.camera.cam_from_world for f in refined.split("train")}, truth)
+    assert np.median(after["rotation_deg"]) < 0.7 * np.median(before["rotation_deg"])
+    assert np.median(after["center"]) < 0.7 * np.median(before["center"])
+    report = json.loads((tmp_path / "out" / "poses.json").read_text())
+    assert len(report["cameras"]) == 19 and report["median_rotation_deg"] > 1.0
+    # gauge: the refined centres are aligned onto the initial ones (no drift of the whole set)
+    init = read_scene(scene)
+    c0 = np.array([f.camera.center for f in init.split("train")])
+    c1 = np.array([f.camera.center for f in refined.split("train")])
+    assert np.linalg.norm((c1 - c0).mean(0)) < 0.01 * np.linalg.norm(c0 - c0.mean(0), axis=1).max()
+
+
+def test_resume_with_poses_is_exact(noisy, tmp_path):
+    scene, _ = noisy
+    short = dict(steps=120, checkpoint_every=60, pose=PoseConfig(sweeps=0))
+    straight = train(config(scene, tmp_path / "a", **short))
+    t = Trainer(config(scene, tmp_path / "b", **short))
+    while t.step_count < 60:
+        t.step()
+    t.checkpoint(tmp_path / "b" / "checkpoint.pt")
+    resumed = Trainer(config(scene, tmp_path / "b", **short))
+    resumed.restore(tmp_path / "b" / "checkpoint.pt")
+    while resumed.step_count < 120:
+        resumed.step()
+    assert [r.loss for r in straight.log[60:]] == [r.loss for r in resumed.log[60:]]
+    for a, b in zip(straight.poses.rot, resumed.poses.rot):
+        assert torch.equal(a, b)
+
+
+def test_one_view_is_a_clean_error_and_nothing_is_written(tmp_path, capsys):
+    src = read_scene(make_scene(tmp_path / "s", n_views=2, size=16))
+    one = tmp_path / "one"
+    write_transforms(one / "transforms.json", [dataclasses.replace(src.frames[1], split="train"),
+                                               dataclasses.replace(src.frames[0], split="test")])
+    assert main(["train", "--scene", str(one), "--out", str(tmp_path / "o"), "--refine-poses", "--steps", "5"]) == 2
+    err = capsys.readouterr().err
+    assert "--refine-poses needs at least 2 training views" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_test_time_poses_recover_a_moved_held_out_camera(tmp_path):
+    """Gaussians at the truth, one held-out camera 2° off: the fitted pose scores higher."""
+    from core.splat.evaluate import test_time_cameras
+    from core.splat.render import rasterize
+    from tests.helpers.splat_scene import ground_truth
+
+    g = ground_truth()
+    t = [torch.tensor(getattr(g, k)) for k in ("means", "quats", "log_scales", "opacity_logits", "sh")]
+    render = lambda K, V, w, h: rasterize(*t, K, V.float(), w, h, background=torch.ones(3)).rgb  # noqa: E731
+    scene = read_scene(make_scene(tmp_path / "s", n_views=5, size=48))
+    from core.splat.data import load_views
+
+    v = load_views(scene, None, 1.0, np.ones(3, np.float32), scene.frames[:1])[0]
+    off = perturb(v.camera.cam_from_world[None], 2.0, 0.03, seed=4)[0]
+    moved = dataclasses.replace(v, camera=dataclasses.replace(v.camera, cam_from_world=off))
+    (fitted,) = test_time_cameras(render, [moved], 150, 2.4)
+    err = lambda V: np.abs(np.asarray(V, np.float64) - v.camera.cam_from_world).max()  # noqa: E731
+    assert err(fitted.numpy()) < 0.2 * err(off)
