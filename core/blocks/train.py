@@ -69,7 +69,7 @@ def block_trainer(cfg: TrainConfig, scene, train_frames, plan: Plan, b: int,
                   hooks: TrainHooks | None = None) -> Trainer:
     blk = plan.blocks[b]
     bg = np.array(BACKGROUNDS[cfg.background], np.float32)
-    views = load_views(scene, None, cfg.downscale, bg, [train_frames[i] for i in blk.cameras])
+    views = load_views(scene, cfg.downscale, bg, [train_frames[i] for i in blk.cameras])
     g = init_from_points(scene.points[blk.points], scene.colors[blk.points])
     tags = torch.from_numpy(plan.shared_of_point[blk.points]).long()
     bcfg = dataclasses.replace(cfg, out=Path(cfg.out) / "blocks" / f"block_{b}")

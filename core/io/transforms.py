@@ -109,6 +109,11 @@ def _matrix(value, what: str, path: Path) -> np.ndarray:
         raise TesseraError(f"{what} has shape {m.shape}, expected 4x4", path)
     if not np.isfinite(m).all():
         raise TesseraError(f"{what} has non-finite values", path)
+    R = m[:3, :3]
+    err = np.abs(R.T @ R - np.eye(3)).max()
+    if err > 1e-3 or np.linalg.det(R) < 0:
+        raise TesseraError(f"{what}: its 3x3 part is not a rotation (|RᵀR − I| = {err:.3g}, "
+                           f"det {np.linalg.det(R):.3g})", path)
     return m
 
 

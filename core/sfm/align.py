@@ -43,10 +43,6 @@ class Sim3:
         R = self.rotation.T
         return Sim3(1.0 / self.scale, R, -(R @ self.translation) / self.scale)
 
-    def compose(self, b_from_a: "Sim3") -> "Sim3":
-        """``self @ b_from_a``: with ``self = c_from_b`` gives ``c_from_a``."""
-        return Sim3(self.scale * b_from_a.scale, self.rotation @ b_from_a.rotation,
-                    self.scale * self.rotation @ b_from_a.translation + self.translation)
 
 
 def _check_points(source: np.ndarray, target: np.ndarray) -> None:

@@ -1,5 +1,5 @@
 """Local SfM of one cluster: a worker function over plain data, so the same function runs
-in a process pool (``map_clusters``) or on the ranks of torch.distributed (``run_rank``)."""
+in a process pool (``map_clusters``), on every rank under torch.distributed (``distributed``)."""
 
 from __future__ import annotations
 
@@ -73,8 +73,3 @@ def map_clusters(tasks: list[ClusterTask], workers: int) -> list[ClusterResult]:
     with concurrent.futures.ProcessPoolExecutor(min(workers, len(tasks)), mp_context=context) as pool:
         return list(pool.map(reconstruct_cluster, tasks))
 
-
-def run_rank(tasks: list[ClusterTask], rank: int, world_size: int) -> list[ClusterResult]:
-    """The share of ``tasks`` of one rank of ``world_size`` (e.g. under torch.distributed:
-    gather the results, which only hold paths on a shared file system)."""
-    return [reconstruct_cluster(t) for t in tasks[rank::world_size]]

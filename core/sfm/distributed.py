@@ -2,8 +2,8 @@
 
 Rank 0 runs the whole pipeline. Where the adaptive pipeline maps its clusters it
 broadcasts the cluster tasks (plain data: paths on a file system every machine mounts at
-the same place) over torch.distributed (gloo), each rank maps its share (``run_rank``'s
-split, in its own process pool of ``--workers``), and rank 0 gathers the results (model
+the same place) over torch.distributed (gloo), each rank maps its share (every world-th task,
+in its own process pool of ``--workers``), and rank 0 gathers the results (model
 paths). The other ranks only serve cluster rounds until rank 0 says it is done, also when
 rank 0 fails, so no rank is left waiting.
 """

@@ -49,10 +49,9 @@ def load_image(path, size: tuple[int, int], background: np.ndarray) -> tuple[np.
     return a, None
 
 
-def load_views(scene: Scene, split_names: set[str] | None, downscale: float, background: np.ndarray,
-               frames=None) -> list[View]:
-    """Views of ``frames`` (default: the scene's frames in ``split_names``)."""
-    frames = frames if frames is not None else [f for f in scene.frames if split_names is None or f.split in split_names]
+def load_views(scene: Scene, downscale: float, background: np.ndarray, frames=None) -> list[View]:
+    """Views of ``frames`` (default: all the scene's frames)."""
+    frames = frames if frames is not None else scene.frames
     views = []
     for f in frames:
         cam = f.camera.scaled(1.0 / downscale) if downscale != 1 else f.camera

@@ -75,7 +75,7 @@ def evaluate_file(cfg: EvalConfig) -> dict:
     if not test_frames:
         raise TesseraError("no held-out views to evaluate", cfg.scene)
     bg = np.array(BACKGROUNDS[cfg.background], np.float32)
-    views = load_views(scene, None, cfg.downscale, bg, test_frames)
+    views = load_views(scene, cfg.downscale, bg, test_frames)
     g = read_ply(cfg.gaussians)
     out_dir = Path(cfg.out) if cfg.out else Path(cfg.gaussians).parent / "eval"
     with claim_output(out_dir, "eval", [cfg.scene, cfg.gaussians]):

@@ -46,7 +46,7 @@ def nearest_distance(points: np.ndarray, k: int = 3) -> np.ndarray:
     return np.maximum(d.mean(axis=1), 1e-7)
 
 
-def init_from_points(points: np.ndarray, colors: np.ndarray, seed: int = 0, opacity: float = 0.1) -> Gaussians:
+def init_from_points(points: np.ndarray, colors: np.ndarray, opacity: float = 0.1) -> Gaussians:
     """The reference initialisation: isotropic, scale = mean 3-NN distance, colour → DC."""
     n = len(points)
     scale = nearest_distance(points.astype(np.float64))

@@ -130,8 +130,8 @@ class Trainer:
             scene = read_scene(cfg.scene)
             train_f, test_f = split_train_test(scene, cfg.test_every)
             bg = np.array(BACKGROUNDS[cfg.background], np.float32)
-            train_views = load_views(scene, None, cfg.downscale, bg, train_f)
-            test_views = load_views(scene, None, cfg.downscale, bg, test_f)
+            train_views = load_views(scene, cfg.downscale, bg, train_f)
+            test_views = load_views(scene, cfg.downscale, bg, test_f)
         if not train_views:
             raise TesseraError("no training views", cfg.scene)
         self.train_views = [_view_on(v, self.device) for v in train_views]

@@ -133,9 +133,21 @@ def test_test_time_poses_recover_a_moved_held_out_camera(tmp_path):
     scene = read_scene(make_scene(tmp_path / "s", n_views=5, size=48))
     from core.splat.data import load_views
 
-    v = load_views(scene, None, 1.0, np.ones(3, np.float32), scene.frames[:1])[0]
+    v = load_views(scene, 1.0, np.ones(3, np.float32), scene.frames[:1])[0]
     off = perturb(v.camera.cam_from_world[None], 2.0, 0.03, seed=4)[0]
     moved = dataclasses.replace(v, camera=dataclasses.replace(v.camera, cam_from_world=off))
     (fitted,) = test_time_cameras(render, [moved], 150, 2.4)
     err = lambda V: np.abs(np.asarray(V, np.float64) - v.camera.cam_from_world).max()  # noqa: E731
     assert err(fitted.numpy()) < 0.2 * err(off)
+
+
+@pytest.mark.parametrize("bad, message", [(float("nan"), "non-finite"), (2.0, "not a rotation")])
+def test_bad_pose_is_a_clean_error_and_nothing_is_written(tmp_path, capsys, bad, message):
+    make_scene(tmp_path / "s", n_views=4, size=16)
+    meta = json.loads((tmp_path / "s" / "transforms.json").read_text())
+    meta["frames"][1]["transform_matrix"][0][0] = bad
+    (tmp_path / "s" / "transforms.json").write_text(json.dumps(meta))
+    assert main(["train", "--scene", str(tmp_path / "s"), "--out", str(tmp_path / "o"), "--refine-poses"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "transforms.json" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
