@@ -41,8 +41,7 @@ def noisy_scene(data: Path, out: Path, tier: str, seed: int = 0) -> tuple[Path, 
     V = np.stack([f.camera.cam_from_world for f in train])
     extent = scene_extent([f.camera for f in train])
     t = TIERS[tier]
-    scale = extent if t["protocol"] == "fixed" else extent
-    Vn = perturb(V, t["rotation_deg"], t["translation"] * scale, seed=seed, protocol=t["protocol"])
+    Vn = perturb(V, t["rotation_deg"], t["translation"] * extent, seed=seed, protocol=t["protocol"])
     frames = [dataclasses.replace(f, camera=dataclasses.replace(f.camera, cam_from_world=v), split="train")
               for f, v in zip(train, Vn)] + [dataclasses.replace(f, split="test") for f in test]
     write_transforms(out / "transforms.json", frames)

@@ -26,7 +26,7 @@ import torch.distributed as dist
 
 from ..errors import TesseraError
 from ..gaussians import Gaussians
-from ..io.atomic import atomic_write, atomic_write_text
+from ..io.atomic import atomic_write
 from ..io.outdir import claim_output
 from ..io.ply import read_ply, write_ply
 from ..io.scene import read_scene
@@ -121,14 +121,8 @@ def _claimed(cfg: TrainConfig, rank: int, distributed: bool, claim: bool):
         if distributed:
             dist.destroy_process_group()
         raise error
-    try:
+    with held or contextlib.nullcontext():
         yield
-    except BaseException:
-        if held is not None:
-            held.release(failed=True)
-        raise
-    if held is not None:
-        held.release()
 
 
 def _work(rank: int, world: int, cfg: TrainConfig, distributed: bool) -> None:

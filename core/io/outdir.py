@@ -98,8 +98,8 @@ def _check_existing(out: Path, command: str) -> None:
                            "choose another folder", out)
 
 
-def _check_parent(out: Path, min_free_bytes: int) -> Path:
-    """The nearest existing ancestor of ``out``: a writable folder with enough free space."""
+def _check_parent(out: Path, min_free_bytes: int) -> None:
+    """``out`` (or its nearest existing ancestor) is a writable folder with enough free space."""
     p = out.parent
     while not p.exists():
         p = p.parent
@@ -112,7 +112,6 @@ def _check_parent(out: Path, min_free_bytes: int) -> Path:
     if free < min_free_bytes:
         raise TesseraError(f"only {free / 2**20:.0f} MiB free on the output's disk "
                            f"(at least {min_free_bytes / 2**20:.0f} MiB needed)", out)
-    return p
 
 
 def _alive(pid: int) -> bool:

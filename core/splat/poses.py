@@ -114,9 +114,6 @@ class CameraPoses:
         t = min(step / self.total, 1.0)
         return warm * math.exp(t * math.log(self.cfg.lr_final))
 
-    def zero_grad(self) -> None:
-        self.optimizer.zero_grad(set_to_none=True)
-
     def step(self, step: int) -> None:
         scale = self.lr_scale(step)
         for g, lr in zip(self.optimizer.param_groups, self.base_lrs):

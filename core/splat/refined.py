@@ -26,27 +26,24 @@ def refined_frames(views, poses: CameraPoses) -> tuple[list[Frame], np.ndarray, 
     """(frames at full resolution with refined cameras, initial [C, 4, 4], gauge [4, 4])."""
     initial = np.stack([v.frame.camera.cam_from_world for v in views]).astype(np.float64)
     cams, gauge = gauge_to_initial(poses.refined(initial), initial)
-    frames = []
+    frames, focal = [], np.diag([poses.focal_scale(), poses.focal_scale(), 1.0])
     for v, V in zip(views, cams):
         c = v.frame.camera
-        K = np.array(c.K, np.float64)
-        K[0, 0] *= poses.focal_scale()
-        K[1, 1] *= poses.focal_scale()
+        K = focal @ np.asarray(c.K, np.float64)
         frames.append(dataclasses.replace(v.frame, camera=dataclasses.replace(c, K=K, cam_from_world=V)))
     return frames, initial, gauge
 
 
-def write_refined(out: Path, train_views, test_views, poses: CameraPoses, g: Gaussians, extent: float,
-                  points: np.ndarray | None = None, colors: np.ndarray | None = None) -> Gaussians:
+def write_refined(out: Path, train_views, test_views, poses: CameraPoses, g: Gaussians,
+                  extent: float) -> Gaussians:
     """Write ``OUT/cameras`` and ``OUT/poses.json``; returns ``g`` in the initial cameras' frame."""
     frames, initial, gauge = refined_frames(train_views, poses)
     held_out = [v.frame for v in test_views if v.frame is not None]
     folder = out / "cameras"
     write_transforms(folder / "transforms.json", frames + held_out)
     images = Path(frames[0].image_path).parent
-    if points is None:
-        points, colors = np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
-    write_colmap_text(folder / "sparse" / "0", frames + held_out, points, colors, images)
+    write_colmap_text(folder / "sparse" / "0", frames + held_out, np.zeros((0, 3)), np.zeros((0, 3), np.uint8),
+                      images)  # cameras only: the Gaussians are the scene
     corr = pose_corrections(np.stack([f.camera.cam_from_world for f in frames]), initial, extent)
     report = dict(frame="initial cameras (Sim3 gauge: refined centres aligned onto the initial ones)",
                   gauge_initial_from_refined=gauge.tolist(), focal_scale=poses.focal_scale(),

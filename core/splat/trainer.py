@@ -253,15 +253,18 @@ class Trainer:
         k, stop = self.cfg.pose.sweeps, min(self.cfg.densify.refine_stop, self.cfg.steps)
         return {round(stop * (j + 1) / (k + 1)) for j in range(k)} if k > 0 else set()
 
+    def frozen_render(self, sh_degree: int | None = None):
+        """``render(K, cam_from_world, width, height) -> rgb [H, W, 3]`` of the Gaussians as they
+        are now, with no gradient to them (pose fitting, evaluation)."""
+        p = {n: t.detach() for n, t in self.params.items()}
+        degree = self.cfg.sh_degree if sh_degree is None else sh_degree
+        return lambda K, V, w, h: rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"],
+                                            (p["sh0"], p["shN"]), K, V, w, h, background=self.bg,
+                                            sh_degree=degree).rgb
+
     def pose_sweep(self) -> None:
         """Every training camera fitted alone (Gaussians frozen), from its current correction."""
-        p = {n: t.detach() for n, t in self.params.items()}
-        degree = self.sh_degree_at(self.step_count)
-
-        def render(K, V, w, h):
-            return rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
-                             K, V, w, h, background=self.bg, sh_degree=degree).rgb
-
+        render = self.frozen_render(self.sh_degree_at(self.step_count))
         pc = self.cfg.pose
         for i, view in enumerate(self.train_views):
             w, h = view.camera.width, view.camera.height
@@ -278,27 +281,18 @@ class Trainer:
         views = self.test_views if views is None else views
         if not views:
             return {}
+        render = self.frozen_render()
         cams = [v.cam_from_world.to(self.device) for v in views]
         if test_pose_steps > 0:
             from .evaluate import test_time_cameras
 
-            p = {n: t.detach() for n, t in self.params.items()}
-            render = lambda K, V, w, h: rasterize(  # noqa: E731
-                p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]), K, V, w, h,
-                background=self.bg, sh_degree=self.cfg.sh_degree).rgb
             cams = test_time_cameras(render, views, test_pose_steps, self.extent)
         scores = []
         for v, V in zip(views, cams):
-            rgb = self._render_at(v, V)
+            rgb = render(v.K.to(self.device), V, v.camera.width, v.camera.height)
             scores.append((psnr(rgb, v.image), float(ssim(rgb, v.image))))
         return dict(psnr=float(np.mean([s[0] for s in scores])), ssim=float(np.mean([s[1] for s in scores])),
                     views=len(views))
-
-    def _render_at(self, view: View, cam_from_world: torch.Tensor) -> torch.Tensor:
-        p = self.params
-        return rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
-                         view.K.to(self.device), cam_from_world, view.camera.width, view.camera.height,
-                         background=self.bg, sh_degree=self.cfg.sh_degree).rgb
 
     # --- checkpoints --------------------------------------------------------------------------
 
