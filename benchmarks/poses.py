@@ -30,6 +30,7 @@ from core.splat.trainer import TrainConfig, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 TIERS = {"a": dict(rotation_deg=3.0, translation=0.03, protocol="fixed"),
+         "zero": dict(rotation_deg=0.0, translation=0.0, protocol="fixed"),
          "b": dict(rotation_deg=0.15, translation=0.15, protocol="barf")}
 
 

@@ -211,13 +211,17 @@ class Trainer:
         hold = self.cfg.pose.sh_hold if self.poses is not None else 0
         return 0 if step < hold else min((step - hold) // self.cfg.sh_every, self.cfg.sh_degree)
 
-    def loss(self, rgb: torch.Tensor, target: torch.Tensor, step: int) -> torch.Tensor:
-        """Photometric loss (+ the hooks' extra term); coarse to fine: both images blurred early."""
+    def image_loss(self, rgb: torch.Tensor, target: torch.Tensor, step: int) -> torch.Tensor:
+        """Photometric loss; coarse to fine (pose refinement): both images blurred early."""
         pc = self.cfg.pose
         if self.poses is not None and step < pc.blur_steps:
             sigma = pc.blur_sigma * (1 - step / pc.blur_steps)
             rgb, target = blur(rgb, sigma), blur(target, sigma)
-        loss = photometric_loss(rgb, target, self.cfg.ssim_weight)
+        return photometric_loss(rgb, target, self.cfg.ssim_weight)
+
+    def loss(self, rgb: torch.Tensor, target: torch.Tensor, step: int) -> torch.Tensor:
+        """``image_loss`` + the hooks' extra term."""
+        loss = self.image_loss(rgb, target, step)
         if self.hooks.extra_loss is not None:
             loss = loss + self.hooks.extra_loss(self.params)
         return loss
@@ -269,7 +273,8 @@ class Trainer:
         for i, view in enumerate(self.train_views):
             w, h = view.camera.width, view.camera.height
             fit_increment(self.poses.rot[i], self.poses.trans[i], lambda: self.camera(view, i),
-                          lambda K, V: render(K, V, w, h), view.image, pc.sweep_steps, pc.lr_rot, pc.lr_trans)
+                          lambda K, V: render(K, V, w, h), view.image, pc.sweep_steps, pc.lr_rot, pc.lr_trans,
+                          loss=lambda a, b: self.image_loss(a, b, self.step_count))
 
     def _all_optimizers(self) -> list[torch.optim.Optimizer]:
         return list(self.optimizers.values()) + ([self.poses.optimizer] if self.poses is not None else [])
