@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
-from .errors import TesseraError
+from .errors import Interrupted, TesseraError
 
 
 def _info(args) -> int:
@@ -74,8 +76,16 @@ def _sfm(args) -> int:
     return 0
 
 
+class Parser(argparse.ArgumentParser):
+    """Usage errors as one line naming the option (``error: argument --steps: ...``), exit 2."""
+
+    def error(self, message: str):
+        print(f"error: {self.prog}: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m core", description="Tessera reconstruction tools")
+    parser = Parser(prog="python -m core", description="Tessera reconstruction tools")
     sub = parser.add_subparsers(dest="verb", required=True)
     p = sub.add_parser("info", help="summarise a PLY/.splat file, scene folder or COLMAP model")
     p.add_argument("path", type=Path)
@@ -101,10 +111,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate(signum, frame):
+    raise KeyboardInterrupt  # SIGTERM unwinds like Ctrl-C: claims released, work folders removed
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         return args.func(args)
+    except Interrupted as e:
+        print(f"interrupted: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("interrupted: nothing was kept (the output folder is as it was before the run)", file=sys.stderr)
+        return 130
     except TesseraError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import enum
+import math
 import typing
 from pathlib import Path
 
@@ -61,8 +62,41 @@ def to_jsonable(obj):
     return obj
 
 
-def field(default=dataclasses.MISSING, help: str = "", **kw):
-    """``dataclasses.field`` with a help line (a dataclass default becomes a factory)."""
+def field(default=dataclasses.MISSING, help: str = "", ge=None, gt=None, le=None, **kw):
+    """``dataclasses.field`` with a help line (a dataclass default becomes a factory) and,
+    for numbers, an allowed range: ``ge`` (≥), ``gt`` (>), ``le`` (≤); floats must be finite."""
+    meta = {"help": help, "range": (ge, gt, le)}
     if dataclasses.is_dataclass(default) and isinstance(default, type):
-        return dataclasses.field(default_factory=default, metadata={"help": help}, **kw)
-    return dataclasses.field(default=default, metadata={"help": help}, **kw)
+        return dataclasses.field(default_factory=default, metadata=meta, **kw)
+    return dataclasses.field(default=default, metadata=meta, **kw)
+
+
+def range_problem(value, rng) -> str | None:
+    """Why ``value`` is outside ``rng = (ge, gt, le)`` (or not finite), else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    if isinstance(value, float) and not math.isfinite(value):
+        return "must be a finite number"
+    ge, gt, le = rng
+    if ge is not None and value < ge:
+        return f"must be >= {ge}"
+    if gt is not None and value <= gt:
+        return f"must be > {gt}"
+    if le is not None and value > le:
+        return f"must be <= {le}"
+    return None
+
+
+def validate(obj, prefix: str = "") -> None:
+    """``TesseraError`` naming the first option of dataclass ``obj`` (nested too) whose value
+    is outside its range: ``--downscale must be > 0, got 0.0``."""
+    from .errors import TesseraError
+
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            validate(value, prefix + f.name + "_")
+            continue
+        problem = range_problem(value, f.metadata.get("range", (None, None, None)))
+        if problem:
+            raise TesseraError(f"--{(prefix + f.name).replace('_', '-')} {problem}, got {value}")

@@ -16,3 +16,9 @@ class TesseraError(Exception):
     def __init__(self, message: str, path: str | os.PathLike | None = None):
         self.path = None if path is None else os.fspath(path)
         super().__init__(f"{self.path}: {message}" if self.path else message)
+
+
+class Interrupted(TesseraError):
+    """The user stopped a run (Ctrl-C or SIGTERM); the message says what was kept. Exit 130."""
+
+    exit_code = 130

@@ -26,13 +26,13 @@ from ..splat.model import PARAM_NAMES
 class ConsensusConfig:
     """ADMM consensus of shared Gaussians."""
 
-    interval: int = field(50, "steps between consensus rounds")
-    start: int = field(-1, "first consensus step (−1: when densification stops)")
-    rho: float = field(1e-2, "initial penalty ρ")
-    over_relaxation: float = field(1.5, "α of the over-relaxed global step (1: none)")
-    balance_mu: float = field(10.0, "residual ratio that triggers a change of ρ")
-    balance_tau: float = field(2.0, "factor by which ρ changes")
-    lr_decay: float = field(0.3, "once consensus starts, every lr shrinks to this fraction by the end")
+    interval: int = field(50, "steps between consensus rounds", ge=1)
+    start: int = field(-1, "first consensus step (−1: when densification stops)", ge=-1)
+    rho: float = field(1e-2, "initial penalty ρ", gt=0)
+    over_relaxation: float = field(1.5, "α of the over-relaxed global step (1: none)", gt=0, le=2)
+    balance_mu: float = field(10.0, "residual ratio that triggers a change of ρ", gt=1)
+    balance_tau: float = field(2.0, "factor by which ρ changes", gt=1)
+    lr_decay: float = field(0.3, "once consensus starts, every lr shrinks to this fraction by the end", gt=0, le=1)
 
 
 def shared_width(params: dict[str, torch.Tensor]) -> int:

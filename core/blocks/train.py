@@ -24,6 +24,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from ..config import validate
 from ..errors import TesseraError
 from ..gaussians import Gaussians
 from ..io.atomic import atomic_write
@@ -260,8 +261,7 @@ def _free_port() -> int:
 
 def train_blocks(cfg: TrainConfig) -> Path:
     """Run the blockwise trainer: under torchrun in this process, else spawn ``workers``."""
-    if cfg.blocks < 1 or cfg.workers < 1:
-        raise TesseraError(f"--blocks {cfg.blocks} and --workers {cfg.workers} must be at least 1")
+    validate(cfg)
     if "RANK" in os.environ and "WORLD_SIZE" in os.environ:  # launched by torchrun
         worker(int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"]), cfg, "env://", claim=True)
         return Path(cfg.out) / "gaussians.ply"

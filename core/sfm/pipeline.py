@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import validate
 from ..errors import TesseraError
 from ..io.outdir import WORK, claim_output
 from .align import AlignConfig, align_sim3
@@ -133,15 +134,8 @@ def _reconstruct(cfg: SfmConfig, photos: Photos, priors: dict, report: Report, c
 
 
 def check_config(cfg: SfmConfig) -> None:
-    """Reject settings that cannot work, naming the option."""
-    if cfg.workers < 1:
-        raise TesseraError(f"--workers must be at least 1, got {cfg.workers}")
-    if cfg.cluster_size < 3:
-        raise TesseraError(f"--cluster-size must be at least 3, got {cfg.cluster_size}")
-    if cfg.prior_sigma < 0:
-        raise TesseraError(f"--prior-sigma must be >= 0, got {cfg.prior_sigma}")
-    if not 0 <= cfg.overlap <= 1:
-        raise TesseraError(f"--overlap must be within [0, 1], got {cfg.overlap}")
+    """Reject settings that cannot work, naming the option (the ranges of ``SfmConfig``)."""
+    validate(cfg)
 
 
 def summary_line(report: dict, out: Path) -> str:

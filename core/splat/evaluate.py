@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..config import field
+from ..config import field, validate
 from ..errors import TesseraError
 from ..io.atomic import atomic_write, atomic_write_text
 from ..io.outdir import claim_output
@@ -29,13 +29,13 @@ class EvalConfig:
 
     scene: Path = field(help="scene folder")
     gaussians: Path = field(help="3DGS PLY to evaluate")
-    downscale: float = field(1.0, "divide image width and height by this")
+    downscale: float = field(1.0, "divide image width and height by this", gt=0)
     background: str = field("white", "background colour: white or black")
-    test_every: int = field(8, "hold out every n-th view when the scene has no test split")
+    test_every: int = field(8, "hold out every n-th view when the scene has no test split", ge=1)
     out: Path | None = field(None, "report folder (default: beside the PLY, eval/)")
     refine_test_poses: bool = field(False, "also score each held-out view after fitting its pose with the "
                                     "Gaussians frozen (BARF's protocol); the report gives both")
-    test_pose_steps: int = field(100, "Adam steps per held-out view with --refine-test-poses")
+    test_pose_steps: int = field(100, "Adam steps per held-out view with --refine-test-poses", ge=1)
 
 
 def save_png(path: Path, image: np.ndarray) -> None:
@@ -68,6 +68,7 @@ def plot_curve(log: list[dict], path: Path) -> None:
 
 @torch.no_grad()
 def evaluate_file(cfg: EvalConfig) -> dict:
+    validate(cfg)
     if cfg.background not in BACKGROUNDS:
         raise TesseraError(f"unknown background {cfg.background!r} (white or black)")
     scene = read_scene(cfg.scene, load_points=False)

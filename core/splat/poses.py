@@ -31,18 +31,18 @@ from ..config import field
 class PoseConfig:
     """Camera-pose refinement during training (``--refine-poses``)."""
 
-    lr_rot: float = field(1e-2, "initial rotation lr (radians per step, Adam)")
-    lr_trans: float = field(1e-2, "initial translation lr (× scene extent)")
-    lr_final: float = field(0.01, "lrs decay exponentially to this fraction by the last step")
-    warmup: int = field(100, "steps of linear lr warm-up from 0")
+    lr_rot: float = field(1e-2, "initial rotation lr (radians per step, Adam)", ge=0)
+    lr_trans: float = field(1e-2, "initial translation lr (× scene extent)", ge=0)
+    lr_final: float = field(0.01, "lrs decay exponentially to this fraction by the last step", gt=0, le=1)
+    warmup: int = field(100, "steps of linear lr warm-up from 0", ge=0)
     focal: bool = field(False, "also refine one focal-length scale shared by all cameras")
-    lr_focal: float = field(1e-3, "lr of the log focal-length scale")
-    blur_steps: int = field(0, "coarse to fine: render and photo blurred over the first steps (0: off)")
-    blur_sigma: float = field(4.0, "coarse to fine: initial blur, pixels (decays linearly to 0)")
-    sh_hold: int = field(0, "SH degree held at 0 for the first steps while the poses settle")
+    lr_focal: float = field(1e-3, "lr of the log focal-length scale", ge=0)
+    blur_steps: int = field(0, "coarse to fine: render and photo blurred over the first steps (0: off)", ge=0)
+    blur_sigma: float = field(4.0, "coarse to fine: initial blur, pixels (decays linearly to 0)", ge=0)
+    sh_hold: int = field(0, "SH degree held at 0 for the first steps while the poses settle", ge=0)
     sweeps: int = field(0, "pose sweeps: this many times, evenly spread before densification stops, "
-                        "every training camera is fitted alone with the Gaussians frozen")
-    sweep_steps: int = field(50, "Adam steps per camera in a sweep")
+                        "every training camera is fitted alone with the Gaussians frozen", ge=0)
+    sweep_steps: int = field(50, "Adam steps per camera in a sweep", ge=1)
 
 
 def hat(w: Tensor) -> Tensor:

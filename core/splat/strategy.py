@@ -21,16 +21,16 @@ from .project import quat_to_rotmat
 class DensifyConfig:
     """Schedule and thresholds (defaults: the reference's)."""
 
-    refine_start: int = field(500, "first step that densifies")
-    refine_stop: int = field(15_000, "last step that densifies")
-    refine_every: int = field(100, "steps between densifications")
-    reset_every: int = field(3000, "steps between opacity resets")
-    grow_grad2d: float = field(0.0002, "mean view-space gradient (NDC units) that grows a Gaussian")
-    grow_scale3d: float = field(0.01, "largest scale (× scene extent) that clones rather than splits")
-    prune_opacity: float = field(0.005, "opacity below which a Gaussian is pruned")
-    prune_scale3d: float = field(0.1, "largest scale (× scene extent) kept after a reset")
-    prune_scale2d: float = field(0.15, "largest screen radius (× image size) kept after a reset")
-    max_gaussians: int = field(3_000_000, "never grow beyond this many Gaussians")
+    refine_start: int = field(500, "first step that densifies", ge=0)
+    refine_stop: int = field(15_000, "last step that densifies", ge=0)
+    refine_every: int = field(100, "steps between densifications", ge=1)
+    reset_every: int = field(3000, "steps between opacity resets", ge=1)
+    grow_grad2d: float = field(0.0002, "mean view-space gradient (NDC units) that grows a Gaussian", gt=0)
+    grow_scale3d: float = field(0.01, "largest scale (× scene extent) that clones rather than splits", gt=0)
+    prune_opacity: float = field(0.005, "opacity below which a Gaussian is pruned", ge=0, le=1)
+    prune_scale3d: float = field(0.1, "largest scale (× scene extent) kept after a reset", gt=0)
+    prune_scale2d: float = field(0.15, "largest screen radius (× image size) kept after a reset", gt=0)
+    max_gaussians: int = field(3_000_000, "never grow beyond this many Gaussians", ge=1)
 
 
 @dataclass

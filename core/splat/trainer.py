@@ -19,8 +19,9 @@ import numpy as np
 import torch
 
 from ..blocks.consensus import ConsensusConfig
-from ..config import field, to_jsonable
-from ..errors import TesseraError
+from ..config import field, to_jsonable, validate
+from ..errors import Interrupted, TesseraError
+from ..interrupt import stop_requests
 from ..io.atomic import atomic_write, atomic_write_text
 from ..io.outdir import claim_output
 from ..io.ply import write_ply
@@ -42,35 +43,35 @@ class TrainConfig:
 
     scene: Path = field(help="scene folder (transforms.json or sparse/ COLMAP model, images)")
     out: Path = field(help="output folder")
-    steps: int = field(30_000, "training steps")
-    downscale: float = field(1.0, "divide image width and height by this")
+    steps: int = field(30_000, "training steps", ge=1)
+    downscale: float = field(1.0, "divide image width and height by this", gt=0)
     background: str = field("white", "background colour: white or black")
     seed: int = field(0, "seed of view order, initialisation and splits")
-    sh_degree: int = field(3, "final SH degree")
-    sh_every: int = field(1000, "steps between SH degree increases")
-    lr_means: float = field(1.6e-4, "initial position lr (× scene extent)")
-    lr_means_final: float = field(1.6e-6, "final position lr (× scene extent), exponential decay")
-    lr_sh0: float = field(2.5e-3, "lr of the DC colour")
-    lr_shN: float = field(2.5e-3 / 20, "lr of the higher SH coefficients")
-    lr_opacity: float = field(0.05, "lr of opacity logits")
-    lr_scales: float = field(5e-3, "lr of log-scales")
-    lr_quats: float = field(1e-3, "lr of quaternions")
-    ssim_weight: float = field(0.2, "λ in (1 − λ)·L1 + λ·D-SSIM")
-    init_points: int = field(100_000, "random initial Gaussians when the scene has no sparse points")
-    test_every: int = field(8, "hold out every n-th view when the scene has no test split")
-    checkpoint_every: int = field(1000, "steps between checkpoints")
-    progress_every: int = field(10, "steps between progress reports")
+    sh_degree: int = field(3, "final SH degree", ge=0, le=3)
+    sh_every: int = field(1000, "steps between SH degree increases", ge=1)
+    lr_means: float = field(1.6e-4, "initial position lr (× scene extent)", gt=0)
+    lr_means_final: float = field(1.6e-6, "final position lr (× scene extent), exponential decay", gt=0)
+    lr_sh0: float = field(2.5e-3, "lr of the DC colour", ge=0)
+    lr_shN: float = field(2.5e-3 / 20, "lr of the higher SH coefficients", ge=0)
+    lr_opacity: float = field(0.05, "lr of opacity logits", ge=0)
+    lr_scales: float = field(5e-3, "lr of log-scales", ge=0)
+    lr_quats: float = field(1e-3, "lr of quaternions", ge=0)
+    ssim_weight: float = field(0.2, "λ in (1 − λ)·L1 + λ·D-SSIM", ge=0, le=1)
+    init_points: int = field(100_000, "random initial Gaussians when the scene has no sparse points", ge=1)
+    test_every: int = field(8, "hold out every n-th view when the scene has no test split", ge=1)
+    checkpoint_every: int = field(1000, "steps between checkpoints", ge=1)
+    progress_every: int = field(10, "steps between progress reports", ge=1)
     progress_json: bool = field(False, "one JSON object per line on stdout instead of a progress bar")
     resume: bool = field(False, "continue from OUT/checkpoint.pt")
-    threads: int = field(0, "CPU threads (0: all cores)")
+    threads: int = field(0, "CPU threads (0: all cores)", ge=0)
     device: str = field("cpu", "torch device of parameters and images: cpu, cuda or mps")
     densify: DensifyConfig = field(DensifyConfig, "adaptive density control")
     refine_poses: bool = field(False, "optimise the training cameras' poses with the Gaussians")
     pose: PoseConfig = field(PoseConfig, "pose refinement (with --refine-poses)")
-    blocks: int = field(1, "blockwise training: number of blocks K")
-    workers: int = field(1, "blockwise training: worker processes on this machine")
-    overlap: float = field(0.2, "blockwise training: block enlargement ratio on each side")
-    timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this")
+    blocks: int = field(1, "blockwise training: number of blocks K", ge=1)
+    workers: int = field(1, "blockwise training: worker processes on this machine", ge=1)
+    overlap: float = field(0.2, "blockwise training: block enlargement ratio on each side", ge=0)
+    timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this", gt=0)
     consensus: ConsensusConfig = field(ConsensusConfig, "ADMM consensus of shared Gaussians")
 
 
@@ -317,6 +318,7 @@ class Trainer:
             state = torch.load(path, map_location=self.device, weights_only=False)
         except Exception as e:
             raise TesseraError(f"cannot read checkpoint: {e}", path) from None
+        self._check_resumable(state, path)
         self.params = {n: torch.nn.Parameter(t.clone()) for n, t in state["params"].items()}
         self.optimizers = self._optimizers()
         for n, o in self.optimizers.items():
@@ -327,6 +329,22 @@ class Trainer:
         self.step_count, self.log = state["step"], [StepRecord(**r) for r in state["log"]]
         if self.poses is not None and state.get("poses") is not None:
             self.poses.load_state_dict(state["poses"])
+
+    RESUME_KEYS = ("scene", "downscale", "sh_degree", "seed", "background", "test_every", "refine_poses")
+
+    def _check_resumable(self, state: dict, path: Path) -> None:
+        """The checkpoint was written by this scene and these settings, at or before --steps."""
+        saved, now = state.get("config") or {}, to_jsonable(self.cfg)
+        same = lambda k: (str(Path(saved[k]).resolve()) == str(Path(now[k]).resolve()) if k == "scene"  # noqa: E731
+                          else saved[k] == now[k])
+        diff = [f"--{k.replace('_', '-')} {saved[k]} (now {now[k]})" for k in self.RESUME_KEYS
+                if k in saved and not same(k)]
+        if diff:
+            raise TesseraError("cannot resume: the checkpoint was trained with " + ", ".join(diff)
+                               + "; use the same settings or a new --out", path)
+        if state["step"] > self.cfg.steps:
+            raise TesseraError(f"cannot resume: the checkpoint is at step {state['step']}, beyond "
+                               f"--steps {self.cfg.steps}", path)
 
     def save_outputs(self) -> Path:
         out = Path(self.cfg.out)
@@ -343,6 +361,7 @@ class Trainer:
 
 def train(cfg: TrainConfig) -> Trainer:
     """Run (or resume) training to ``cfg.steps``; write the outputs. Returns the trainer."""
+    validate(cfg)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
         from .kernels import set_threads
@@ -358,11 +377,16 @@ def _train(cfg: TrainConfig) -> Trainer:
     if cfg.resume and ckpt.is_file():
         trainer.restore(ckpt)
     progress = Progress(cfg, trainer.step_count)
-    while trainer.step_count < cfg.steps:
-        rec = trainer.step()
-        progress.update(rec)
-        if trainer.step_count % cfg.checkpoint_every == 0 or trainer.step_count == cfg.steps:
-            trainer.checkpoint(ckpt)
+    with stop_requests() as stopped:
+        while trainer.step_count < cfg.steps:
+            rec = trainer.step()
+            progress.update(rec)
+            if trainer.step_count % cfg.checkpoint_every == 0 or trainer.step_count == cfg.steps or stopped():
+                trainer.checkpoint(ckpt)
+            if stopped() and trainer.step_count < cfg.steps:
+                progress.close()
+                raise Interrupted(f"stopped at step {trainer.step_count}/{cfg.steps}, checkpoint saved: "
+                                  "the same command with --resume continues exactly", cfg.out)
     progress.close()
     trainer.save_outputs()
     return trainer
