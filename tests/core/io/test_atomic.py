@@ -1,5 +1,6 @@
 """Atomic writes: a failure mid-write leaves no partial file and keeps the old one."""
 
+import os
 import pytest
 
 from core.io.atomic import atomic_dir, atomic_write
@@ -34,3 +35,16 @@ def test_atomic_dir(tmp_path):
             raise ValueError
     assert sorted(p.name for p in d.iterdir()) == ["a.txt"]
     assert [p.name for p in tmp_path.iterdir()] == ["model"]
+
+
+def test_modes_follow_the_umask(tmp_path):
+    old = os.umask(0o022)
+    try:
+        with atomic_write(tmp_path / "f.bin") as f:
+            f.write(b"x")
+        with atomic_dir(tmp_path / "d") as tmp:
+            (tmp / "inner").write_text("y")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "f.bin").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "d").stat().st_mode & 0o777 == 0o755
