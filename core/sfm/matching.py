@@ -3,6 +3,7 @@ matching of chosen pairs, two-view geometric verification, and the resulting vie
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,10 +40,46 @@ def extract(db_path: Path, photos: Photos, cfg: SfmConfig) -> None:
 
 def match(db_path: Path, names: list[str], pairs: np.ndarray, work: Path, cfg: SfmConfig) -> None:
     """Match and verify the image pairs ``[M, 2]`` (indices into ``names``)."""
+    pairs_file = work / "pairs.txt"
+    with _plain_names(db_path, names) as plain:  # COLMAP's pairs file is split on whitespace
+        pairs_file.write_text("".join(f"{plain[i]} {plain[j]}\n" for i, j in pairs), encoding="utf-8")
+        _match_file(db_path, pairs_file, cfg)
+
+
+@contextlib.contextmanager
+def _plain_names(db_path: Path, names: list[str]):
+    """``names`` as the pairs file can hold them: photos whose names contain whitespace are
+    renamed in the database to an alias for the matching, and named back afterwards."""
     import pycolmap
 
-    pairs_file = work / "pairs.txt"
-    pairs_file.write_text("".join(f"{names[i]} {names[j]}\n" for i, j in pairs))
+    plain = list(names)
+    renamed = {}
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        for k, name in enumerate(names):
+            if any(c.isspace() for c in name):
+                image = db.read_image_with_name(name)
+                plain[k] = renamed[name] = f"tessera-alias-{image.image_id}{Path(name).suffix.replace(' ', '')}"
+                image.name = plain[k]
+                db.update_image(image)
+    finally:
+        db.close()
+    try:
+        yield plain
+    finally:
+        db = pycolmap.Database.open(str(db_path))
+        try:
+            for name, alias in renamed.items():
+                image = db.read_image_with_name(alias)
+                image.name = name
+                db.update_image(image)
+        finally:
+            db.close()
+
+
+def _match_file(db_path: Path, pairs_file: Path, cfg: SfmConfig) -> None:
+    import pycolmap
+
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = cfg.threads
     verification = pycolmap.TwoViewGeometryOptions()

@@ -128,3 +128,21 @@ def test_cli_global_without_undistortion(herz_photos, tmp_path):
     for f in scene.frames:  # the photos themselves, with the model's (distorted) camera
         assert f.image_path.read_bytes() == (herz_photos[0] / f.name).read_bytes()
     assert json.loads((out / "report.json").read_text())["method"] == "global"
+
+
+def test_photo_names_with_spaces_quotes_and_non_ascii_register_like_plain_names(herz_photos, tmp_path, capsys):
+    root, truth = herz_photos
+    photos = tmp_path / "odd names"
+    photos.mkdir()
+    odd = ["a photo.jpg", "it's here.jpg", 'say "cheese".jpg', "Herz–Jesu é.jpg", "tab\there.jpg",
+           "x  y.jpg", "plain.jpg", "日本.jpg"]
+    renamed = {}
+    for name, new in zip(sorted(truth), odd):
+        shutil.copy2(root / name, photos / new)
+        renamed[new] = truth[name]
+    out = tmp_path / "scene"
+    assert main(["sfm", "--images", str(photos), "--out", str(out), "--threads", "2"]) == 0
+    assert "registered 8/8 photos" in capsys.readouterr().out
+    scene = read_scene(out)
+    errors = compare_poses({f.name: f.camera.cam_from_world for f in scene.frames}, renamed)
+    assert errors["registered"] == 8 and np.max(errors["rotation_deg"]) < 1.0
