@@ -14,6 +14,7 @@ from .align import AlignConfig, align_sim3
 from .config import Method, SfmConfig
 from .distributed import ClusterGroup, launched
 from .inputs import Photos, find_photos
+from .logs import colmap_logs
 from .mapping import MapperConfig, map_global, map_hierarchical, map_incremental, require
 from .matching import database_stats, extract, match
 from .output import write_scene
@@ -112,22 +113,23 @@ def _run_sfm(cfg: SfmConfig, cluster_mapper) -> dict:
 
 
 def _reconstruct(cfg: SfmConfig, photos: Photos, priors: dict, report: Report, cluster_mapper) -> dict:
-    """Features to scene folder, in the claimed output's work folder."""
-    work = Path(cfg.out) / WORK
+    """Features to scene folder, in the claimed output's work folder; COLMAP logs in OUT/logs."""
+    work, db = Path(cfg.out) / WORK, Path(cfg.out) / WORK / "database.db"
     work.mkdir()
     try:
-        db = work / "database.db"
-        features_and_matches(db, work, photos, priors, cfg, report)
-        rec = map_scene(db, photos.root, photos.names, priors, work, cfg, report, cluster_mapper)
-        if priors:
-            georegister(rec, priors, report)
-            if cfg.prior_sigma > 0 and report.stats["georegistered"]:
-                with report.stage("prior_bundle_adjustment"):
-                    report.stats["prior_bundle_adjustment"] = prior_bundle_adjustment(rec, priors, cfg.prior_sigma)
-        report.stats["reconstruction"] = reconstruction_stats(rec)
-        report.stats["unregistered"] = sorted(set(photos.names) - set(camera_poses(rec)))
-        with report.stage("output"):
-            write_scene(Path(cfg.out), work, rec, photos.root, report.as_json(), cfg.undistort)
+        with colmap_logs(Path(cfg.out) / "logs", cfg.verbose):
+            features_and_matches(db, work, photos, priors, cfg, report)
+            rec = map_scene(db, photos.root, photos.names, priors, work, cfg, report, cluster_mapper)
+            if priors:
+                georegister(rec, priors, report)
+                if cfg.prior_sigma > 0 and report.stats["georegistered"]:
+                    with report.stage("prior_bundle_adjustment"):
+                        report.stats["prior_bundle_adjustment"] = prior_bundle_adjustment(rec, priors,
+                                                                                          cfg.prior_sigma)
+            report.stats["reconstruction"] = reconstruction_stats(rec)
+            report.stats["unregistered"] = sorted(set(photos.names) - set(camera_poses(rec)))
+            with report.stage("output"):
+                write_scene(Path(cfg.out), work, rec, photos.root, report.as_json(), cfg.undistort)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return report.as_json()

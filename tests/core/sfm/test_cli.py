@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -146,3 +147,22 @@ def test_photo_names_with_spaces_quotes_and_non_ascii_register_like_plain_names(
     scene = read_scene(out)
     errors = compare_poses({f.name: f.camera.cam_from_world for f in scene.frames}, renamed)
     assert errors["registered"] == 8 and np.max(errors["rotation_deg"]) < 1.0
+
+
+def test_colmap_logs_go_into_the_output_not_the_temp_folder(herz_photos, tmp_path):
+    import subprocess
+    import sys
+    import tempfile
+
+    from tests.conftest import ROOT
+
+    root, _ = herz_photos
+    out = tmp_path / "scene"
+    p = subprocess.Popen([sys.executable, "-m", "core", "sfm", "--images", str(root), "--out", str(out),
+                          "--method", "incremental", "--threads", "2"], cwd=ROOT, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    _, err = p.communicate(timeout=600)
+    assert p.returncode == 0, err
+    logs = list((out / "logs").iterdir())
+    assert logs and any(".log.INFO." in f.name and f.stat().st_size > 0 for f in logs)
+    assert not [f for f in Path(tempfile.gettempdir()).glob(f"*.log.*.{p.pid}")]
