@@ -72,7 +72,10 @@ def _sfm(args) -> int:
     from .sfm.config import SfmConfig
     from .sfm.pipeline import run_sfm, summary_line
 
-    print(summary_line(run_sfm(dataclass_from_args(SfmConfig, args)), args.out))
+    report = run_sfm(dataclass_from_args(SfmConfig, args))
+    for name, why in report.get("skipped", {}).items():
+        print(f"warning: skipped {name}: {why}", file=sys.stderr)
+    print(summary_line(report, args.out))
     return 0
 
 

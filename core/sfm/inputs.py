@@ -36,6 +36,8 @@ def _decodes(path: Path) -> str | None:
 def find_photos(root: str | Path) -> Photos:
     """All decodable photos under ``root``; raises unless at least two are usable."""
     root = Path(root)
+    if root.is_file():
+        raise TesseraError("--images must be a folder of photos, this is a file", root)
     if not root.is_dir():
         raise TesseraError("image folder does not exist", root)
     files = sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() in PHOTO_SUFFIXES

@@ -26,7 +26,9 @@ def test_cli_writes_a_scene_folder(herz_photos, tmp_path, capsys):
     photos = _photos_with_corrupt(herz_photos, tmp_path)
     out = tmp_path / "scene"
     assert main(["sfm", "--images", str(photos), "--out", str(out), "--threads", "2"]) == 0
-    assert "registered 8/8 photos, 1 skipped" in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert "registered 8/8 photos, 1 skipped" in captured.out
+    assert "warning: skipped broken.jpg: cannot decode" in captured.err
     report = json.loads((out / "report.json").read_text())
     assert list(report["skipped"]) == ["broken.jpg"] and "cannot decode" in report["skipped"]["broken.jpg"]
     assert {"extraction", "matching", "guidance", "clusters", "merge"} <= set(report["timings_s"])  # adaptive, the default
@@ -166,3 +168,10 @@ def test_colmap_logs_go_into_the_output_not_the_temp_folder(herz_photos, tmp_pat
     logs = list((out / "logs").iterdir())
     assert logs and any(".log.INFO." in f.name and f.stat().st_size > 0 for f in logs)
     assert not [f for f in Path(tempfile.gettempdir()).glob(f"*.log.*.{p.pid}")]
+
+
+def test_images_option_pointing_at_a_file(tmp_path, capsys):
+    f = tmp_path / "photo.jpg"
+    f.write_bytes(b"x")
+    err = _run_error(["sfm", "--images", str(f), "--out", str(tmp_path / "o")], capsys)
+    assert "must be a folder of photos, this is a file" in err and not (tmp_path / "o").exists()
