@@ -30,8 +30,10 @@ class View:
         return torch.tensor(self.camera.cam_from_world, dtype=torch.float32)
 
 
-def load_image(path, size: tuple[int, int], background: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """RGB float [H, W, 3] resized to ``size`` (W, H), RGBA composited on ``background``."""
+def load_image(path, size: tuple[int, int], background: np.ndarray,
+               declared: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """RGB float [H, W, 3] resized to ``size`` (W, H), RGBA composited on ``background``;
+    ``declared``: the (W, H) the scene file gives the image, which it must have."""
     from PIL import Image, UnidentifiedImageError
 
     try:
@@ -39,6 +41,9 @@ def load_image(path, size: tuple[int, int], background: np.ndarray) -> tuple[np.
         im.load()
     except (OSError, UnidentifiedImageError) as e:
         raise TesseraError(f"cannot read image: {e}", path) from None
+    if declared is not None and im.size != tuple(declared):
+        raise TesseraError(f"image is {im.size[0]}x{im.size[1]} but its camera declares "
+                           f"{declared[0]}x{declared[1]} (it would be stretched)", path)
     im = im.convert("RGBA") if im.mode in ("RGBA", "LA", "P") else im.convert("RGB")
     if im.size != tuple(size):
         im = im.resize(size, Image.LANCZOS)
@@ -57,7 +62,8 @@ def load_views(scene: Scene, downscale: float, background: np.ndarray, frames=No
         cam = f.camera.scaled(1.0 / downscale) if downscale != 1 else f.camera
         if cam.has_distortion:
             raise TesseraError("distorted camera: undistort the images first (the SfM step does)", f.image_path)
-        rgb, alpha = load_image(f.image_path, (cam.width, cam.height), background)
+        rgb, alpha = load_image(f.image_path, (cam.width, cam.height), background,
+                                (f.camera.width, f.camera.height))
         views.append(View(f.image_path.stem, cam, torch.from_numpy(rgb),
                           None if alpha is None else torch.from_numpy(alpha), f))
     return views

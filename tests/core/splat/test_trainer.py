@@ -139,3 +139,16 @@ def test_trainer_puts_parameters_and_images_on_its_device(scene, tmp_path):
     assert trainer.device == torch.device("cpu") and trainer.cfg.device == "cpu"
     assert all(p.device.type == "cpu" for p in trainer.params.values())
     assert trainer.train_views[0].image.device.type == "cpu"
+
+
+def test_image_of_another_size_than_declared_is_refused(tmp_path, capsys):
+    from PIL import Image
+
+    from core.cli import main
+
+    root = make_scene(tmp_path / "s", n_views=4, size=16)
+    Image.new("RGB", (20, 16)).save(root / "images" / "001.png")
+    assert main(["train", "--scene", str(root), "--out", str(tmp_path / "o"), "--steps", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "001.png: image is 20x16 but its camera declares 16x16" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
