@@ -34,3 +34,16 @@ def colmap_logs(folder: Path, verbose: bool = False):
             os.environ.pop("GLOG_log_dir", None)
         else:
             os.environ["GLOG_log_dir"] = old_env
+
+
+@contextlib.contextmanager
+def log_flags_kept():
+    """Restore glog's stderr flags after a pycolmap call that changes them for the rest of
+    the process (``global_mapping`` and ``bundle_adjustment`` turn ``alsologtostderr`` on)."""
+    import pycolmap
+
+    old = pycolmap.logging.logtostderr, pycolmap.logging.alsologtostderr
+    try:
+        yield
+    finally:
+        pycolmap.logging.logtostderr, pycolmap.logging.alsologtostderr = old

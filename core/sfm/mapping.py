@@ -70,8 +70,11 @@ def map_global(db_path: Path, image_dir: Path, work: Path, cfg: MapperConfig, na
     """GLOMAP global mapping; the largest model, or None."""
     import pycolmap
 
+    from .logs import log_flags_kept
+
     work.mkdir(parents=True, exist_ok=True)
-    return largest(pycolmap.global_mapping(db_path, image_dir, work, global_options(cfg, names)))
+    with log_flags_kept():
+        return largest(pycolmap.global_mapping(db_path, image_dir, work, global_options(cfg, names)))
 
 
 def map_hierarchical(db_path: Path, image_dir: Path, work: Path, cfg: MapperConfig, workers: int,

@@ -38,7 +38,10 @@ def robust_bundle_adjustment(rec, iterations: int = ROBUST_ITERATIONS) -> None:
     """Bundle adjustment of poses, intrinsics and points of ``rec``, in place, under a Cauchy loss."""
     import pycolmap
 
-    pycolmap.bundle_adjustment(rec, robust_options(iterations))
+    from .logs import log_flags_kept
+
+    with log_flags_kept():  # pycolmap's bundle_adjustment turns glog's alsologtostderr on
+        pycolmap.bundle_adjustment(rec, robust_options(iterations))
 
 
 def prior_bundle_adjustment(rec, priors: dict[str, np.ndarray], sigma: float) -> dict:

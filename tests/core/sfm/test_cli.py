@@ -161,10 +161,12 @@ def test_colmap_logs_go_into_the_output_not_the_temp_folder(herz_photos, tmp_pat
     root, _ = herz_photos
     out = tmp_path / "scene"
     p = subprocess.Popen([sys.executable, "-m", "core", "sfm", "--images", str(root), "--out", str(out),
-                          "--method", "incremental", "--threads", "2"], cwd=ROOT, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+                          "--threads", "2"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _, err = p.communicate(timeout=600)
     assert p.returncode == 0, err
+    # pycolmap's bundle_adjustment switches glog's stderr copy on as it starts: its banner (2
+    # lines) still shows; every other COLMAP line goes to the log file only
+    assert len(err.splitlines()) <= 2, err
     logs = list((out / "logs").iterdir())
     assert logs and any(".log.INFO." in f.name and f.stat().st_size > 0 for f in logs)
     assert not [f for f in Path(tempfile.gettempdir()).glob(f"*.log.*.{p.pid}")]
