@@ -25,7 +25,8 @@ import torch
 import torch.distributed as dist
 
 from ..config import validate
-from ..errors import TesseraError
+from ..errors import Interrupted, TesseraError
+from ..interrupt import stop_requests
 from ..gaussians import Gaussians
 from ..io.atomic import atomic_write
 from ..io.outdir import claim_output
@@ -164,24 +165,45 @@ def _work(rank: int, world: int, cfg: TrainConfig, distributed: bool) -> None:
 def _train_loop(cfg, trainers, duals, consensus, state_path, rank):
     start = consensus_start(cfg)
     step = min(t.step_count for t in trainers.values())
-    while step < cfg.steps:
-        for b, t in trainers.items():
-            _dual(t, duals[b])
-            t.step()
-        step += 1
-        if plan_has_consensus(consensus) and step >= start and (step - start) % cfg.consensus.interval == 0:
+    with stop_requests() as stopped:
+        while step < cfg.steps:
             for b, t in trainers.items():
                 _dual(t, duals[b])
-            rec = consensus.round(step, duals, {b: t.params for b, t in trainers.items()})
-            if rank == 0 and cfg.progress_json:
-                print(json.dumps(dict(consensus=rec)), flush=True)
-        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-            _checkpoint(trainers, duals, consensus, state_path)
-        if rank == 0 and cfg.progress_json and (step % cfg.progress_every == 0 or step == cfg.steps):
-            recs: list[StepRecord] = [t.log[-1] for t in trainers.values()]
-            print(json.dumps(dict(step=step, total=cfg.steps, loss=float(np.mean([r.loss for r in recs])),
-                                  psnr=float(np.mean([r.psnr for r in recs])),
-                                  gaussians=int(sum(r.gaussians for r in recs)))), flush=True)
+                t.step()
+            step += 1
+            _after_step(cfg, trainers, duals, consensus, state_path, rank, step, start)
+            if step < cfg.steps and _any_rank(stopped(), consensus.distributed):
+                _checkpoint(trainers, duals, consensus, state_path)  # every rank, at the same step
+                if consensus.distributed:
+                    dist.barrier()  # all checkpoints written before any rank exits
+                raise Interrupted(f"stopped at step {step}/{cfg.steps}, checkpoints saved: the same "
+                                  "command with --resume continues exactly", cfg.out)
+
+
+def _any_rank(flag: bool, distributed: bool) -> bool:
+    """Whether any rank asks to stop (one all-reduce of a byte when distributed)."""
+    if not distributed:
+        return flag
+    t = torch.tensor([int(flag)], dtype=torch.uint8)
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return bool(t.item())
+
+
+def _after_step(cfg, trainers, duals, consensus, state_path, rank, step, start):
+    """Consensus round, checkpoint and progress on their schedules."""
+    if plan_has_consensus(consensus) and step >= start and (step - start) % cfg.consensus.interval == 0:
+        for b, t in trainers.items():
+            _dual(t, duals[b])
+        rec = consensus.round(step, duals, {b: t.params for b, t in trainers.items()})
+        if rank == 0 and cfg.progress_json:
+            print(json.dumps(dict(consensus=rec)), flush=True)
+    if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+        _checkpoint(trainers, duals, consensus, state_path)
+    if rank == 0 and cfg.progress_json and (step % cfg.progress_every == 0 or step == cfg.steps):
+        recs: list[StepRecord] = [t.log[-1] for t in trainers.values()]
+        print(json.dumps(dict(step=step, total=cfg.steps, loss=float(np.mean([r.loss for r in recs])),
+                              psnr=float(np.mean([r.psnr for r in recs])),
+                              gaussians=int(sum(r.gaussians for r in recs)))), flush=True)
 
 
 def plan_has_consensus(consensus: Consensus) -> bool:
@@ -275,13 +297,31 @@ def train_blocks(cfg: TrainConfig) -> Path:
 
 def _spawn(cfg: TrainConfig, world: int) -> Path:
     import torch.multiprocessing as mp
-    from torch.multiprocessing.spawn import ProcessException
+    from torch.multiprocessing.spawn import ProcessException, ProcessExitedException
 
+    merged = Path(cfg.out) / "gaussians.ply"
+    merged.unlink(missing_ok=True)  # rank 0 writes it only when training completes
     try:
-        mp.start_processes(worker, args=(world, cfg, f"tcp://127.0.0.1:{_free_port()}"), nprocs=world,
-                           join=True, start_method="spawn")
+        with stop_requests():  # Ctrl-C reaches the workers too: they stop together, then we return
+            mp.start_processes(_spawned_worker, args=(world, cfg, f"tcp://127.0.0.1:{_free_port()}"),
+                               nprocs=world, join=True, start_method="spawn")
     except ProcessException as e:
-        blocks = [b for b in range(cfg.blocks) if b % world == e.error_index]
-        raise TesseraError(f"worker {e.error_index} (blocks {blocks}) failed: {str(e).strip().splitlines()[-1]}; "
-                           "rerun with --resume to continue from the last checkpoint", cfg.out) from None
-    return Path(cfg.out) / "gaussians.ply"
+        raise _worker_failed(cfg, world, e) from None
+    if not merged.is_file():
+        raise Interrupted("stopped, checkpoints saved: the same command with --resume continues exactly", cfg.out)
+    return merged
+
+
+def _spawned_worker(rank: int, world: int, cfg: TrainConfig, init_method: str) -> None:
+    """``worker`` in a spawned process: a stop on request ends it quietly (exit 0, so that
+    torch does not terminate the others while they write their checkpoints)."""
+    try:
+        worker(rank, world, cfg, init_method)
+    except Interrupted:
+        pass
+
+
+def _worker_failed(cfg: TrainConfig, world: int, e) -> TesseraError:
+    blocks = [b for b in range(cfg.blocks) if b % world == e.error_index]
+    return TesseraError(f"worker {e.error_index} (blocks {blocks}) failed: {str(e).strip().splitlines()[-1]}; "
+                        "rerun with --resume to continue from the last checkpoint", cfg.out)

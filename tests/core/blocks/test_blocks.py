@@ -111,3 +111,27 @@ def test_killed_worker_is_reported_and_resume_completes(scene, tmp_path):
         state = torch.load(out / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False)
         assert state["step"] == 400
     assert len(read_ply(out / "gaussians.ply")) > 0
+
+
+def test_ctrl_c_stops_every_worker_at_one_step_and_resume_equals_an_uninterrupted_run(scene, tmp_path):
+    """SIGINT to the process group (as a terminal sends it): every worker checkpoints the same
+    step, one line, exit 130; --resume then writes the uninterrupted run's PLY."""
+    args = lambda out: [sys.executable, "-m", "core", "train", "--scene", str(scene), "--out", str(out),  # noqa: E731
+                        "--steps", "160", "--blocks", "2", "--workers", "2", "--sh-degree", "1",
+                        "--checkpoint-every", "1000", "--densify-refine-stop", "60", "--consensus-interval", "10",
+                        "--progress-json", "--progress-every", "5"]
+    straight = subprocess.run(args(tmp_path / "straight"), cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert straight.returncode == 0, straight.stderr[-2000:]
+    out = tmp_path / "cut"
+    proc = subprocess.Popen(args(out), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    assert proc.stdout.readline().startswith('{"step"')
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert proc.returncode == 130 and len(lines) == 1 and "--resume" in lines[0], err[-2000:]
+    steps = {torch.load(out / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False)["step"] for b in (0, 1)}
+    assert len(steps) == 1 and 0 < steps.pop() < 160
+    r = subprocess.run(args(out) + ["--resume"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (out / "gaussians.ply").read_bytes() == (tmp_path / "straight" / "gaussians.ply").read_bytes()
