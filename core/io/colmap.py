@@ -52,6 +52,51 @@ def _camera_params(cam) -> tuple[np.ndarray, np.ndarray]:
     raise TesseraError(f"camera {cam.camera_id}: model {name} not supported (pinhole/OpenCV only)")
 
 
+_CAMERA_PARAMS = {0: 3, 1: 4, 2: 4, 3: 5, 4: 8, 5: 8, 6: 12, 7: 5, 8: 4, 9: 5, 10: 12}  # COLMAP model id -> params
+_TEXT_FIELDS = {"cameras.txt": 5, "images.txt": 10, "points3D.txt": 8}
+
+
+def _walk_binary(name: str, data: bytes) -> bool:
+    """Whether ``data`` is exactly the records its count declares (COLMAP's binary layout)."""
+    if len(data) < 8:
+        return False
+    n, o = int.from_bytes(data[:8], "little"), 8
+    u64 = lambda at: int.from_bytes(data[at:at + 8], "little")  # noqa: E731
+    for _ in range(n):
+        if name == "cameras.bin":
+            model = int.from_bytes(data[o + 4:o + 8], "little")
+            if model not in _CAMERA_PARAMS:
+                return False
+            o += 24 + 8 * _CAMERA_PARAMS[model]
+        elif name == "images.bin":
+            end = data.find(b"\0", o + 64)
+            if end < 0:
+                return False
+            o = end + 1 + 8 + 24 * u64(end + 1)
+        else:  # points3D.bin
+            o += 51 + 8 * u64(o + 43)
+        if o > len(data):
+            return False
+    return o == len(data)
+
+
+def suspect_file(model_dir: Path) -> Path | None:
+    """A file of the model that cannot be right, by a cheap look at each: a binary file that
+    is not exactly the records it declares, a text line with too few fields. None if all look sound."""
+    for name in ("cameras.bin", "images.bin", "points3D.bin"):
+        p = model_dir / name
+        if p.is_file() and not _walk_binary(name, p.read_bytes()):
+            return p
+    for name, fields in _TEXT_FIELDS.items():
+        p = model_dir / name
+        if p.is_file():
+            lines = [ln for ln in p.read_text(errors="replace").splitlines() if not ln.startswith("#")]
+            rows = lines[::2] if name == "images.txt" else lines  # images.txt: each image's 2D points follow it
+            if any(ln.strip() and len(ln.split()) < fields for ln in rows):
+                return p
+    return None
+
+
 def read_colmap(model_dir: str | os.PathLike, images_dir: str | os.PathLike | None = None) -> SparseModel:
     """Read a COLMAP model folder (cameras/images/points3D, .bin or .txt)."""
     import pycolmap
@@ -59,10 +104,13 @@ def read_colmap(model_dir: str | os.PathLike, images_dir: str | os.PathLike | No
     model_dir = Path(model_dir)
     if not any((model_dir / f"cameras{s}").is_file() for s in (".bin", ".txt")):
         raise TesseraError("not a COLMAP model (no cameras.bin or cameras.txt)", model_dir)
+    bad = suspect_file(model_dir)  # before pycolmap: a truncated points3D.bin costs it minutes
+    if bad is not None:
+        raise TesseraError("cannot read COLMAP model: the file is truncated or corrupt", bad)
     try:
         rec = pycolmap.Reconstruction(str(model_dir))
     except Exception as e:  # pycolmap raises plain exceptions for corrupt models
-        raise TesseraError(f"cannot read COLMAP model: {e}", model_dir) from None
+        raise TesseraError(f"cannot read COLMAP model: {e}".strip(), model_dir) from None
     images_dir = Path(images_dir) if images_dir is not None else model_dir
     frames = []
     for image_id in sorted(rec.images):

@@ -107,3 +107,21 @@ def test_text_writer_needs_no_pycolmap(tmp_path):
     assert r.returncode == 0, r.stderr
     back = read_colmap(tmp_path / "sparse", tmp_path / "images")
     assert len(back.frames) == 3 and back.points.shape == (2, 3)
+
+
+@pytest.mark.parametrize("name", ["cameras.bin", "images.bin", "points3D.bin"])
+def test_corrupt_binary_model_names_the_file(tmp_path, name):
+    m = model(tmp_path, distorted=False)
+    write_colmap(tmp_path / "sparse", m, tmp_path / "images")
+    p = tmp_path / "sparse" / name
+    p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2])
+    with pytest.raises(TesseraError, match="cannot read COLMAP model") as e:
+        read_colmap(tmp_path / "sparse", tmp_path / "images")
+    assert str(e.value).startswith(str(p))
+
+
+def test_corrupt_text_model_names_the_file(tmp_path):
+    (tmp_path / "cameras.txt").write_text("1 GARBAGE 10\n")
+    with pytest.raises(TesseraError) as e:
+        read_colmap(tmp_path)
+    assert str(e.value).startswith(str(tmp_path / "cameras.txt"))
