@@ -133,3 +133,35 @@ def test_concurrent_train_on_one_out_second_exits_2(tmp_path):
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_full_disk_is_found_before_any_work(tmp_path, monkeypatch):
+    import shutil as sh
+
+    usage = sh.disk_usage(tmp_path)
+    monkeypatch.setattr("core.io.outdir.shutil.disk_usage", lambda p: usage._replace(free=10 * 2**20))
+    with pytest.raises(TesseraError, match="only 10 MiB free"):
+        claim_output(tmp_path / "out", "train")
+    assert not (tmp_path / "out").exists()
+
+
+def test_sfm_interrupted_leaves_nothing(tmp_path):
+    """SIGTERM while features are extracted: exit 130, one line, no output folder left."""
+    import signal
+    import time
+
+    from tests.helpers.scenes import write_png
+
+    photos = tmp_path / "photos"
+    for i in range(12):
+        write_png(photos / f"p{i:02d}.png", 640, 480, seed=i)
+    out = tmp_path / "scene"
+    p = subprocess.Popen([sys.executable, "-m", "core", "sfm", "--images", str(photos), "--out", str(out),
+                          "--threads", "1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not (out / ".work").exists() and time.time() < deadline:
+        time.sleep(0.02)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130 and err.strip().startswith("interrupted:") and err.count("\n") == 1, err
+    assert not out.exists()
