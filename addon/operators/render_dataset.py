@@ -28,6 +28,7 @@ from mathutils import Matrix
 
 from ...core.cameras import BlenderLens, Camera, cam_from_world_from_opengl, intrinsics_from_blender_lens
 from ...core.errors import TesseraError
+from ...core.io import outdir
 from ...core.io.atomic import atomic_dir
 from ...core.io.transforms import Frame, write_transforms
 from ...datagen.blender import render_active
@@ -194,12 +195,15 @@ def surface_points(context, n: int) -> tuple[np.ndarray, np.ndarray]:
 # --- one run -------------------------------------------------------------------------------------------
 
 
+RENDER_DATASET = "render-dataset"  # the output folder's owner (core.io.outdir's marker)
+
+
 def check_output(out: Path) -> None:
+    """New, empty or an earlier Render Dataset output: never a folder of other files (a user's
+    own dataset with a transforms.json included), since the render replaces the folder."""
     if out.exists() and not out.is_dir():
         raise TesseraError("the output is a file, not a folder", out)
-    if out.is_dir() and any(out.iterdir()) and not (out / "transforms.json").is_file():
-        raise TesseraError("the output folder is not empty and holds no earlier dataset: choose an empty "
-                           "or new folder", out)
+    outdir.check_output(out, RENDER_DATASET)
 
 
 class DatasetRender:
@@ -216,6 +220,7 @@ class DatasetRender:
             self.tmp = self._stack.enter_context(atomic_dir(req.out_dir)).resolve()
             for sub in ("images", "depth") if req.depth else ("images",):
                 (self.tmp / sub).mkdir()
+            outdir.write_marker(self.tmp, RENDER_DATASET)
         except OSError as e:
             self.discard()
             raise TesseraError(f"cannot write the output folder: {e.strerror or e}", req.out_dir) from None

@@ -91,8 +91,8 @@ def _check_existing(out: Path, command: str) -> None:
         return
     marker = _read_json(out / MARKER)
     if not marker:
-        raise TesseraError("output folder holds files Tessera did not write: choose a new or empty folder "
-                           "(nothing was changed)", out)
+        raise TesseraError("output folder is not empty and holds files Tessera did not write: choose a new "
+                           "or empty folder (nothing was changed)", out)
     if marker.get("command") != command:
         raise TesseraError(f"output folder holds the output of '{marker.get('command')}', not '{command}': "
                            "choose another folder", out)
@@ -158,23 +158,31 @@ def remove_leftovers(folder: Path) -> None:
                 p.unlink()
 
 
+def check_output(out: str | os.PathLike, command: str, inputs: list = (), inside_ok: bool = True,
+                 min_free_bytes: int = MIN_FREE_BYTES, option: str = "--out") -> None:
+    """The checks of ``claim_output`` alone (see the module doc), changing nothing: for a
+    writer that builds its folder elsewhere and moves it into place (it then ``write_marker``s)."""
+    out = Path(out)
+    check_not_input(out, [Path(i) for i in inputs], option, inside_ok)
+    if out.exists():
+        _check_existing(out, command)
+    _check_parent(out, min_free_bytes)
+
+
 def claim_output(out: str | os.PathLike, command: str, inputs: list = (), inside_ok: bool = True,
                  min_free_bytes: int = MIN_FREE_BYTES, option: str = "--out") -> OutputClaim:
     """Check ``out`` for ``command`` (see the module doc), create it, mark it, lock it.
     ``inside_ok``: ``out`` may lie inside an input folder (not for photos searched recursively)."""
     out = Path(out)
-    check_not_input(out, [Path(i) for i in inputs], option, inside_ok)
     created = not out.exists()
-    if not created:
-        _check_existing(out, command)
-    _check_parent(out, min_free_bytes)
+    check_output(out, command, inputs, inside_ok, min_free_bytes, option)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise TesseraError(f"cannot create the output folder: {e.strerror}", out) from None
     lock = _take_lock(out, command)
     try:
-        _write_marker(out, command)
+        write_marker(out, command)
         remove_leftovers(out)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -183,7 +191,8 @@ def claim_output(out: str | os.PathLike, command: str, inputs: list = (), inside
     return OutputClaim(out, command, lock, created)
 
 
-def _write_marker(out: Path, command: str) -> None:
+def write_marker(out: Path, command: str) -> None:
+    """Mark ``out`` as ``command``'s own output."""
     marker = out / MARKER
     if _read_json(marker).get("command") == command:
         return

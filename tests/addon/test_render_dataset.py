@@ -155,6 +155,7 @@ def test_collection_of_cameras_and_execute(tessera, scene, tmp_path):
     s.use_scene_resolution, s.resolution_percentage = False, 25
     try:
         assert bpy.ops.tessera.render_dataset() == {"FINISHED"}  # no window: execute blocks
+        assert bpy.ops.tessera.render_dataset() == {"FINISHED"}  # again: its own earlier output is replaced
     finally:
         bpy.data.collections.remove(rig2)
     (frame,) = read_transforms(tmp_path / "out")
@@ -173,7 +174,7 @@ def test_no_cameras_is_an_error_and_creates_nothing(tessera, scene, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("problem", ["orthographic", "output is a file", "not empty"])
+@pytest.mark.parametrize("problem", ["orthographic", "output is a file", "not empty", "a user's dataset"])
 def test_bad_camera_or_output_is_an_error_naming_it(tessera, scene, tmp_path, problem):
     out = tmp_path / "out"
     if problem == "orthographic":
@@ -182,14 +183,19 @@ def test_bad_camera_or_output_is_an_error_naming_it(tessera, scene, tmp_path, pr
     elif problem == "output is a file":
         out.write_text("")
         expect = re.escape(f"{out}: the output is a file")
-    else:
+    elif problem == "not empty":
         out.mkdir()
         (out / "notes.txt").write_text("mine")
         expect = "not empty"
-    before = sorted(p.name for p in tmp_path.iterdir())
+    else:  # a dataset the user made: it holds a transforms.json, but not Tessera's marker
+        (out / "images").mkdir(parents=True)
+        (out / "images" / "photo.png").write_bytes(b"the user's photo")
+        (out / "transforms.json").write_text("{}")
+        expect = "not empty"
+    before = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*"))
     with pytest.raises(RuntimeError, match=expect):
         bpy.ops.tessera.render_dataset()
-    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    assert sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*")) == before
 
 
 def test_escape_after_the_first_camera_leaves_nothing(tessera, scene, tmp_path):
