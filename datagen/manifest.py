@@ -30,7 +30,13 @@ class Manifest:
 
     @classmethod
     def open(cls, out: Path, kind: str, config: dict) -> Manifest:
-        """The folder's manifest, created if absent; raises if ``out`` is unusable or differs in settings."""
+        """The folder's manifest, created if absent; raises if ``out`` is unusable, differs in
+        settings, or is a folder of other files (datagen writes into it: it must be its own)."""
+        if out.is_dir() and not (out / MANIFEST).is_file() and any(out.iterdir()):
+            raise TesseraError("output folder is not empty and holds no datagen manifest: choose a new or "
+                               "empty folder (nothing was changed)", out)
+        if out.exists() and not out.is_dir():
+            raise TesseraError("the output is a file, not a folder", out)
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as e:

@@ -19,8 +19,9 @@ from core.cameras import rigid_inverse
 from core.io.colmap import read_colmap
 from core.io.transforms import read_transforms
 from datagen import objects, scene
-from datagen.config import ImageFormat, Layout, ObjectsConfig, SceneConfig
+from datagen.config import ImageFormat, Layout, ObjectsConfig, SceneConfig, config_json
 from datagen.gps import GeoOrigin, local_from_latlonalt, read_exif_gps
+from datagen.manifest import Manifest
 from datagen.outputs import read_depth
 
 pytestmark = pytest.mark.blender
@@ -37,7 +38,8 @@ def tiny_objects(out: Path) -> ObjectsConfig:
 @pytest.fixture(scope="module")
 def corpus(tmp_path_factory):
     cfg = tiny_objects(tmp_path_factory.mktemp("corpus"))
-    blocked = cfg.out / "objects" / "00003_chair"
+    Manifest.open(cfg.out, "objects", config_json(cfg))  # datagen's own folder (it refuses others) ...
+    blocked = cfg.out / "objects" / "00003_chair"  # ... with a file in an item's place
     blocked.parent.mkdir(parents=True)
     blocked.write_text("not a folder")  # an unwritable output path for one item
     code = objects.main(cfg, progress=False)
