@@ -165,3 +165,11 @@ def test_sfm_interrupted_leaves_nothing(tmp_path):
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130 and err.strip().startswith("interrupted:") and err.count("\n") == 1, err
     assert not out.exists()
+
+
+def test_unwritable_parent_is_found_before_any_work(tmp_path, monkeypatch):
+    """As root every folder is writable, so the check is driven through os.access here."""
+    monkeypatch.setattr("core.io.outdir.os.access", lambda p, mode: False)
+    with pytest.raises(TesseraError, match="permission denied"):
+        claim_output(tmp_path / "out", "train")
+    assert not (tmp_path / "out").exists()
