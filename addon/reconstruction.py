@@ -12,9 +12,8 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from mathutils import Matrix
 
-from ..core.cameras import blender_lens_from_intrinsics, opengl_from_cam_from_world
+from ..datagen.blender import pose_camera
 from ..core.errors import TesseraError
 from ..core.io.colmap_points import read_points3d
 from ..core.io.transforms import Frame, read_transforms
@@ -63,16 +62,12 @@ def tick(context) -> Outcome:
 def camera_object(frame: Frame, collection) -> bpy.types.Object:
     """A Blender camera reproducing ``frame``'s pinhole camera, its photo as background."""
     cam = frame.camera
-    lens = blender_lens_from_intrinsics(cam.K, cam.width, cam.height)
     data = bpy.data.cameras.new(frame.image_path.stem)
-    data.lens, data.sensor_fit = lens.lens, lens.sensor_fit
-    data.sensor_width, data.sensor_height = lens.sensor_width, lens.sensor_height
-    data.shift_x, data.shift_y = lens.shift_x, lens.shift_y
     data.show_background_images = True
     bg = data.background_images.new()
     bg.image = bpy.data.images.load(str(frame.image_path), check_existing=True)
     obj = bpy.data.objects.new(frame.image_path.stem, data)
-    obj.matrix_world = Matrix(opengl_from_cam_from_world(cam.cam_from_world).tolist())
+    pose_camera(obj, cam)
     obj["tessera_size"] = (cam.width, cam.height)  # render resolution that matches the intrinsics
     collection.objects.link(obj)
     return obj

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from core.blocks.config import BlockwiseConfig
 from core.blocks.consensus import ConsensusConfig
 from core.blocks.train import make_plan, train_blocks
 from core.cameras import Camera, intrinsics, rigid_inverse
@@ -72,9 +73,9 @@ def synthetic_strip(root: Path, n: int = 6000, views: int = 48, size: int = 64, 
     return root
 
 
-def straddling(cfg: TrainConfig, scene) -> set[str]:
+def straddling(cfg: BlockwiseConfig, scene) -> set[str]:
     """Held-out views whose visible sparse points fall in ≥ 2 blocks (≥ 10 % each)."""
-    train_f, test_f = split_train_test(scene, cfg.test_every)
+    train_f, test_f = split_train_test(scene, cfg.train.test_every)
     plan = make_plan(cfg, scene, train_f)
     names = set()
     for f in test_f:
@@ -86,11 +87,11 @@ def straddling(cfg: TrainConfig, scene) -> set[str]:
     return names
 
 
-def run(cfg: TrainConfig) -> dict:
+def run(cfg: BlockwiseConfig) -> dict:
     t0 = time.perf_counter()
     ply = train_blocks(cfg)
     wall = time.perf_counter() - t0
-    rep = evaluate_file(EvalConfig(scene=cfg.scene, gaussians=ply, background=cfg.background))
+    rep = evaluate_file(EvalConfig(scene=cfg.train.scene, gaussians=ply, background=cfg.train.background))
     return dict(wall=wall, psnr=rep["psnr"], views={v["view"]: v["psnr"] for v in rep["views"]})
 
 
@@ -116,15 +117,18 @@ def main():
     args = ap.parse_args()
     scene_dir = args.scene or synthetic_strip(ROOT / "out" / "bench_blocks" / "strip")
     out = ROOT / "out" / "bench_blocks"
-    base = dict(scene=scene_dir, steps=args.steps, sh_degree=1, checkpoint_every=10**6, blocks=4,
+    base = dict(scene=scene_dir, steps=args.steps, sh_degree=1, checkpoint_every=10**6,
                 densify=DensifyConfig(refine_start=100, refine_every=50, refine_stop=args.steps // 2,
-                                      reset_every=10**6),
-                consensus=ConsensusConfig(interval=20))
+                                      reset_every=10**6))
+
+    def blockwise(out_dir, workers, threads, consensus=ConsensusConfig(interval=20)):
+        return BlockwiseConfig(TrainConfig(out=out_dir, threads=threads, **base), blocks=4, workers=workers,
+                               consensus=consensus)
+
     configs = {
-        "1 process x 2 threads": TrainConfig(out=out / "p1t2", workers=1, threads=2, **base),
-        "2 processes x 1 thread": TrainConfig(out=out / "p2t1", workers=2, threads=1, **base),
-        "2 processes, no consensus": TrainConfig(out=out / "nocons", workers=2, threads=1,
-                                                 **{**base, "consensus": ConsensusConfig(start=10**9)}),
+        "1 process x 2 threads": blockwise(out / "p1t2", 1, 2),
+        "2 processes x 1 thread": blockwise(out / "p2t1", 2, 1),
+        "2 processes, no consensus": blockwise(out / "nocons", 2, 1, ConsensusConfig(start=10**9)),
     }
     results = {name: run(cfg) for name, cfg in configs.items()}
     scene = read_scene(scene_dir)

@@ -7,7 +7,6 @@ no traceback reaches the user.
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import sys
 import threading
@@ -29,13 +28,16 @@ def _demo(args) -> int:
 
 
 def _train(args) -> int:
-    from .config import dataclass_from_args
-    from .splat.trainer import TrainConfig, train, training_device
+    from .blocks.config import BlockwiseConfig
+    from .config import dataclass_from_args, validate
+    from .splat.trainer import train, training_device
 
-    cfg = dataclass_from_args(TrainConfig, args)
+    bcfg = dataclass_from_args(BlockwiseConfig, args)
+    validate(bcfg)  # every option, the blockwise ones too, before any work
+    if bcfg.blockwise:
+        return _train_blocks(bcfg)
+    cfg = bcfg.train
     training_device(cfg)  # an unusable --device fails here, before any work
-    if cfg.blocks > 1 or cfg.workers > 1:
-        return _train_blocks(cfg)
     trainer = train(cfg)
     metrics = trainer.evaluate()
     if metrics and not cfg.progress_json:
@@ -44,14 +46,16 @@ def _train(args) -> int:
     return 0
 
 
-def _train_blocks(cfg) -> int:
+def _train_blocks(bcfg) -> int:
     from .blocks.train import train_blocks
+    from .launch import rank
     from .splat.evaluate import EvalConfig, evaluate_file
 
-    ply = train_blocks(cfg)
-    if int(os.environ.get("RANK", "0")) != 0:  # under torchrun: rank 0 merges and evaluates
-        print(f"rank {os.environ['RANK']}: blocks trained; rank 0 writes {ply}", file=sys.stderr)
+    ply = train_blocks(bcfg)
+    if rank() != 0:  # under torchrun: rank 0 merges and evaluates
+        print(f"rank {rank()}: blocks trained; rank 0 writes {ply}", file=sys.stderr)
         return 0
+    cfg = bcfg.train
     report = evaluate_file(EvalConfig(scene=cfg.scene, gaussians=ply, downscale=cfg.downscale,
                                       background=cfg.background, test_every=cfg.test_every))
     print(f"held-out PSNR {report['psnr']:.2f} dB, SSIM {report['ssim']:.4f} ({len(report['views'])} views)")
@@ -95,10 +99,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_info)
     from .config import add_dataclass_arguments
     from .splat.evaluate import EvalConfig
-    from .splat.trainer import TrainConfig
+    from .blocks.config import BlockwiseConfig
 
-    p = sub.add_parser("train", help="train 3D Gaussians on a scene folder")
-    add_dataclass_arguments(p, TrainConfig)
+    p = sub.add_parser("train", help="train 3D Gaussians on a scene folder (block by block with --blocks K)")
+    add_dataclass_arguments(p, BlockwiseConfig)
     p.set_defaults(func=_train)
     p = sub.add_parser("eval", help="held-out PSNR/SSIM of trained Gaussians, renders and report")
     add_dataclass_arguments(p, EvalConfig)
@@ -119,7 +123,10 @@ def _terminate(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # --help, or a usage error already printed as one line
+        return e.code
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminate)
     try:

@@ -21,7 +21,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls, prefix: str = 
     for f in dataclasses.fields(cls):
         typ = hints[f.name]
         if dataclasses.is_dataclass(typ):
-            add_dataclass_arguments(parser, typ, prefix + f.name + "_")
+            add_dataclass_arguments(parser, typ, _prefix(f, prefix))
             continue
         opt = "--" + (prefix + f.name).replace("_", "-")
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
@@ -33,10 +33,28 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls, prefix: str = 
         if typ is bool:
             parser.add_argument(opt, action=argparse.BooleanOptionalAction, default=default, **kw)
         elif isinstance(typ, type) and issubclass(typ, enum.Enum):
-            parser.add_argument(opt, type=typ, choices=list(typ), default=default, required=required, **kw)
+            parser.add_argument(opt, type=_enum_parser(typ), default=default, required=required,
+                                metavar="{" + ",".join(str(m.value) for m in typ) + "}", **kw)
         else:
             conv = Path if typ is Path else typ
             parser.add_argument(opt, type=conv, default=default, required=required, **kw)
+
+
+def _prefix(f: dataclasses.Field, prefix: str) -> str:
+    """Options of a nested dataclass: ``--outer-inner``, or ``--inner`` for a flattened field."""
+    return prefix if f.metadata.get("flatten") else prefix + f.name + "_"
+
+
+def _enum_parser(typ):
+    """``--option value`` → member of enum ``typ`` by value; the message names the choices."""
+    def parse(value: str):
+        try:
+            return typ(value)
+        except ValueError:
+            choices = ", ".join(str(m.value) for m in typ)
+            raise argparse.ArgumentTypeError(f"unknown {typ.__name__.lower()} {value!r} ({choices})") from None
+    parse.__name__ = typ.__name__
+    return parse
 
 
 def dataclass_from_args(cls, args: argparse.Namespace, prefix: str = ""):
@@ -45,7 +63,7 @@ def dataclass_from_args(cls, args: argparse.Namespace, prefix: str = ""):
     values = {}
     for f in dataclasses.fields(cls):
         if dataclasses.is_dataclass(hints[f.name]):
-            values[f.name] = dataclass_from_args(hints[f.name], args, prefix + f.name + "_")
+            values[f.name] = dataclass_from_args(hints[f.name], args, _prefix(f, prefix))
         else:
             values[f.name] = getattr(args, prefix + f.name)
     return cls(**values)
@@ -62,10 +80,11 @@ def to_jsonable(obj):
     return obj
 
 
-def field(default=dataclasses.MISSING, help: str = "", ge=None, gt=None, le=None, **kw):
+def field(default=dataclasses.MISSING, help: str = "", ge=None, gt=None, le=None, flatten: bool = False, **kw):
     """``dataclasses.field`` with a help line (a dataclass default becomes a factory) and,
-    for numbers, an allowed range: ``ge`` (≥), ``gt`` (>), ``le`` (≤); floats must be finite."""
-    meta = {"help": help, "range": (ge, gt, le)}
+    for numbers, an allowed range: ``ge`` (≥), ``gt`` (>), ``le`` (≤); floats must be finite.
+    ``flatten``: a nested dataclass whose options take no prefix."""
+    meta = {"help": help, "range": (ge, gt, le), "flatten": flatten}
     if dataclasses.is_dataclass(default) and isinstance(default, type):
         return dataclasses.field(default_factory=default, metadata=meta, **kw)
     return dataclasses.field(default=default, metadata=meta, **kw)
@@ -95,7 +114,7 @@ def validate(obj, prefix: str = "") -> None:
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         if dataclasses.is_dataclass(value):
-            validate(value, prefix + f.name + "_")
+            validate(value, _prefix(f, prefix))
             continue
         problem = range_problem(value, f.metadata.get("range", (None, None, None)))
         if problem:

@@ -4,9 +4,9 @@ Runs in a render worker (``python -m datagen`` with the bpy module, or inside Bl
 Blender's world is Z-up; a camera object's ``matrix_world`` is camera-to-world in OpenGL
 axes, converted from our OpenCV ``cam_from_world`` by ``core.cameras`` (the one edge).
 
-The add-on reuses ``render_active`` inside Blender, where ``core`` is the extension's
-subpackage rather than a top-level package, so ``core`` is imported only by the functions
-that need it (``set_camera``), never when this module loads.
+The add-on reuses ``render_active`` and ``pose_camera`` inside Blender, where ``core`` is the
+extension's sibling subpackage rather than a top-level package: ``_core_cameras`` finds it
+either way, when a function needs it, never when this module loads.
 """
 
 from __future__ import annotations
@@ -134,19 +134,36 @@ def add_camera(scene):
     return obj
 
 
-def set_camera(scene, obj, camera: Camera) -> None:
-    """Pose ``obj`` and set its lens so that it renders exactly ``camera`` (pinhole, OpenCV)."""
-    from core.cameras import blender_lens_from_intrinsics, opengl_from_cam_from_world
+def _core_cameras():
+    """``core.cameras``: the extension's sibling subpackage inside Blender, the top-level
+    package in a render worker (``python -m datagen``)."""
+    try:
+        from ..core import cameras
+    except ImportError:  # datagen is a top-level package here
+        from core import cameras
+    return cameras
 
-    lens = blender_lens_from_intrinsics(camera.K, camera.width, camera.height)
+
+def pose_camera(obj, camera: Camera):
+    """The one OpenCV → Blender camera edge: ``obj``'s lens, sensor, shift and pose set so that
+    it renders exactly ``camera`` (pinhole) at its size. Returns the ``BlenderLens`` (its
+    pixel aspect belongs to the render settings: ``set_camera``)."""
+    cameras = _core_cameras()
+    lens = cameras.blender_lens_from_intrinsics(camera.K, camera.width, camera.height)
     data = obj.data
     data.lens, data.sensor_fit = lens.lens, lens.sensor_fit
     data.sensor_width, data.sensor_height = lens.sensor_width, lens.sensor_height
     data.shift_x, data.shift_y = lens.shift_x, lens.shift_y
+    obj.matrix_world = Matrix(cameras.opengl_from_cam_from_world(camera.cam_from_world).tolist())
+    return lens
+
+
+def set_camera(scene, obj, camera: Camera) -> None:
+    """``pose_camera``, and the scene's render size and pixel aspect set to ``camera``'s."""
+    lens = pose_camera(obj, camera)
     r = scene.render
     r.resolution_x, r.resolution_y = camera.width, camera.height
     r.pixel_aspect_x, r.pixel_aspect_y = lens.pixel_aspect_x, lens.pixel_aspect_y
-    obj.matrix_world = Matrix(opengl_from_cam_from_world(camera.cam_from_world).tolist())
 
 
 def render(scene, color_path: Path, passes_path: Path | None, alpha: bool) -> None:

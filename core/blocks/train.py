@@ -27,6 +27,7 @@ import torch.distributed as dist
 from ..config import validate
 from ..errors import Interrupted, TesseraError
 from ..interrupt import stop_requests
+from ..launch import torchrun
 from ..gaussians import Gaussians
 from ..io.atomic import atomic_write
 from ..io.outdir import claim_output
@@ -34,7 +35,8 @@ from ..io.ply import read_ply, write_ply
 from ..io.scene import read_scene
 from ..splat.data import load_views, split_train_test
 from ..splat.model import PARAM_NAMES, gaussians_from_params, init_from_points
-from ..splat.trainer import BACKGROUNDS, StepRecord, TrainConfig, Trainer, TrainHooks
+from ..splat.trainer import Device, StepRecord, Trainer, TrainHooks, background_of
+from .config import BlockwiseConfig
 from .consensus import BlockDual, Consensus, shared_width
 from .partition import Block, Partition, partition
 
@@ -49,9 +51,9 @@ class Plan:
     n_shared: int
 
 
-def make_plan(cfg: TrainConfig, scene, train_frames) -> Plan:
+def make_plan(cfg: BlockwiseConfig, scene, train_frames) -> Plan:
     if scene.points is None or len(scene.points) < 4:
-        raise TesseraError("blockwise training needs sparse points (a sparse/ COLMAP model)", cfg.scene)
+        raise TesseraError("blockwise training needs sparse points (a sparse/ COLMAP model)", cfg.train.scene)
     n_pts = len(scene.points)
     if cfg.blocks == 1:
         blk = Block(0, None, None, None, None, np.arange(n_pts), np.arange(len(train_frames)))
@@ -67,14 +69,14 @@ def make_plan(cfg: TrainConfig, scene, train_frames) -> Plan:
     return Plan(part, part.blocks, shared, int((members >= 2).sum()))
 
 
-def block_trainer(cfg: TrainConfig, scene, train_frames, plan: Plan, b: int,
+def block_trainer(cfg: BlockwiseConfig, scene, train_frames, plan: Plan, b: int,
                   hooks: TrainHooks | None = None) -> Trainer:
     blk = plan.blocks[b]
-    bg = np.array(BACKGROUNDS[cfg.background], np.float32)
-    views = load_views(scene, cfg.downscale, bg, [train_frames[i] for i in blk.cameras])
+    bg = background_of(cfg.train.background).rgb
+    views = load_views(scene, cfg.train.downscale, bg, [train_frames[i] for i in blk.cameras])
     g = init_from_points(scene.points[blk.points], scene.colors[blk.points])
     tags = torch.from_numpy(plan.shared_of_point[blk.points]).long()
-    bcfg = dataclasses.replace(cfg, out=Path(cfg.out) / "blocks" / f"block_{b}")
+    bcfg = dataclasses.replace(cfg.train, out=Path(cfg.train.out) / "blocks" / f"block_{b}")
     return Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags, hooks=hooks)
 
 
@@ -89,11 +91,11 @@ def _dual(trainer: Trainer, dual: BlockDual | None) -> BlockDual:
     return dual
 
 
-def consensus_start(cfg: TrainConfig) -> int:
-    return cfg.consensus.start if cfg.consensus.start >= 0 else cfg.densify.refine_stop
+def consensus_start(cfg: BlockwiseConfig) -> int:
+    return cfg.consensus.start if cfg.consensus.start >= 0 else cfg.train.densify.refine_stop
 
 
-def worker(rank: int, world: int, cfg: TrainConfig, init_method: str | None, claim: bool = False) -> None:
+def worker(rank: int, world: int, cfg: BlockwiseConfig, init_method: str | None, claim: bool = False) -> None:
     """Train this rank's blocks (b ≡ rank mod world) with consensus; rank 0 merges.
     ``claim``: rank 0 claims the output folder (``claim_output``) before any rank writes."""
     distributed = world > 1
@@ -105,12 +107,12 @@ def worker(rank: int, world: int, cfg: TrainConfig, init_method: str | None, cla
 
 
 @contextlib.contextmanager
-def _claimed(cfg: TrainConfig, rank: int, distributed: bool, claim: bool):
+def _claimed(cfg: BlockwiseConfig, rank: int, distributed: bool, claim: bool):
     """Rank 0 claims the output (when asked); every rank learns whether that worked."""
     held, error = None, None
     if claim and rank == 0:
         try:
-            held = claim_output(cfg.out, "train", [cfg.scene])
+            held = claim_output(cfg.train.out, "train", [cfg.train.scene])
         except TesseraError as e:
             error = e
     if claim and distributed:
@@ -118,7 +120,7 @@ def _claimed(cfg: TrainConfig, rank: int, distributed: bool, claim: bool):
         dist.broadcast(flag, 0)
         if flag.item() and error is None:
             dist.destroy_process_group()
-            raise TesseraError("rank 0 could not claim the output folder (its message says why)", cfg.out)
+            raise TesseraError("rank 0 could not claim the output folder (its message says why)", cfg.train.out)
     if error is not None:
         if distributed:
             dist.destroy_process_group()
@@ -127,14 +129,14 @@ def _claimed(cfg: TrainConfig, rank: int, distributed: bool, claim: bool):
         yield
 
 
-def _work(rank: int, world: int, cfg: TrainConfig, distributed: bool) -> None:
-    threads = cfg.threads or max(1, (os.cpu_count() or 1) // world)  # share the cores among workers
+def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> None:
+    threads = cfg.train.threads or max(1, (os.cpu_count() or 1) // world)  # share the cores among workers
     torch.set_num_threads(threads)
     from ..splat.kernels import set_threads
 
     set_threads(threads)
-    scene = read_scene(cfg.scene)
-    train_frames, _ = split_train_test(scene, cfg.test_every)
+    scene = read_scene(cfg.train.scene)
+    train_frames, _ = split_train_test(scene, cfg.train.test_every)
     plan = make_plan(cfg, scene, train_frames)
     mine = [b for b in range(len(plan.blocks)) if b % world == rank]
     duals: dict[int, BlockDual] = {}
@@ -149,8 +151,8 @@ def _work(rank: int, world: int, cfg: TrainConfig, distributed: bool) -> None:
     duals.update({b: _dual(t, None) for b, t in trainers.items()})
     width = shared_width(next(iter(trainers.values())).params)
     consensus = Consensus(cfg.consensus, plan.n_shared, width, distributed)
-    state_path = Path(cfg.out) / "blocks" / f"consensus_rank{rank}.pt"
-    if cfg.resume:
+    state_path = Path(cfg.train.out) / "blocks" / f"consensus_rank{rank}.pt"
+    if cfg.train.resume:
         _restore(trainers, duals, consensus, state_path)
     _train_loop(cfg, trainers, duals, consensus, state_path, rank)
     _write_block_parts(cfg, plan, trainers, consensus, rank)
@@ -166,18 +168,18 @@ def _train_loop(cfg, trainers, duals, consensus, state_path, rank):
     start = consensus_start(cfg)
     step = min(t.step_count for t in trainers.values())
     with stop_requests() as stopped:
-        while step < cfg.steps:
+        while step < cfg.train.steps:
             for b, t in trainers.items():
                 _dual(t, duals[b])
                 t.step()
             step += 1
             _after_step(cfg, trainers, duals, consensus, state_path, rank, step, start)
-            if step < cfg.steps and _any_rank(stopped(), consensus.distributed):
+            if step < cfg.train.steps and _any_rank(stopped(), consensus.distributed):
                 _checkpoint(trainers, duals, consensus, state_path)  # every rank, at the same step
                 if consensus.distributed:
                     dist.barrier()  # all checkpoints written before any rank exits
-                raise Interrupted(f"stopped at step {step}/{cfg.steps}, checkpoints saved: the same "
-                                  "command with --resume continues exactly", cfg.out)
+                raise Interrupted(f"stopped at step {step}/{cfg.train.steps}, checkpoints saved: the same "
+                                  "command with --resume continues exactly", cfg.train.out)
 
 
 def _any_rank(flag: bool, distributed: bool) -> bool:
@@ -195,13 +197,13 @@ def _after_step(cfg, trainers, duals, consensus, state_path, rank, step, start):
         for b, t in trainers.items():
             _dual(t, duals[b])
         rec = consensus.round(step, duals, {b: t.params for b, t in trainers.items()})
-        if rank == 0 and cfg.progress_json:
+        if rank == 0 and cfg.train.progress_json:
             print(json.dumps(dict(consensus=rec)), flush=True)
-    if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+    if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
         _checkpoint(trainers, duals, consensus, state_path)
-    if rank == 0 and cfg.progress_json and (step % cfg.progress_every == 0 or step == cfg.steps):
+    if rank == 0 and cfg.train.progress_json and (step % cfg.train.progress_every == 0 or step == cfg.train.steps):
         recs: list[StepRecord] = [t.log[-1] for t in trainers.values()]
-        print(json.dumps(dict(step=step, total=cfg.steps, loss=float(np.mean([r.loss for r in recs])),
+        print(json.dumps(dict(step=step, total=cfg.train.steps, loss=float(np.mean([r.loss for r in recs])),
                               psnr=float(np.mean([r.psnr for r in recs])),
                               gaussians=int(sum(r.gaussians for r in recs)))), flush=True)
 
@@ -250,7 +252,7 @@ def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: in
         write_ply(Path(t.cfg.out) / "part.ply", g.subset(keep))
     if rank == 0 and used_z:
         t = next(iter(trainers.values()))
-        write_ply(Path(cfg.out) / "blocks" / "shared.ply", _unflatten(consensus.z_prev.float(), t.params))
+        write_ply(Path(cfg.train.out) / "blocks" / "shared.ply", _unflatten(consensus.z_prev.float(), t.params))
 
 
 def _unflatten(z: torch.Tensor, like: dict) -> Gaussians:
@@ -264,15 +266,15 @@ def _unflatten(z: torch.Tensor, like: dict) -> Gaussians:
     return gaussians_from_params(out)
 
 
-def merge(cfg: TrainConfig, plan: Plan) -> Path:
-    parts = [read_ply(Path(cfg.out) / "blocks" / f"block_{b}" / "part.ply") for b in range(len(plan.blocks))]
-    shared = Path(cfg.out) / "blocks" / "shared.ply"
+def merge(cfg: BlockwiseConfig, plan: Plan) -> Path:
+    parts = [read_ply(Path(cfg.train.out) / "blocks" / f"block_{b}" / "part.ply") for b in range(len(plan.blocks))]
+    shared = Path(cfg.train.out) / "blocks" / "shared.ply"
     if shared.is_file():
         parts.append(read_ply(shared))
     cat = lambda name: np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
     g = Gaussians(cat("means"), cat("quats"), cat("log_scales"), cat("opacity_logits"), cat("sh"))
-    write_ply(Path(cfg.out) / "gaussians.ply", g)
-    return Path(cfg.out) / "gaussians.ply"
+    write_ply(Path(cfg.train.out) / "gaussians.ply", g)
+    return Path(cfg.train.out) / "gaussians.ply"
 
 
 def _free_port() -> int:
@@ -281,25 +283,29 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def train_blocks(cfg: TrainConfig) -> Path:
+def train_blocks(cfg: BlockwiseConfig) -> Path:
     """Run the blockwise trainer: under torchrun in this process, else spawn ``workers``."""
     validate(cfg)
-    if "RANK" in os.environ and "WORLD_SIZE" in os.environ:  # launched by torchrun
-        worker(int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"]), cfg, "env://", claim=True)
-        return Path(cfg.out) / "gaussians.ply"
+    if Device(cfg.train.device) is not Device.CPU:
+        raise TesseraError(f"blockwise training (--blocks/--workers > 1) runs on the CPU only, "
+                           f"not --device {cfg.train.device}: use --device cpu")
+    launch = torchrun()
+    if launch is not None:
+        worker(*launch, cfg, "env://", claim=True)
+        return Path(cfg.train.out) / "gaussians.ply"
     world = min(cfg.workers, cfg.blocks)
     if world == 1:
         worker(0, 1, cfg, None, claim=True)
-        return Path(cfg.out) / "gaussians.ply"
-    with claim_output(cfg.out, "train", [cfg.scene]):
+        return Path(cfg.train.out) / "gaussians.ply"
+    with claim_output(cfg.train.out, "train", [cfg.train.scene]):
         return _spawn(cfg, world)
 
 
-def _spawn(cfg: TrainConfig, world: int) -> Path:
+def _spawn(cfg: BlockwiseConfig, world: int) -> Path:
     import torch.multiprocessing as mp
     from torch.multiprocessing.spawn import ProcessException, ProcessExitedException
 
-    merged = Path(cfg.out) / "gaussians.ply"
+    merged = Path(cfg.train.out) / "gaussians.ply"
     merged.unlink(missing_ok=True)  # rank 0 writes it only when training completes
     try:
         with stop_requests():  # Ctrl-C reaches the workers too: they stop together, then we return
@@ -308,11 +314,11 @@ def _spawn(cfg: TrainConfig, world: int) -> Path:
     except ProcessException as e:
         raise _worker_failed(cfg, world, e) from None
     if not merged.is_file():
-        raise Interrupted("stopped, checkpoints saved: the same command with --resume continues exactly", cfg.out)
+        raise Interrupted("stopped, checkpoints saved: the same command with --resume continues exactly", cfg.train.out)
     return merged
 
 
-def _spawned_worker(rank: int, world: int, cfg: TrainConfig, init_method: str) -> None:
+def _spawned_worker(rank: int, world: int, cfg: BlockwiseConfig, init_method: str) -> None:
     """``worker`` in a spawned process: a stop on request ends it quietly (exit 0, so that
     torch does not terminate the others while they write their checkpoints)."""
     try:
@@ -321,7 +327,7 @@ def _spawned_worker(rank: int, world: int, cfg: TrainConfig, init_method: str) -
         pass
 
 
-def _worker_failed(cfg: TrainConfig, world: int, e) -> TesseraError:
+def _worker_failed(cfg: BlockwiseConfig, world: int, e) -> TesseraError:
     blocks = [b for b in range(cfg.blocks) if b % world == e.error_index]
     return TesseraError(f"worker {e.error_index} (blocks {blocks}) failed: {str(e).strip().splitlines()[-1]}; "
-                        "rerun with --resume to continue from the last checkpoint", cfg.out)
+                        "rerun with --resume to continue from the last checkpoint", cfg.train.out)

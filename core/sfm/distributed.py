@@ -11,17 +11,16 @@ rank 0 fails, so no rank is left waiting.
 from __future__ import annotations
 
 import dataclasses
-import os
 from datetime import timedelta
 
+from ..launch import torchrun
 from .clusters import ClusterResult, ClusterTask, map_clusters
 
 
 def launched() -> tuple[int, int] | None:
     """(rank, world size) when started by torchrun with more than one rank, else None."""
-    if "RANK" in os.environ and "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1:
-        return int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
-    return None
+    launch = torchrun()
+    return launch if launch is not None and launch[1] > 1 else None
 
 
 class ClusterGroup:

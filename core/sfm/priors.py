@@ -3,7 +3,7 @@
 File formats: ``{image_name: [x, y, z]}`` (metres, any local frame), or datagen's
 ``priors.json`` (``{"frames": [{"file_path": ..., "position": [x, y, z]}, ...]}``).
 EXIF GPS (WGS84 latitude, longitude, altitude) becomes local east-north-up metres around
-the first photo's position (tangent plane through it).
+the first photo's position (``core.geo``: the tangent plane through it).
 """
 
 from __future__ import annotations
@@ -14,56 +14,15 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TesseraError
-
-WGS84_A = 6378137.0  # semi-major axis, m
-WGS84_E2 = 6.69437999014e-3  # first eccentricity squared
-
-
-def ecef_from_lla(lla: np.ndarray) -> np.ndarray:
-    """Earth-centred coordinates ``[N, 3]`` (m) of latitude, longitude (degrees), altitude (m) ``[N, 3]``."""
-    lat, lon, alt = np.deg2rad(lla[:, 0]), np.deg2rad(lla[:, 1]), lla[:, 2]
-    n = WGS84_A / np.sqrt(1 - WGS84_E2 * np.sin(lat) ** 2)
-    return np.stack([(n + alt) * np.cos(lat) * np.cos(lon), (n + alt) * np.cos(lat) * np.sin(lon),
-                     (n * (1 - WGS84_E2) + alt) * np.sin(lat)], axis=1)
-
-
-def enu_from_lla(lla: np.ndarray, origin: np.ndarray) -> np.ndarray:
-    """East-north-up metres ``[N, 3]`` of ``lla [N, 3]`` in the tangent plane at ``origin [3]``."""
-    lat, lon = np.deg2rad(origin[0]), np.deg2rad(origin[1])
-    enu_from_ecef = np.array([
-        [-np.sin(lon), np.cos(lon), 0.0],
-        [-np.sin(lat) * np.cos(lon), -np.sin(lat) * np.sin(lon), np.cos(lat)],
-        [np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)]])
-    d = ecef_from_lla(lla) - ecef_from_lla(np.asarray(origin, np.float64)[None])
-    return d @ enu_from_ecef.T
-
-
-def _rational(v) -> float:
-    return float(v[0]) / float(v[1]) if isinstance(v, tuple) else float(v)
-
-
-def exif_lla(path: Path) -> np.ndarray | None:
-    """(lat, lon, alt) of a photo's EXIF GPS block, or None if it has none."""
-    from PIL import Image
-
-    with Image.open(path) as im:
-        gps = im.getexif().get_ifd(0x8825)
-    if 2 not in gps or 4 not in gps:
-        return None
-    dms = lambda v: sum(_rational(x) / 60**i for i, x in enumerate(v))  # noqa: E731
-    lat = dms(gps[2]) * (-1 if gps.get(1, "N") in ("S", b"S") else 1)
-    lon = dms(gps[4]) * (-1 if gps.get(3, "E") in ("W", b"W") else 1)
-    alt = _rational(gps.get(6, 0.0)) * (-1 if gps.get(5, 0) in (1, b"\x01") else 1)
-    return np.array([lat, lon, alt])
-
+from ..geo import GeoOrigin, exif_latlonalt, local_from_latlonalt
 
 def priors_from_exif(root: Path, names: list[str]) -> dict[str, np.ndarray]:
     """Local ENU positions of the photos with EXIF GPS; raises if none has any."""
-    lla = {n: v for n in names if (v := exif_lla(root / n)) is not None}
+    lla = {n: v for n in names if (v := exif_latlonalt(root / n)) is not None}
     if not lla:
         raise TesseraError("--priors exif: no photo has EXIF GPS", root)
     values = np.array(list(lla.values()))
-    enu = enu_from_lla(values, values[0])
+    enu = local_from_latlonalt(values, GeoOrigin(*values[0]))
     return dict(zip(lla, enu))
 
 

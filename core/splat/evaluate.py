@@ -20,7 +20,7 @@ from .data import load_views, scene_extent, split_train_test
 from .loss import psnr, ssim
 from .model import params_from_gaussians, sh_of
 from .render import rasterize
-from .trainer import BACKGROUNDS
+from .trainer import Background, background_of
 
 
 @dataclass
@@ -30,7 +30,7 @@ class EvalConfig:
     scene: Path = field(help="scene folder")
     gaussians: Path = field(help="3DGS PLY to evaluate")
     downscale: float = field(1.0, "divide image width and height by this", gt=0)
-    background: str = field("white", "background colour: white or black")
+    background: Background = field(Background.WHITE, "background colour")
     test_every: int = field(8, "hold out every n-th view when the scene has no test split", ge=1)
     out: Path | None = field(None, "report folder (default: beside the PLY, eval/)")
     refine_test_poses: bool = field(False, "also score each held-out view after fitting its pose with the "
@@ -69,13 +69,12 @@ def plot_curve(log: list[dict], path: Path) -> None:
 @torch.no_grad()
 def evaluate_file(cfg: EvalConfig) -> dict:
     validate(cfg)
-    if cfg.background not in BACKGROUNDS:
-        raise TesseraError(f"unknown background {cfg.background!r} (white or black)")
+    background = background_of(cfg.background)
     scene = read_scene(cfg.scene, load_points=False)
     _, test_frames = split_train_test(scene, cfg.test_every)
     if not test_frames:
         raise TesseraError("no held-out views to evaluate", cfg.scene)
-    bg = np.array(BACKGROUNDS[cfg.background], np.float32)
+    bg = background.rgb
     views = load_views(scene, cfg.downscale, bg, test_frames)
     g = read_ply(cfg.gaussians)
     out_dir = Path(cfg.out) if cfg.out else Path(cfg.gaussians).parent / "eval"

@@ -8,6 +8,7 @@ curve) and ``OUT/config.json``.
 
 from __future__ import annotations
 
+import enum
 import json
 import math
 import time
@@ -18,7 +19,6 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ..blocks.consensus import ConsensusConfig
 from ..config import field, to_jsonable, validate
 from ..errors import Interrupted, TesseraError
 from ..interrupt import stop_requests
@@ -33,8 +33,37 @@ from .poses import CameraPoses, PoseConfig, blur, fit_increment
 from .render import rasterize
 from .strategy import DefaultStrategy, DensifyConfig
 
-BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
-DEVICES = ("cpu", "cuda", "mps")
+class Background(str, enum.Enum):
+    """The colour behind the Gaussians (and under transparent photos)."""
+
+    WHITE = "white"
+    BLACK = "black"
+
+    def __str__(self) -> str:  # argparse shows choices by str()
+        return self.value
+
+    @property
+    def rgb(self) -> np.ndarray:
+        return np.full(3, 1.0 if self is Background.WHITE else 0.0, np.float32)
+
+
+class Device(str, enum.Enum):
+    """Torch device of the parameters and images."""
+
+    CPU = "cpu"
+    CUDA = "cuda"
+    MPS = "mps"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+def background_of(value) -> Background:
+    """``Background`` of a config value (enum or string); ``TesseraError`` if unknown."""
+    try:
+        return Background(value)
+    except ValueError:
+        raise TesseraError(f"unknown background {value!r} (white or black)") from None
 
 
 @dataclass
@@ -45,7 +74,7 @@ class TrainConfig:
     out: Path = field(help="output folder")
     steps: int = field(30_000, "training steps", ge=1)
     downscale: float = field(1.0, "divide image width and height by this", gt=0)
-    background: str = field("white", "background colour: white or black")
+    background: Background = field(Background.WHITE, "background colour")
     seed: int = field(0, "seed of view order, initialisation and splits")
     sh_degree: int = field(3, "final SH degree", ge=0, le=3)
     sh_every: int = field(1000, "steps between SH degree increases", ge=1)
@@ -64,30 +93,25 @@ class TrainConfig:
     progress_json: bool = field(False, "one JSON object per line on stdout instead of a progress bar")
     resume: bool = field(False, "continue from OUT/checkpoint.pt")
     threads: int = field(0, "CPU threads (0: all cores)", ge=0)
-    device: str = field("cpu", "torch device of parameters and images: cpu, cuda or mps")
+    device: Device = field(Device.CPU, "torch device of parameters and images")
     densify: DensifyConfig = field(DensifyConfig, "adaptive density control")
     refine_poses: bool = field(False, "optimise the training cameras' poses with the Gaussians")
     pose: PoseConfig = field(PoseConfig, "pose refinement (with --refine-poses)")
-    blocks: int = field(1, "blockwise training: number of blocks K", ge=1)
-    workers: int = field(1, "blockwise training: worker processes on this machine", ge=1)
-    overlap: float = field(0.2, "blockwise training: block enlargement ratio on each side", ge=0)
-    timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this", gt=0)
-    consensus: ConsensusConfig = field(ConsensusConfig, "ADMM consensus of shared Gaussians")
 
 
 def training_device(cfg: TrainConfig) -> torch.device:
-    """The torch device of ``cfg.device``; ``TesseraError`` if unknown, absent or unsupported."""
-    if cfg.device not in DEVICES:
-        raise TesseraError(f"unknown device {cfg.device!r} (cpu, cuda or mps)")
-    if cfg.device != "cpu" and (cfg.blocks > 1 or cfg.workers > 1):
-        raise TesseraError(f"blockwise training (--blocks/--workers > 1) runs on the CPU only, "
-                           f"not --device {cfg.device}: use --device cpu")
+    """The torch device of ``cfg.device``; ``TesseraError`` if unknown or absent."""
+    try:
+        device = Device(cfg.device)
+    except ValueError:
+        raise TesseraError(f"unknown device {cfg.device!r} (cpu, cuda or mps)") from None
     mps = getattr(torch.backends, "mps", None)
-    available = dict(cpu=True, cuda=torch.cuda.is_available(), mps=mps is not None and mps.is_available())
-    if not available[cfg.device]:
-        raise TesseraError(f"device {cfg.device!r} is not available to this torch "
+    available = {Device.CPU: True, Device.CUDA: torch.cuda.is_available(),
+                 Device.MPS: mps is not None and mps.is_available()}
+    if not available[device]:
+        raise TesseraError(f"device {device.value!r} is not available to this torch "
                            f"({torch.__version__}): use --device cpu")
-    return torch.device(cfg.device)
+    return torch.device(device.value)
 
 
 @dataclass
@@ -121,16 +145,15 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, train_views: list[View] | None = None,
                  test_views: list[View] | None = None, init=None, tags: torch.Tensor | None = None,
                  hooks: TrainHooks | None = None):
-        if cfg.background not in BACKGROUNDS:
-            raise TesseraError(f"unknown background {cfg.background!r} (white or black)")
+        background = background_of(cfg.background)
         self.cfg = cfg
         self.device = training_device(cfg)
-        self.bg = torch.tensor(BACKGROUNDS[cfg.background], device=self.device)
+        self.bg = torch.tensor(background.rgb, device=self.device)
         scene = None
         if train_views is None:
             scene = read_scene(cfg.scene)
             train_f, test_f = split_train_test(scene, cfg.test_every)
-            bg = np.array(BACKGROUNDS[cfg.background], np.float32)
+            bg = background.rgb
             train_views = load_views(scene, cfg.downscale, bg, train_f)
             test_views = load_views(scene, cfg.downscale, bg, test_f)
         if not train_views:

@@ -7,25 +7,18 @@ import os
 from types import SimpleNamespace
 
 import bpy
-from mathutils import Matrix
 
-from core.cameras import Camera, blender_lens_from_intrinsics, opengl_from_cam_from_world
+from core.cameras import Camera
+from datagen.blender import set_camera
 
 
 def blender_camera(cam: Camera, name: str = "test_cam"):
     """A camera object reproducing ``cam`` and the scene's render size set to its image."""
     scene = bpy.context.scene
-    lens = blender_lens_from_intrinsics(cam.K, cam.width, cam.height)
-    data = bpy.data.cameras.new(name)
-    data.lens, data.sensor_fit = lens.lens, lens.sensor_fit
-    data.sensor_width, data.sensor_height = lens.sensor_width, lens.sensor_height
-    data.shift_x, data.shift_y = lens.shift_x, lens.shift_y
-    obj = bpy.data.objects.new(name, data)
+    obj = bpy.data.objects.new(name, bpy.data.cameras.new(name))
     scene.collection.objects.link(obj)
-    obj.matrix_world = Matrix(opengl_from_cam_from_world(cam.cam_from_world).tolist())
-    r = scene.render
-    r.resolution_x, r.resolution_y, r.resolution_percentage = cam.width, cam.height, 100
-    r.pixel_aspect_x, r.pixel_aspect_y = lens.pixel_aspect_x, lens.pixel_aspect_y
+    set_camera(scene, obj, cam)
+    scene.render.resolution_percentage = 100
     bpy.context.view_layer.update()
     return scene, obj
 

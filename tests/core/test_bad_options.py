@@ -33,12 +33,7 @@ def test_bad_option(scene, tmp_path, capsys, verb, option, value, message):
     inputs = {"train": ["--scene", str(scene), "--out", str(out)],
               "eval": ["--scene", str(scene), "--gaussians", str(scene / "none.ply"), "--out", str(out)],
               "sfm": ["--images", str(scene / "images"), "--out", str(out)]}[verb]
-    if "invalid" in message:  # argparse's own type check
-        with pytest.raises(SystemExit) as e:
-            main([verb, *inputs, option, value])
-        assert e.value.code == 2
-    else:
-        assert main([verb, *inputs, option, value]) == 2
+    assert main([verb, *inputs, option, value]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1, err
     assert not out.exists()

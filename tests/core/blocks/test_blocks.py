@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from core.blocks.config import BlockwiseConfig
 from core.blocks.consensus import ConsensusConfig
 from core.blocks.partition import partition
 from core.blocks.train import train_blocks
@@ -32,12 +33,12 @@ def scene(tmp_path_factory):
     return make_scene(tmp_path_factory.mktemp("bscene"), n_views=15, size=32, points=True, layout="strip")
 
 
-def config(scene, out, **kw):
+def config(scene, out, blocks=1, workers=1, **kw):
     base = dict(scene=scene, out=out, steps=120, sh_degree=1, sh_every=40, checkpoint_every=40,
-                densify=DensifyConfig(refine_start=10, refine_every=10, refine_stop=60, reset_every=10**6),
-                consensus=ConsensusConfig(interval=10, rho=0.05))
+                densify=DensifyConfig(refine_start=10, refine_every=10, refine_stop=60, reset_every=10**6))
     base.update(kw)
-    return TrainConfig(**base)
+    return BlockwiseConfig(TrainConfig(**base), blocks=blocks, workers=workers,
+                           consensus=ConsensusConfig(interval=10, rho=0.05))
 
 
 def test_partition_balances_points_and_overlaps():
@@ -58,7 +59,7 @@ def test_partition_balances_points_and_overlaps():
 
 
 def test_one_block_equals_the_single_trainer(scene, tmp_path):
-    single = train(config(scene, tmp_path / "single", steps=60))
+    single = train(config(scene, tmp_path / "single", steps=60).train)
     train_blocks(config(scene, tmp_path / "blocks", steps=60, blocks=1, workers=1))
     merged = read_ply(tmp_path / "blocks" / "gaussians.ply")
     np.testing.assert_array_equal(merged.means, single.params["means"].detach().numpy())
@@ -75,7 +76,7 @@ def test_two_workers_gloo_consensus_matches_one_process(scene, tmp_path):
     hist = torch.load(tmp_path / "two" / "blocks" / "consensus_rank0.pt", weights_only=False)["consensus"]["history"]
     primal = [h["primal"] for h in hist]
     assert len(primal) >= 10 and primal[-1] < 0.5 * max(primal[:3]), primal
-    single = train(config(scene, tmp_path / "one", steps=240))
+    single = train(config(scene, tmp_path / "one", steps=240).train)
     p_blocks = held_out_psnr(scene, tmp_path / "two" / "gaussians.ply")
     p_single = held_out_psnr(scene, tmp_path / "one" / "gaussians.ply")
     assert p_blocks > p_single - 0.5, (p_blocks, p_single)

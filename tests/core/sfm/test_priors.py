@@ -9,7 +9,8 @@ import pytest
 from PIL import Image
 
 from core.errors import TesseraError
-from core.sfm.priors import enu_from_lla, read_priors
+from core.geo import GeoOrigin, local_from_latlonalt
+from core.sfm.priors import read_priors
 
 
 def test_plain_and_datagen_files(tmp_path):
@@ -59,7 +60,7 @@ def test_exif_gps_to_local_enu(tmp_path):
     np.testing.assert_allclose(got["0.jpg"], 0, atol=1e-6)
     np.testing.assert_allclose(got["1.jpg"], [0, 100, 0], atol=0.6)
     np.testing.assert_allclose(got["2.jpg"], [50, 0, 10], atol=0.6)
-    assert np.allclose(enu_from_lla(origin[None], origin), 0)
+    assert np.allclose(local_from_latlonalt(origin[None], GeoOrigin(*origin)), 0)
     with pytest.raises(TesseraError, match="no photo has EXIF GPS"):
         read_priors("exif", tmp_path, ["nogps.jpg"])
 

@@ -1,0 +1,27 @@
+"""Settings of blockwise training: a ``TrainConfig`` for every block, plus the split and the
+consensus. The command line is ``python -m core train`` with the same options as one trainer
+and these (``--blocks``, ``--workers``, ``--overlap``, ``--timeout-s``, ``--consensus-*``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..config import field
+from ..splat.trainer import TrainConfig
+from .consensus import ConsensusConfig
+
+
+@dataclass
+class BlockwiseConfig:
+    """Training a scene block by block (DOGS): K blocks over N worker processes."""
+
+    train: TrainConfig = field(help="what every block's trainer does", flatten=True)
+    blocks: int = field(1, "blockwise training: number of blocks K", ge=1)
+    workers: int = field(1, "blockwise training: worker processes on this machine", ge=1)
+    overlap: float = field(0.2, "blockwise training: block enlargement ratio on each side", ge=0)
+    timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this", gt=0)
+    consensus: ConsensusConfig = field(ConsensusConfig, "ADMM consensus of shared Gaussians")
+
+    @property
+    def blockwise(self) -> bool:
+        return self.blocks > 1 or self.workers > 1
