@@ -8,6 +8,7 @@ from pathlib import Path
 import bpy
 
 from ..core.errors import TesseraError
+from ..core.sfm.config import Method
 from .jobs import TrainRequest
 from .operators.render_dataset import DatasetRequest
 from .reconstruction import SfmRequest
@@ -54,16 +55,16 @@ class TESSERA_PG_train(bpy.types.PropertyGroup):
         return TrainRequest(scene, out, self.steps, self.blocks, self.workers, extra)
 
 
+# core's SfM methods for the menu, the default first
+SFM_METHODS = [(m.value, m.value.title(), m.description) for m in sorted(Method, key=lambda m: m is not Method.ADAPTIVE)]
+
+
 class TESSERA_PG_sfm(bpy.types.PropertyGroup):
     images_dir: bpy.props.StringProperty(name="Photos", subtype="DIR_PATH", description="Folder of photos")
     out_dir: bpy.props.StringProperty(
         name="Output", subtype="DIR_PATH",
         description="Scene folder to write (empty: work folder / photos folder name + _scene)")
-    method: bpy.props.EnumProperty(
-        name="Method", default="adaptive",
-        items=[("adaptive", "Adaptive", "Divide and conquer guided by global SfM (AdaSfM)"),
-               ("incremental", "Incremental", "COLMAP's incremental mapper"),
-               ("global", "Global", "GLOMAP's global mapper")])
+    method: bpy.props.EnumProperty(name="Method", default=Method.ADAPTIVE.value, items=SFM_METHODS)
     priors: bpy.props.StringProperty(
         name="Priors", description="Position priors: a JSON file, 'exif', or empty for none")
 

@@ -20,6 +20,14 @@ class Method(enum.Enum):
     def __str__(self) -> str:  # argparse shows choices by str()
         return self.value
 
+    @property
+    def description(self) -> str:
+        """One line for menus (the add-on's method list)."""
+        return {Method.INCREMENTAL: "COLMAP's incremental mapper",
+                Method.GLOBAL: "GLOMAP's global mapper (rotation averaging, global positioning)",
+                Method.HIERARCHICAL: "COLMAP's hierarchical mapper (clusters mapped and merged)",
+                Method.ADAPTIVE: "Divide and conquer guided by global SfM (AdaSfM)"}[self]
+
 
 @dataclass
 class SfmConfig:

@@ -59,3 +59,11 @@ def test_empty_photo_folder_is_a_clean_error(reconstruction, tmp_path):
     with pytest.raises(RuntimeError, match="0 usable photos, need at least 2"):  # the error report
         bpy.ops.tessera.reconstruct()
     assert object_names() == before and not (tmp_path / "out").exists()
+
+
+def test_method_menu_lists_every_core_method(tessera):
+    from core.sfm.config import Method
+
+    prop = bpy.types.Scene.bl_rna.properties["tessera_sfm"].fixed_type.properties["method"]
+    assert sorted(i.identifier for i in prop.enum_items) == sorted(m.value for m in Method)  # hierarchical too
+    assert prop.default == "adaptive"
