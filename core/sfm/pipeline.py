@@ -65,20 +65,20 @@ def map_scene(db: Path, image_dir: Path, names: list[str], priors: dict, work: P
     return require(rec, cfg.method.value, len(names))
 
 
-def georegister(rec, priors: dict[str, np.ndarray], report: Report) -> None:
-    """Move ``rec`` into the priors' metric frame (adaptive Sim3 RANSAC on camera centres)."""
+def georegister(rec, priors: dict[str, np.ndarray]) -> float | None:
+    """Move ``rec`` into the priors' metric frame (adaptive Sim3 RANSAC on camera centres);
+    returns the median prior residual (metres), or None when it could not be placed."""
     poses = camera_poses(rec)
     names = [n for n in poses if n in priors]
     if len(names) < 3:
-        report.stats["georegistered"] = False
-        return
+        return None
     target = np.array([priors[n] for n in names])
     spread = float(np.median(np.linalg.norm(target - np.median(target, 0), axis=1))) or 1.0
     result = align_sim3(centers(poses, names), target, AlignConfig(threshold=0.1 * spread, seed=0))
-    report.stats["georegistered"] = result is not None
-    if result is not None:
-        rec.transform(to_pycolmap(result.target_from_source))
-        report.stats["prior_residual_m"] = float(np.median(result.residuals[result.inliers]))
+    if result is None:
+        return None
+    rec.transform(to_pycolmap(result.target_from_source))
+    return float(np.median(result.residuals[result.inliers]))
 
 
 def run_sfm(cfg: SfmConfig) -> dict:
@@ -121,8 +121,11 @@ def _reconstruct(cfg: SfmConfig, photos: Photos, priors: dict, report: Report, c
             features_and_matches(db, work, photos, priors, cfg, report)
             rec = map_scene(db, photos.root, photos.names, priors, work, cfg, report, cluster_mapper)
             if priors:
-                georegister(rec, priors, report)
-                if cfg.prior_sigma > 0 and report.stats["georegistered"]:
+                residual = georegister(rec, priors)
+                report.stats["georegistered"] = residual is not None
+                if residual is not None:
+                    report.stats["prior_residual_m"] = residual
+                if cfg.prior_sigma > 0 and residual is not None:
                     with report.stage("prior_bundle_adjustment"):
                         report.stats["prior_bundle_adjustment"] = prior_bundle_adjustment(rec, priors,
                                                                                           cfg.prior_sigma)
