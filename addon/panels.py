@@ -32,18 +32,23 @@ class TESSERA_PT_main(SidebarPanel, bpy.types.Panel):
         self.layout.label(text="Photos → cameras → Gaussians")
 
 
+def settings_column(layout, settings, job, names):
+    """A column of ``settings``' properties ``names``, greyed out while ``job`` runs."""
+    col = layout.column()
+    col.enabled = job is None
+    for name in names:
+        col.prop(settings, name)
+    return col
+
+
 class TESSERA_PT_reconstruct(SidebarPanel, bpy.types.Panel):
     bl_label = "Import Photos & Reconstruct"
     bl_idname = "TESSERA_PT_reconstruct"
     bl_parent_id = "TESSERA_PT_main"
 
     def draw(self, context):
-        layout, settings = self.layout, context.scene.tessera_sfm
-        job = training.current_job(context.scene)
-        col = layout.column()
-        col.enabled = job is None
-        for name in ("images_dir", "out_dir", "method", "priors"):
-            col.prop(settings, name)
+        layout, job = self.layout, training.current_job(context.scene)
+        settings_column(layout, context.scene.tessera_sfm, job, ("images_dir", "out_dir", "method", "priors"))
         draw_job(layout, job, "tessera.reconstruct", "CAMERA_DATA")
 
 
@@ -55,10 +60,7 @@ class TESSERA_PT_train(SidebarPanel, bpy.types.Panel):
     def draw(self, context):
         layout, settings = self.layout, context.scene.tessera_train
         job = training.current_job(context.scene)
-        col = layout.column()
-        col.enabled = job is None
-        for name in ("scene_dir", "out_dir", "steps"):
-            col.prop(settings, name)
+        col = settings_column(layout, settings, job, ("scene_dir", "out_dir", "steps"))
         row = col.row(align=True)
         row.prop(settings, "blocks")
         row.prop(settings, "workers")

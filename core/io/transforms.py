@@ -68,13 +68,19 @@ def read_transforms(path: str | os.PathLike) -> list[Frame]:
     return read_transforms_file(path, None)
 
 
-def _load_json(path: Path) -> dict:
+def read_json(path: Path, what: str = ""):
+    """The JSON value of file ``path``; ``TesseraError`` naming it (and ``what`` it holds) if
+    it cannot be read or parsed."""
     try:
-        meta = json.loads(path.read_text())
+        return json.loads(path.read_text())
     except OSError as e:
-        raise TesseraError(f"cannot read: {e.strerror}", path) from None
+        raise TesseraError(f"cannot read{' ' + what if what else ''}: {e.strerror}", path) from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise TesseraError(f"invalid JSON: {e}", path) from None
+        raise TesseraError(f"{what + ' are not valid JSON' if what else 'invalid JSON'}: {e}", path) from None
+
+
+def _load_json(path: Path) -> dict:
+    meta = read_json(path)
     if not isinstance(meta, dict) or not isinstance(meta.get("frames"), list) or not meta["frames"]:
         raise TesseraError("no 'frames' list (or it is empty)", path)
     return meta

@@ -8,13 +8,13 @@ the first photo's position (``core.geo``: the tangent plane through it).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import TesseraError
 from ..geo import GeoOrigin, exif_latlonalt, local_from_latlonalt
+from ..io.transforms import read_json
 
 def priors_from_exif(root: Path, names: list[str]) -> dict[str, np.ndarray]:
     """Local ENU positions of the photos with EXIF GPS; raises if none has any."""
@@ -27,12 +27,7 @@ def priors_from_exif(root: Path, names: list[str]) -> dict[str, np.ndarray]:
 
 
 def _load_file(path: Path) -> dict[str, list]:
-    try:
-        data = json.loads(path.read_text())
-    except OSError as e:
-        raise TesseraError(f"cannot read priors: {e.strerror}", path) from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise TesseraError(f"priors are not valid JSON: {e}", path) from None
+    data = read_json(path, "priors")
     if isinstance(data, dict) and isinstance(data.get("frames"), list):  # datagen's priors.json
         try:
             return {Path(f["file_path"]).name: f["position"] for f in data["frames"]}
