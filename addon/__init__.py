@@ -5,7 +5,7 @@ Classes are registered in the order of ``classes`` and unregistered in reverse.
 
 import bpy
 
-from . import jobs, panels, preferences, properties
+from . import dataset, jobs, panels, preferences, properties
 from .operators import (cancel_job, export_gaussians, import_gaussians, reconstruct, render_dataset,
                         train_gaussians)
 
@@ -50,7 +50,7 @@ def unregister():
     if _cancel_jobs in bpy.app.handlers.load_pre:
         bpy.app.handlers.load_pre.remove(_cancel_jobs)
     jobs.cancel_all()
-    render_dataset.discard_all()
+    dataset.discard_all()
     for menu, entry in reversed(MENUS):
         menu.remove(entry)
     properties.unregister()

@@ -3,7 +3,7 @@
 import bpy
 
 from . import training
-from .operators.render_dataset import current_run
+from .dataset import current_run
 from .gaussians_object import is_gaussians_object
 
 

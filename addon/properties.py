@@ -10,7 +10,7 @@ import bpy
 from ..core.errors import TesseraError
 from ..core.sfm.config import Method
 from .jobs import TrainRequest
-from .operators.render_dataset import DatasetRequest
+from .dataset import DatasetRequest
 from .reconstruction import SfmRequest
 
 

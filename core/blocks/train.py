@@ -303,7 +303,7 @@ def train_blocks(cfg: BlockwiseConfig) -> Path:
 
 def _spawn(cfg: BlockwiseConfig, world: int) -> Path:
     import torch.multiprocessing as mp
-    from torch.multiprocessing.spawn import ProcessException, ProcessExitedException
+    from torch.multiprocessing.spawn import ProcessException
 
     merged = Path(cfg.train.out) / "gaussians.ply"
     merged.unlink(missing_ok=True)  # rank 0 writes it only when training completes

@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 
 from ..config import validate
-from ..errors import TesseraError
 from ..io.outdir import WORK, claim_output
 from .align import AlignConfig, align_sim3
 from .config import Method, SfmConfig
