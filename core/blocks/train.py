@@ -213,6 +213,12 @@ def plan_has_consensus(consensus: Consensus) -> bool:
 
 
 def _checkpoint(trainers, duals, consensus, state_path: Path):
+    """Every block's checkpoint and this rank's consensus state. Distributed, the ranks meet
+    first: no rank writes step N while another may still die before reaching N, so the
+    latest checkpoints of all ranks hold one step (a rank that ran on alone used to be ahead,
+    and the resumed ranks then issued mismatched collectives)."""
+    if consensus.distributed:
+        dist.barrier()
     for t in trainers.values():
         t.checkpoint(Path(t.cfg.out) / "checkpoint.pt")
     state = dict(consensus=consensus.state_dict(),
@@ -233,6 +239,11 @@ def _restore(trainers, duals, consensus, state_path: Path):
             _dual(trainers[b], d)
             d.z, d.u = state["duals"][b]["z"], state["duals"][b]["u"]
     steps = {t.step_count for t in trainers.values()}
+    if consensus.distributed:  # and across ranks
+        low, high = (torch.tensor([min(steps)]), torch.tensor([max(steps)]))
+        dist.all_reduce(low, op=dist.ReduceOp.MIN)
+        dist.all_reduce(high, op=dist.ReduceOp.MAX)
+        steps |= {int(low), int(high)}
     if len(steps) > 1:
         raise TesseraError(f"block checkpoints disagree on the step ({sorted(steps)}); cannot resume",
                            state_path.parent)
