@@ -281,6 +281,24 @@ class Trainer:
         k, stop = self.cfg.pose.sweeps, min(self.cfg.densify.refine_stop, self.cfg.steps)
         return {round(stop * (j + 1) / (k + 1)) for j in range(k)} if k > 0 else set()
 
+    def in_training_frame(self, views: list[View]) -> list[View]:
+        """``views`` (cameras in the initial frame) seen in the frame the Gaussians are trained
+        in: with pose refinement that frame drifts by a similarity, the gauge that
+        ``save_outputs`` removes from the written model (``poses.gauge_to_initial``)."""
+        if self.poses is None:
+            return views
+        from .poses import gauge_to_initial
+
+        initial = np.stack([v.camera.cam_from_world for v in self.train_views]).astype(np.float64)
+        _, S = gauge_to_initial(self.poses.refined(initial), initial)  # initial_from_trained
+        scale = np.cbrt(np.linalg.det(S[:3, :3]))
+        out = []
+        for v in views:
+            V = v.camera.cam_from_world @ S
+            V[:3] /= scale  # rigid again: the camera sees the trained frame's scale
+            out.append(replace(v, camera=replace(v.camera, cam_from_world=V)))
+        return out
+
     def frozen_render(self, sh_degree: int | None = None):
         """``render(K, cam_from_world, width, height) -> rgb [H, W, 3]`` of the Gaussians as they
         are now, with no gradient to them (pose fitting, evaluation)."""
@@ -310,6 +328,7 @@ class Trainer:
         views = self.test_views if views is None else views
         if not views:
             return {}
+        views = self.in_training_frame(views)
         render = self.frozen_render()
         cams = [v.cam_from_world.to(self.device) for v in views]
         if test_pose_steps > 0:

@@ -151,3 +151,25 @@ def test_bad_pose_is_a_clean_error_and_nothing_is_written(tmp_path, capsys, bad,
     err = capsys.readouterr().err
     assert message in err and "transforms.json" in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_trainer_scores_held_out_views_in_its_own_frame(noisy, tmp_path):
+    """The trained frame drifted by a rigid T (Gaussians moved by T, every training camera
+    corrected to see them as before): the trainer's held-out PSNR is unchanged."""
+    from scipy.linalg import logm
+
+    from core.splat.model import gaussians_from_params, params_from_gaussians
+    from tests.helpers.splat_scene import ground_truth
+
+    scene, _ = noisy
+    plain = Trainer(config(scene, tmp_path / "a", refine_poses=False), init=ground_truth())
+    t = Trainer(config(scene, tmp_path / "b"), init=ground_truth())
+    T = se3_exp(torch.tensor([0.1, -0.2, 0.15, 0.3, -0.1, 0.2], dtype=torch.float64)).numpy()  # moved_from_initial
+    for i, v in enumerate(t.train_views):
+        V = v.camera.cam_from_world
+        twist = np.real(logm(V @ np.linalg.inv(T) @ np.linalg.inv(V)))  # exp(δ) = V T⁻¹ V⁻¹
+        t.poses.rot[i].data = torch.tensor([twist[2, 1], twist[0, 2], twist[1, 0]], dtype=torch.float32)
+        t.poses.trans[i].data = torch.tensor(twist[:3, 3] / t.extent, dtype=torch.float32)
+    moved = params_from_gaussians(gaussians_from_params(t.params).transformed(T), t.cfg.sh_degree)
+    t.params = {n: torch.nn.Parameter(p.data) for n, p in moved.items()}
+    assert abs(t.evaluate()["psnr"] - plain.evaluate()["psnr"]) < 0.1
