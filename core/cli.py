@@ -83,6 +83,23 @@ def _sfm(args) -> int:
     return 0
 
 
+def _register(args) -> int:
+    import json
+
+    from .config import dataclass_from_args
+    from .register.pipeline import RegisterConfig, register
+
+    cfg = dataclass_from_args(RegisterConfig, args)
+    reg = register(cfg)
+    print(f"registered {cfg.source} to {cfg.target}: overlap {reg.overlap:.0%}, fitness {reg.fitness:.2f}, "
+          f"scale {reg.scale:.4f}, {sum(reg.seconds.values()):.1f} s", file=sys.stderr)
+    if cfg.out is None:
+        print(json.dumps({"target_from_source": reg.target_from_source.tolist()}))
+    else:
+        print(f"wrote {Path(cfg.out) / 'registration.json'}", file=sys.stderr)
+    return 0
+
+
 class Parser(argparse.ArgumentParser):
     """Usage errors as one line naming the option (``error: argument --steps: ...``), exit 2."""
 
@@ -112,6 +129,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sfm", help="structure from motion: photos to a scene folder")
     add_dataclass_arguments(p, SfmConfig)
     p.set_defaults(func=_sfm)
+    from .register.pipeline import RegisterConfig
+
+    p = sub.add_parser("register", help="put a Gaussian field into another's frame (target_from_source)")
+    add_dataclass_arguments(p, RegisterConfig)
+    p.set_defaults(func=_register)
     p = sub.add_parser("demo", help="run the pipeline on an embedded demo scene")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.set_defaults(func=_demo)

@@ -181,7 +181,7 @@ def gaussians_to_table(g: Gaussians) -> np.ndarray:
     """Structured float32 array with the reference property names and channel-major f_rest."""
     names = property_names(g.sh_degree)
     n = len(g)
-    rest = g.sh[:, 1:].transpose(0, 2, 1).reshape(n, -1)  # [N, 3·(K-1)], channel-major
+    rest = g.sh[:, 1:].transpose(0, 2, 1).reshape(n, 3 * (g.sh.shape[1] - 1))  # [N, 3·(K-1)], channel-major
     columns = np.concatenate(
         [g.means, np.zeros((n, 3)), g.sh[:, 0], rest, g.opacity_logits[:, None], g.log_scales, g.quats],
         axis=1,

@@ -1,0 +1,65 @@
+"""The classical registration: FPFH + RANSAC, then ICP (Open3D's global-registration recipe
+for a voxel size v: normals at 2 v, FPFH at 5 v, RANSAC distance 1.5 v, ICP down to 0.4 v).
+
+With ``scale`` (fields from separate SfM runs, unknown relative scale), each field's voxel
+size is taken relative to its own robust diagonal, the RANSAC hypotheses and ICP are
+similarities (point-to-point, Umeyama), and the result carries the scale.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .field import Field, surface_points
+from .fpfh import estimate_normals, fpfh
+from .icp import icp
+from .ransac import match_features, ransac
+
+
+@dataclass
+class Cloud:
+    """Surface points of one field at the coarse (features) and fine (ICP) voxel sizes."""
+
+    voxel: float
+    coarse: np.ndarray  # [M, 3]
+    normals: np.ndarray  # [M, 3]
+    features: np.ndarray  # [M, 33]
+    fine: np.ndarray  # [F, 3]
+    fine_normals: np.ndarray  # [F, 3]
+
+
+def make_cloud(f: Field, voxel: float, surface_opacity: float) -> Cloud:
+    coarse = surface_points(f.gaussians, voxel, surface_opacity)[0]
+    fine = surface_points(f.gaussians, 0.5 * voxel, surface_opacity)[0]
+    normals = estimate_normals(coarse, 2 * voxel, 30)
+    return Cloud(voxel, coarse, normals, fpfh(coarse, normals, 5 * voxel, 100), fine,
+                 estimate_normals(fine, voxel, 30))
+
+
+@dataclass
+class Estimate:
+    target_from_source: np.ndarray  # [4, 4]
+    inliers: int  # RANSAC inlier correspondences
+    correspondences: int
+    fitness: float  # fraction of fine source points within 0.4 v of the target after ICP
+    rmse: float  # of those
+    overlap: float  # fraction of coarse source points within 1.5 v of the target
+
+
+def register_clouds(src: Cloud, tgt: Cloud, scale: bool, rng: np.random.Generator) -> Estimate:
+    """``target_from_source`` of two clouds (v is the target's voxel)."""
+    from scipy.spatial import cKDTree
+
+    v = tgt.voxel
+    corr = match_features(src.features, tgt.features)
+    if len(corr) < 3:
+        return Estimate(np.eye(4), 0, len(corr), 0.0, float("inf"), 0.0)
+    coarse = ransac(src.coarse, tgt.coarse, corr, 1.5 * v, rng, scale=scale)
+    fine = icp(src.fine, tgt.fine, coarse.target_from_source, [1.5 * v, 0.8 * v, 0.4 * v],
+               tgt_normals=None if scale else tgt.fine_normals, scale=scale)
+    T = fine.target_from_source
+    moved = src.coarse @ T[:3, :3].T + T[:3, 3]
+    d = cKDTree(tgt.coarse).query(moved, k=1)[0]
+    return Estimate(T, len(coarse.inliers), len(corr), fine.fitness, fine.rmse, float((d < 1.5 * v).mean()))

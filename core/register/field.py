@@ -1,0 +1,168 @@
+"""A trained Gaussian field as registration sees it: loaded, cleaned, reduced to points.
+
+Cleaning (``clean``), in order, each step counted in ``Field.removed``:
+1. non-finite and nearly transparent Gaussians (opacity < ``min_opacity``);
+2. with cameras (a trained output folder names its scene): Gaussians that fewer than
+   ``min_views`` training cameras see (in front, inside the image) — background and
+   floaters outside the cameras' common view;
+3. blobs whose largest axis exceeds ``max_scale`` × the diagonal of the field's robust box
+   (the 1st–99th percentile of the means): backgrounds and sky;
+4. isolated Gaussians: the mean distance to their 8 nearest neighbours above the median
+   plus 3 × its median absolute deviation (statistical outlier removal).
+Surface points are the opacity-weighted centres of the remaining Gaussians with opacity
+≥ ``surface_opacity``, averaged per voxel; their colour is the view-averaged colour.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..cameras import Camera
+from ..errors import TesseraError
+from ..gaussians import Gaussians
+from .fpfh import voxel_downsample
+
+
+@dataclass
+class CleanConfig:
+    min_opacity: float = 0.05
+    min_views: int = 2
+    max_scale: float = 0.1  # × robust diagonal
+    outlier_mad: float = 3.0
+    surface_opacity: float = 0.3
+
+
+@dataclass
+class Field:
+    path: Path  # the file the Gaussians came from
+    gaussians: Gaussians  # cleaned
+    cameras: list[Camera] | None
+    removed: dict = field(default_factory=dict)  # step → count
+
+    def robust_box(self) -> tuple[np.ndarray, np.ndarray]:
+        return robust_box(self.gaussians.means)
+
+    @property
+    def diagonal(self) -> float:
+        lo, hi = self.robust_box()
+        return float(np.linalg.norm(hi - lo))
+
+
+def robust_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 1st–99th percentile box ``lo [3], hi [3]`` of ``points [N, 3]``."""
+    return np.percentile(points, 1, axis=0), np.percentile(points, 99, axis=0)
+
+
+def field_files(path: Path) -> tuple[Path, list[Camera] | None]:
+    """The Gaussians file of ``path`` (a .ply/.splat file or a trained output folder) and,
+    for a folder, its training cameras (refined ones when it has them)."""
+    from ..io.scene import read_scene
+
+    path = Path(path)
+    if not path.exists():
+        raise TesseraError("does not exist", path)
+    if path.is_file():
+        return path, None
+    ply = path / "gaussians.ply"
+    if not ply.is_file():
+        raise TesseraError("not a Gaussians file or trained output folder (no gaussians.ply)", path)
+    scene = path / "cameras" if (path / "cameras").is_dir() else None
+    if scene is None and (path / "config.json").is_file():
+        try:
+            scene = Path(json.loads((path / "config.json").read_text()).get("scene", ""))
+        except (OSError, ValueError, AttributeError):
+            scene = None
+    if scene is None or not scene.is_dir():
+        return ply, None
+    try:
+        frames = read_scene(scene, load_points=False).frames
+    except TesseraError:
+        return ply, None  # the scene moved or changed: clean without cameras
+    return ply, [f.camera for f in frames if f.split == "train"] or None
+
+
+def read_gaussians(path: Path) -> Gaussians:
+    from ..io.ply import read_ply
+    from ..io.splat import read_splat
+
+    if path.suffix.lower() == ".splat":
+        return read_splat(path)
+    if path.suffix.lower() == ".ply":
+        return read_ply(path)
+    raise TesseraError("unknown Gaussians file (expected .ply or .splat)", path)
+
+
+def load_field(path: str | Path, cfg: CleanConfig = CleanConfig()) -> Field:
+    """Read and clean a field; a field with nothing left raises naming the file."""
+    file, cameras = field_files(Path(path))
+    g = read_gaussians(file)
+    if len(g) == 0:
+        raise TesseraError("holds no Gaussians", file)
+    kept, removed = clean(g, cameras, cfg)
+    if len(kept) < 10 or (kept.opacities >= cfg.surface_opacity).sum() < 10:
+        raise TesseraError(f"fewer than 10 Gaussians with opacity ≥ {cfg.surface_opacity} are left after "
+                           f"cleaning ({removed}): nothing to register", file)
+    return Field(file, kept, cameras, removed)
+
+
+def _subset(g: Gaussians, keep: np.ndarray) -> Gaussians:
+    return Gaussians(g.means[keep], g.quats[keep], g.log_scales[keep], g.opacity_logits[keep], g.sh[keep])
+
+
+def seen_by(means: np.ndarray, cameras: list[Camera]) -> np.ndarray:
+    """``[N]`` how many cameras see each point (in front, projecting inside the image)."""
+    count = np.zeros(len(means), np.int64)
+    for cam in cameras:
+        p = means @ cam.cam_from_world[:3, :3].T + cam.cam_from_world[:3, 3]
+        z = p[:, 2]
+        uv = (p @ cam.K.T)[:, :2] / np.maximum(z, 1e-9)[:, None]
+        count += (z > 1e-6) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+    return count
+
+
+def clean(g: Gaussians, cameras: list[Camera] | None, cfg: CleanConfig) -> tuple[Gaussians, dict]:
+    """The Gaussians of ``g`` kept by the steps of the module doc, and the counts removed."""
+    removed = {}
+
+    def drop(name, keep):
+        nonlocal g
+        removed[name] = int((~keep).sum())
+        g = _subset(g, keep)
+
+    finite = np.isfinite(g.means).all(1) & np.isfinite(g.log_scales).all(1) & np.isfinite(g.opacity_logits)
+    drop("transparent", finite & (g.opacities >= cfg.min_opacity))
+    if cameras:
+        drop("outside_views", seen_by(g.means.astype(np.float64), cameras) >= min(cfg.min_views, len(cameras)))
+    if len(g) > 8:
+        lo, hi = robust_box(g.means)
+        drop("large", g.scales.max(1) <= cfg.max_scale * np.linalg.norm(hi - lo))
+    if len(g) > 8:
+        d = cKDTree(g.means).query(g.means, k=9)[0][:, 1:].mean(1)
+        med = np.median(d)
+        drop("isolated", d <= med + cfg.outlier_mad * np.median(np.abs(d - med)) / 0.6745)
+    return g, removed
+
+
+def surface_points(g: Gaussians, voxel: float, min_opacity: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Opacity-weighted centres ``[M, 3]`` per voxel of the Gaussians with opacity ≥
+    ``min_opacity``, their mean colour ``[M, 3]`` and summed opacity ``[M]``."""
+    keep = g.opacities >= min_opacity
+    op = g.opacities[keep].astype(np.float64)
+    means = g.means[keep].astype(np.float64)
+    color = np.clip(g.base_colors[keep].astype(np.float64), 0, 1)
+    keys = np.floor(means / voxel).astype(np.int64)
+    _, inv = np.unique(keys, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    m = inv.max() + 1
+    w = np.bincount(inv, weights=op, minlength=m)
+    pts = np.stack([np.bincount(inv, weights=op * means[:, a], minlength=m) for a in range(3)], 1) / w[:, None]
+    col = np.stack([np.bincount(inv, weights=op * color[:, a], minlength=m) for a in range(3)], 1) / w[:, None]
+    return pts, col, w
+
+
+__all__ = ["CleanConfig", "Field", "load_field", "clean", "surface_points", "seen_by", "voxel_downsample"]

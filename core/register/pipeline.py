@@ -1,0 +1,146 @@
+"""``python -m core register --source A --target B``: ``target_from_source`` of two fields.
+
+A and B are Gaussians files (.ply/.splat) or trained output folders (their cameras then
+help the cleaning, see ``field``). Writes, with ``--out``, ``registration.json`` (the 4×4
+``target_from_source``, method, overlap, fitness, timings) and with ``--apply`` also
+``source_in_target.ply`` (every Gaussian of A moved into B's frame, SH rotated) and
+``merged.ply`` (that and B). A registration that does not find enough agreeing structure
+raises ``RegistrationFailed`` (exit 2) and writes nothing: no transform is reported as a
+success unless the two fields overlap after it.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+from pathlib import Path
+
+import numpy as np
+
+from ..config import field
+from ..errors import TesseraError
+
+if TYPE_CHECKING:
+    from .field import Field
+
+
+class Method(str, enum.Enum):
+    FPFH = "fpfh"  # FPFH + RANSAC + ICP (classical)
+
+    def __str__(self) -> str:
+        return self.value
+
+
+class RegistrationFailed(TesseraError):
+    """The fields could not be put in one frame (no overlap, too little structure)."""
+
+
+@dataclass
+class RegisterConfig:
+    """Registering a source field to a target field."""
+
+    source: Path = field(help="source field: gaussians.ply / .splat, or a trained output folder")
+    target: Path = field(help="target field (same kinds): the frame the result is in")
+    out: Path | None = field(None, "output folder for registration.json (and --apply's fields)")
+    method: Method = field(Method.FPFH, "registration method")
+    scale: bool = field(False, "estimate a similarity (fields from separate SfM runs)")
+    apply: bool = field(False, "also write source_in_target.ply and merged.ply (needs --out)")
+    voxel: float = field(0.02, "voxel size as a fraction of each field's robust diagonal", gt=0, le=0.5)
+    min_fitness: float = field(0.2, "least fraction of the source surface within 0.4 voxel of the target "
+                               "after alignment to call it a success", ge=0, le=1)
+    min_inliers: int = field(12, "least RANSAC inlier correspondences to call it a success", ge=3)
+    seed: int = field(0, "RANSAC seed")
+
+
+@dataclass
+class Registration:
+    target_from_source: np.ndarray  # [4, 4]
+    method: Method
+    scale: float
+    overlap: float
+    fitness: float
+    rmse: float
+    inliers: int
+    correspondences: int
+    voxel: float  # target voxel size (target units)
+    seconds: dict  # load / sample / register
+
+    def to_json(self, cfg: RegisterConfig, src: Field, tgt: Field) -> dict:
+        return {"target_from_source": self.target_from_source.tolist(), "method": str(self.method),
+                "scale": self.scale, "overlap": self.overlap, "fitness": self.fitness, "rmse": self.rmse,
+                "inliers": self.inliers, "correspondences": self.correspondences, "voxel": self.voxel,
+                "seconds": self.seconds, "source": str(src.path), "target": str(tgt.path),
+                "cleaning": {"source": src.removed, "target": tgt.removed},
+                "meaning": "p_target = target_from_source @ p_source (homogeneous points)"}
+
+
+def register_fields(src: Field, tgt: Field, cfg: RegisterConfig, seconds: dict | None = None) -> Registration:
+    """Register two loaded fields; ``RegistrationFailed`` when the result is not trustworthy."""
+    from .classical import make_cloud, register_clouds
+    from .field import CleanConfig
+    from .rigid import scale_of
+
+    seconds = dict(seconds or {})
+    t0 = time.perf_counter()
+    v_t = cfg.voxel * tgt.diagonal
+    v_s = cfg.voxel * src.diagonal if cfg.scale else v_t
+    clean = CleanConfig()
+    cs, ct = make_cloud(src, v_s, clean.surface_opacity), make_cloud(tgt, v_t, clean.surface_opacity)
+    t1 = time.perf_counter()
+    est = register_clouds(cs, ct, cfg.scale, np.random.default_rng(cfg.seed))
+    seconds.update(sample=t1 - t0, register=time.perf_counter() - t1)
+    reg = Registration(est.target_from_source, cfg.method, scale_of(est.target_from_source), est.overlap,
+                       est.fitness, est.rmse, est.inliers, est.correspondences, v_t,
+                       {k: round(s, 3) for k, s in seconds.items()})
+    why = _failure(reg, cfg)
+    if why:
+        raise RegistrationFailed(f"registration failed: {why}; no transform was written "
+                                 f"(are the fields of the same place, and do they overlap?)", src.path)
+    return reg
+
+
+def _failure(reg: Registration, cfg: RegisterConfig) -> str | None:
+    if reg.inliers < cfg.min_inliers:
+        return f"only {reg.inliers} of {reg.correspondences} feature matches agree (need {cfg.min_inliers})"
+    if reg.fitness < cfg.min_fitness:
+        return (f"after alignment only {reg.fitness:.0%} of the source surface lies on the target "
+                f"(need {cfg.min_fitness:.0%})")
+    return None
+
+
+def register(cfg: RegisterConfig) -> Registration:
+    """Load, register and (with ``cfg.out``) write; see the module doc."""
+    from ..config import validate
+    from ..io.outdir import check_output
+    from .field import load_field
+
+    validate(cfg)
+    if cfg.apply and cfg.out is None:
+        raise TesseraError("--apply writes the moved fields and needs --out")
+    if cfg.out is not None:
+        check_output(cfg.out, "register", [cfg.source, cfg.target])
+    t0 = time.perf_counter()
+    src, tgt = load_field(cfg.source), load_field(cfg.target)
+    reg = register_fields(src, tgt, cfg, {"load": time.perf_counter() - t0})
+    if cfg.out is not None:
+        write_outputs(cfg, reg, src, tgt)
+    return reg
+
+
+def write_outputs(cfg: RegisterConfig, reg: Registration, src: Field, tgt: Field) -> None:
+    from ..io.atomic import atomic_write_text
+    from ..io.outdir import claim_output
+    from ..io.ply import write_ply
+    from .field import read_gaussians
+    from .merge import merge
+
+    with claim_output(cfg.out, "register", [cfg.source, cfg.target]):
+        out = Path(cfg.out)
+        if cfg.apply:
+            moved = read_gaussians(src.path).transformed(reg.target_from_source)
+            write_ply(out / "source_in_target.ply", moved)
+            write_ply(out / "merged.ply", merge([read_gaussians(tgt.path), moved]))
+        atomic_write_text(out / "registration.json", json.dumps(reg.to_json(cfg, src, tgt), indent=2))

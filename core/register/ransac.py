@@ -1,0 +1,94 @@
+"""RANSAC over feature correspondences (the coarse stage of the classical registration).
+
+Correspondences are nearest neighbours in descriptor space (mutual ones when there are
+enough). Hypotheses are the Procrustes fits of random correspondence triplets, filtered by
+the edge-length test (the three source edges and target edges agree to ``edge_ratio``, up
+to one common scale when ``scale``), scored by the number of correspondences they map
+within ``distance``; batches of hypotheses are evaluated at once (numpy), and sampling stops
+when the best inlier ratio makes a better hypothesis improbable (``confidence``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .rigid import apply, batched_kabsch, procrustes
+
+
+@dataclass
+class RansacResult:
+    target_from_source: np.ndarray  # [4, 4]
+    inliers: np.ndarray  # [I] indices into the correspondences
+    correspondences: np.ndarray  # [C, 2] (source index, target index)
+    hypotheses: int  # how many were scored
+
+
+def match_features(f_src: np.ndarray, f_tgt: np.ndarray, min_mutual: int = 30) -> np.ndarray:
+    """``[C, 2]`` (source, target) index pairs: nearest descriptors, mutual when at least
+    ``min_mutual`` are."""
+    s2t = cKDTree(f_tgt).query(f_src, k=1)[1]
+    t2s = cKDTree(f_src).query(f_tgt, k=1)[1]
+    src = np.arange(len(f_src))
+    mutual = t2s[s2t] == src
+    keep = mutual if mutual.sum() >= min_mutual else np.ones_like(mutual)
+    return np.stack([src[keep], s2t[keep]], axis=1)
+
+
+def _edges(p: np.ndarray) -> np.ndarray:
+    """``[B, 3]`` edge lengths of triangles ``p [B, 3, 3]``."""
+    return np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2)
+
+
+def _edge_ok(ps: np.ndarray, pt: np.ndarray, ratio: float, scale: bool) -> np.ndarray:
+    es, et = _edges(ps), _edges(pt)
+    if scale:  # one common scale: compare the edge ratios with their mean
+        k = et.sum(1, keepdims=True) / np.maximum(es.sum(1, keepdims=True), 1e-12)
+        es = es * k
+    lo, hi = np.minimum(es, et), np.maximum(es, et)
+    return np.all(lo >= ratio * hi, axis=1) & np.all(hi > 0, axis=1)
+
+
+def ransac(src: np.ndarray, tgt: np.ndarray, corr: np.ndarray, distance: float, rng: np.random.Generator,
+           scale: bool = False, max_hypotheses: int = 40_000, batch: int = 2000, confidence: float = 0.999,
+           edge_ratio: float = 0.9) -> RansacResult:
+    """Best ``target_from_source`` for points ``src [N, 3]``, ``tgt [M, 3]`` and
+    correspondences ``corr [C, 2]`` (C ≥ 3)."""
+    ps, pt = src[corr[:, 0]], tgt[corr[:, 1]]
+    best_T, best_in, tried = np.eye(4), np.zeros(0, np.int64), 0
+    while tried < max_hypotheses:
+        pick = rng.integers(0, len(corr), size=(batch, 3))
+        tri_s, tri_t = ps[pick], pt[pick]
+        ok = _edge_ok(tri_s, tri_t, edge_ratio, scale)
+        tried += batch
+        if not ok.any():
+            continue
+        T = batched_kabsch(tri_s[ok], tri_t[ok], scale)
+        moved = np.einsum("bij,cj->bci", T[:, :3, :3], ps) + T[:, None, :3, 3]
+        count = (((moved - pt[None]) ** 2).sum(2) < distance * distance).sum(1)
+        b = int(count.argmax())
+        if count[b] > len(best_in):
+            best_T = T[b]
+            best_in = np.flatnonzero(((apply(best_T, ps) - pt) ** 2).sum(1) < distance * distance)
+        if _enough(len(best_in) / len(corr), tried, confidence):
+            break
+    if len(best_in) >= 3:  # least squares on the inliers, twice
+        for _ in range(2):
+            T = procrustes(ps[best_in], pt[best_in], scale=scale)
+            inl = np.flatnonzero(((apply(T, ps) - pt) ** 2).sum(1) < distance * distance)
+            if len(inl) < len(best_in):
+                break
+            best_T, best_in = T, inl
+    return RansacResult(best_T, best_in, corr, tried)
+
+
+def _enough(inlier_ratio: float, tried: int, confidence: float) -> bool:
+    """Whether ``tried`` samples of 3 have found an all-inlier triplet with ``confidence``."""
+    p = inlier_ratio**3
+    if p <= 0:
+        return False
+    if p >= 1:
+        return True
+    return tried >= np.log(1 - confidence) / np.log(1 - p)

@@ -1,0 +1,88 @@
+"""Weighted Procrustes and the errors of an estimated transform.
+
+``procrustes(src, dst)`` solves ``min Σ w_i ‖s R src_i + t - dst_i‖²`` in closed form
+(Kabsch for the rotation, Umeyama 1991 for the scale); ``batched_kabsch`` does the same
+for a batch of tiny point sets (RANSAC's hypotheses).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def make_transform(R: np.ndarray, t: np.ndarray, s: float = 1.0) -> np.ndarray:
+    """``[4, 4]`` similarity ``x ↦ s R x + t``."""
+    T = np.eye(4)
+    T[:3, :3] = s * np.asarray(R, dtype=np.float64)
+    T[:3, 3] = t
+    return T
+
+
+def apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``points [N, 3]`` mapped by ``T [4, 4]``."""
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def procrustes(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None,
+               scale: bool = False) -> np.ndarray:
+    """``dst_from_src [4, 4]`` minimising the weighted squared distances of matched points
+    ``src [N, 3]`` → ``dst [N, 3]`` (N ≥ 3, not collinear); a similarity when ``scale``."""
+    src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3:
+        raise ValueError(f"{src.shape=} {dst.shape=}, expected equal (N, 3)")
+    w = np.ones(len(src)) if weights is None else np.asarray(weights, np.float64)
+    w = w / w.sum()
+    mu_s, mu_d = w @ src, w @ dst
+    a, b = src - mu_s, dst - mu_d
+    H = (a * w[:, None]).T @ b  # [3, 3] Σ w a bᵀ
+    U, S, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
+    R = Vt.T @ D @ U.T
+    s = float(np.trace(np.diag(S) @ D) / (w @ (a * a).sum(1))) if scale else 1.0
+    return make_transform(R, mu_d - s * R @ mu_s, s)
+
+
+def batched_kabsch(src: np.ndarray, dst: np.ndarray, scale: bool = False) -> np.ndarray:
+    """``[B, 4, 4]`` Procrustes of each of B point sets ``src, dst [B, M, 3]`` (equal weights)."""
+    mu_s, mu_d = src.mean(1, keepdims=True), dst.mean(1, keepdims=True)
+    a, b = src - mu_s, dst - mu_d
+    H = np.einsum("bmi,bmj->bij", a, b)
+    U, S, Vt = np.linalg.svd(H)
+    V = np.swapaxes(Vt, 1, 2)
+    d = np.sign(np.linalg.det(V @ np.swapaxes(U, 1, 2)))
+    d[d == 0] = 1.0
+    D = np.zeros_like(H)
+    D[:, 0, 0] = D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    R = V @ D @ np.swapaxes(U, 1, 2)
+    s = np.ones(len(src))
+    if scale:
+        s = (S * np.diagonal(D, axis1=1, axis2=2)).sum(1) / np.maximum((a * a).sum((1, 2)), 1e-300)
+    T = np.zeros((len(src), 4, 4))
+    T[:, :3, :3] = s[:, None, None] * R
+    T[:, :3, 3] = mu_d[:, 0] - np.einsum("bij,bj->bi", T[:, :3, :3], mu_s[:, 0])
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def scale_of(T: np.ndarray) -> float:
+    """The uniform scale of a similarity ``T [4, 4]``."""
+    return float(np.cbrt(abs(np.linalg.det(T[:3, :3]))))
+
+
+def rotation_error_deg(T_est: np.ndarray, T_true: np.ndarray) -> float:
+    """Geodesic angle (degrees) between the rotations of two similarities."""
+    Ra, Rb = T_est[:3, :3] / scale_of(T_est), T_true[:3, :3] / scale_of(T_true)
+    c = (np.trace(Ra.T @ Rb) - 1) / 2
+    return math.degrees(math.acos(float(np.clip(c, -1.0, 1.0))))
+
+
+def translation_error(T_est: np.ndarray, T_true: np.ndarray, points: np.ndarray | None = None) -> float:
+    """Distance between the translations; with ``points [N, 3]`` (source frame), the RMS
+    distance between the points moved by either transform (scale and rotation included)."""
+    if points is None:
+        return float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]))
+    d = apply(T_est, points) - apply(T_true, points)
+    return float(np.sqrt((d * d).sum(1).mean()))

@@ -1,0 +1,181 @@
+"""Registration end to end: a field moved and registered back, partial overlap, scale, the
+command line, and what bad input gives."""
+
+import json
+
+import numpy as np
+import pytest
+
+from core.cameras import Camera, intrinsics
+from core.cli import main
+from core.gaussians import Gaussians
+from core.io.ply import read_ply, write_ply
+from core.register.field import CleanConfig, clean, load_field
+from core.register.merge import merge
+from core.register.pipeline import RegisterConfig, RegistrationFailed, register
+from core.register.rigid import make_transform, rotation_error_deg
+from core.gaussians import rotation_from_quat
+from tests.helpers.fields import cut, surface_field
+from tests.helpers.scenes import look_at
+
+DIAG = 1.3  # about the diagonal of the test object's box
+
+
+def moved_pair(tmp_path, T, source_cut=None, target_cut=None, seed=0):
+    g = surface_field(6000, seed=seed, floaters=150)
+    x = g.means[:, 0]
+    src = cut(g, source_cut(x)) if source_cut else g
+    tgt = cut(g, target_cut(x)) if target_cut else g
+    write_ply(tmp_path / "source.ply", src.transformed(T))
+    write_ply(tmp_path / "target.ply", tgt)
+    return tmp_path / "source.ply", tmp_path / "target.ply", g
+
+
+def check_inverse(est, T, rot_deg=0.1, trans_frac=0.002):
+    """``est`` (target_from_source) undoes ``T`` (the move applied to the source)."""
+    I = est @ T
+    assert rotation_error_deg(I, np.eye(4)) < rot_deg
+    assert np.linalg.norm(I[:3, 3]) < trans_frac * DIAG
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_moved_field_registers_back_to_the_identity(tmp_path, seed):
+    rng = np.random.default_rng(seed)
+    T = make_transform(rotation_from_quat(rng.normal(size=4)), rng.normal(size=3) * 2)
+    a, b, _ = moved_pair(tmp_path, T, seed=seed)
+    reg = register(RegisterConfig(source=a, target=b))
+    check_inverse(reg.target_from_source, T)
+    assert reg.overlap > 0.9 and reg.fitness > 0.8
+
+
+def test_partial_overlap(tmp_path):
+    rng = np.random.default_rng(5)
+    T = make_transform(rotation_from_quat(rng.normal(size=4)), [0.5, -1.0, 0.3])
+    a, b, _ = moved_pair(tmp_path, T, source_cut=lambda x: x < 0.25, target_cut=lambda x: x > -0.25)
+    reg = register(RegisterConfig(source=a, target=b))
+    check_inverse(reg.target_from_source, T)
+    assert 0.4 < reg.overlap < 0.95
+
+
+def test_similarity_with_scale(tmp_path):
+    rng = np.random.default_rng(6)
+    T = make_transform(rotation_from_quat(rng.normal(size=4)), [0.2, 0.1, -0.4], 2.5)
+    a, b, _ = moved_pair(tmp_path, T)
+    reg = register(RegisterConfig(source=a, target=b, scale=True))
+    check_inverse(reg.target_from_source, T)
+    assert abs(reg.scale * 2.5 - 1) < 1e-3
+
+
+def test_command_line_writes_the_transform_and_the_moved_fields(tmp_path, capsys):
+    rng = np.random.default_rng(7)
+    T = make_transform(rotation_from_quat(rng.normal(size=4)), [1.0, 2.0, 3.0])
+    g = surface_field(6000, seed=0, floaters=150)
+    g.sh = np.concatenate([g.sh, rng.normal(0, 0.2, (len(g), 3, 3)).astype(np.float32)], axis=1)  # degree 1
+    write_ply(tmp_path / "source.ply", g.transformed(T))
+    write_ply(tmp_path / "target.ply", g)
+    out = tmp_path / "reg"
+    assert main(["register", "--source", str(tmp_path / "source.ply"), "--target", str(tmp_path / "target.ply"),
+                 "--out", str(out), "--apply"]) == 0
+    rep = json.loads((out / "registration.json").read_text())
+    est = np.array(rep["target_from_source"])
+    check_inverse(est, T)
+    assert rep["method"] == "fpfh" and rep["fitness"] > 0.8
+    back = read_ply(out / "source_in_target.ply")  # every Gaussian, floaters too, SH rotated
+    np.testing.assert_allclose(back.means, g.means, atol=2e-3)
+    np.testing.assert_allclose(back.sh, g.sh, atol=5e-3)
+    assert len(read_ply(out / "merged.ply")) == 2 * len(g)
+    assert "registered" in capsys.readouterr().err
+
+
+def test_without_out_the_transform_goes_to_stdout_and_nothing_is_written(tmp_path, capsys):
+    T = make_transform(rotation_from_quat([0.3, 0.5, -0.2, 0.8]), [0.1, 0.2, 0.3])
+    a, b, _ = moved_pair(tmp_path, T)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert main(["register", "--source", str(a), "--target", str(b)]) == 0
+    check_inverse(np.array(json.loads(capsys.readouterr().out)["target_from_source"]), T)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_fields_that_do_not_overlap_fail_clearly(tmp_path, capsys):
+    a, b, _ = moved_pair(tmp_path, np.eye(4), source_cut=lambda x: x < -0.15, target_cut=lambda x: x > 0.15)
+    out = tmp_path / "reg"
+    assert main(["register", "--source", str(a), "--target", str(b), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "registration failed" in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_a_field_and_a_random_cloud_fail(tmp_path):
+    write_ply(tmp_path / "object.ply", surface_field(6000))
+    r = Gaussians.random(4000, sh_degree=0, seed=3, extent=1.0)
+    r.opacity_logits[:] = 3.0
+    r.log_scales[:] = np.log(0.02)
+    write_ply(tmp_path / "random.ply", r)
+    with pytest.raises(RegistrationFailed, match="registration failed"):
+        register(RegisterConfig(source=tmp_path / "object.ply", target=tmp_path / "random.ply"))
+
+
+def test_empty_and_transparent_fields_are_named(tmp_path, capsys):
+    g = surface_field(2000)
+    write_ply(tmp_path / "ok.ply", g)
+    empty = cut(g, np.zeros(len(g), bool))
+    write_ply(tmp_path / "empty.ply", empty)
+    faint = surface_field(2000)
+    faint.opacity_logits[:] = -6.0
+    write_ply(tmp_path / "faint.ply", faint)
+    for name, why in [("empty.ply", "no Gaussians"), ("faint.ply", "nothing to register")]:
+        assert main(["register", "--source", str(tmp_path / name), "--target", str(tmp_path / "ok.ply")]) == 2
+        err = capsys.readouterr().err
+        assert str(tmp_path / name) in err and why in err and err.count("\n") == 1
+    assert main(["register", "--source", str(tmp_path / "nope.ply"), "--target", str(tmp_path / "ok.ply")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_bad_options_and_outputs(tmp_path, capsys):
+    write_ply(tmp_path / "a.ply", surface_field(2000))
+    args = ["register", "--source", str(tmp_path / "a.ply"), "--target", str(tmp_path / "a.ply")]
+    assert main(args + ["--apply"]) == 2 and "needs --out" in capsys.readouterr().err
+    assert main(args + ["--voxel", "0"]) == 2 and "--voxel must be > 0" in capsys.readouterr().err
+    (tmp_path / "user").mkdir()
+    (tmp_path / "user" / "notes.txt").write_text("mine")
+    assert main(args + ["--out", str(tmp_path / "user")]) == 2
+    assert (tmp_path / "user" / "notes.txt").read_text() == "mine"
+    assert main(args + ["--out", str(tmp_path)]) == 2  # the folder holding the inputs
+
+
+def test_cleaning_removes_floaters_and_what_no_camera_sees():
+    from scipy.spatial import cKDTree
+
+    surface = surface_field(4000)
+    rng = np.random.default_rng(9)
+    faint = surface_field(300, seed=2)  # near the surface but nearly transparent
+    faint.opacity_logits[:] = -4.0
+    lone = surface_field(60, seed=3)  # opaque, scattered in the empty space around
+    lone.means = rng.uniform(-1.5, 1.5, (60, 3)).astype(np.float32)
+    lone = cut(lone, cKDTree(surface.means).query(lone.means)[0] > 0.2)
+    kept, removed = clean(merge([surface, faint, lone]), None, CleanConfig())
+    assert removed["transparent"] == 300 and removed["isolated"] >= len(lone)
+    assert np.all(cKDTree(surface.means).query(kept.means)[0] < 0.2)  # every lone floater went
+    assert len(kept) >= 0.97 * len(surface)
+    cams = [Camera(64, 64, intrinsics(60, 60, 32, 32), look_at(np.array(e, float), np.zeros(3)))
+            for e in ([3, 0, 1], [0, 3, 1], [-3, 0, 1])]
+    far = surface_field(500, seed=4)
+    far.means = far.means + np.array([0, 0, 40.0], np.float32)  # above every camera's view
+    kept, removed = clean(merge([surface_field(4000), far]), cams, CleanConfig())
+    assert removed["outside_views"] >= 500 and np.all(kept.means[:, 2] < 5)
+
+
+def test_trained_output_folder_is_read_with_its_cameras(tmp_path):
+    out = tmp_path / "trained"
+    out.mkdir()
+    write_ply(out / "gaussians.ply", surface_field(3000))
+    f = load_field(out)  # no config.json: no cameras, still a field
+    assert f.cameras is None and f.path == out / "gaussians.ply"
+
+
+def test_merge_pads_sh_degrees():
+    a, b = surface_field(100), surface_field(50, seed=1)
+    b.sh = np.concatenate([b.sh, np.ones((50, 8, 3), np.float32)], axis=1)
+    m = merge([a, b])
+    assert m.sh.shape == (150, 9, 3) and np.all(m.sh[:100, 1:] == 0)
+    np.testing.assert_array_equal(m.sh[100:], b.sh)
