@@ -53,6 +53,8 @@ def describe(rec: dict) -> tuple[float, str]:
     step, total = rec.get("step"), rec.get("total")
     if not step or not total:
         return 0.0, str(rec)
+    if rec.get("stage"):  # a command of a few stages (register)
+        return min((step - 1) / total, 1.0), f"{rec['stage']} ({step}/{total})"
     parts = [f"step {step}/{total}"]
     if rec.get("psnr") is not None:
         parts.append(f"PSNR {rec['psnr']:.1f} dB")

@@ -105,6 +105,12 @@ class TESSERA_PT_gaussians(SidebarPanel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("tessera.import_gaussians", text="Import", icon="IMPORT")
         row.operator("tessera.export_gaussians", text="Export", icon="EXPORT")
+        row = layout.row(align=True)
+        row.operator("tessera.register_gaussians", icon="SNAP_ON")
+        row.operator("tessera.merge_gaussians", text="Merge", icon="AUTOMERGE_ON")
+        job = training.current_job(context.scene)
+        if job is not None and job.label.startswith("registration"):
+            layout.progress(factor=job.progress.fraction, type="BAR", text=job.progress.text)
         obj = context.active_object
         if not is_gaussians_object(obj):
             return

@@ -41,8 +41,13 @@ class CleanConfig:
 class Field:
     path: Path  # the file the Gaussians came from
     gaussians: Gaussians  # cleaned
-    cameras: list[Camera] | None
+    frames: list | None  # the scene frames (core.io.transforms.Frame) of a trained output folder
     removed: dict = field(default_factory=dict)  # step → count
+
+    @property
+    def cameras(self) -> list[Camera] | None:
+        """The training cameras."""
+        return [f.camera for f in self.frames if f.split == "train"] or None if self.frames else None
 
     def robust_box(self) -> tuple[np.ndarray, np.ndarray]:
         return robust_box(self.gaussians.means)
@@ -58,9 +63,9 @@ def robust_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.percentile(points, 1, axis=0), np.percentile(points, 99, axis=0)
 
 
-def field_files(path: Path) -> tuple[Path, list[Camera] | None]:
+def field_files(path: Path) -> tuple[Path, list | None]:
     """The Gaussians file of ``path`` (a .ply/.splat file or a trained output folder) and,
-    for a folder, its training cameras (refined ones when it has them)."""
+    for a folder, its training frames (refined cameras when it has them)."""
     from ..io.scene import read_scene
 
     path = Path(path)
@@ -83,7 +88,7 @@ def field_files(path: Path) -> tuple[Path, list[Camera] | None]:
         frames = read_scene(scene, load_points=False).frames
     except TesseraError:
         return ply, None  # the scene moved or changed: clean without cameras
-    return ply, [f.camera for f in frames if f.split == "train"] or None
+    return ply, frames or None
 
 
 def read_gaussians(path: Path) -> Gaussians:
@@ -99,7 +104,8 @@ def read_gaussians(path: Path) -> Gaussians:
 
 def load_field(path: str | Path, cfg: CleanConfig = CleanConfig()) -> Field:
     """Read and clean a field; a field with nothing left raises naming the file."""
-    file, cameras = field_files(Path(path))
+    file, frames = field_files(Path(path))
+    cameras = [f.camera for f in frames if f.split == "train"] if frames else None
     g = read_gaussians(file)
     if len(g) == 0:
         raise TesseraError("holds no Gaussians", file)
@@ -107,10 +113,10 @@ def load_field(path: str | Path, cfg: CleanConfig = CleanConfig()) -> Field:
     if len(kept) < 10 or (kept.opacities >= cfg.surface_opacity).sum() < 10:
         raise TesseraError(f"fewer than 10 Gaussians with opacity ≥ {cfg.surface_opacity} are left after "
                            f"cleaning ({removed}): nothing to register", file)
-    return Field(file, kept, cameras, removed)
+    return Field(file, kept, frames, removed)
 
 
-def _subset(g: Gaussians, keep: np.ndarray) -> Gaussians:
+def subset(g: Gaussians, keep: np.ndarray) -> Gaussians:
     return Gaussians(g.means[keep], g.quats[keep], g.log_scales[keep], g.opacity_logits[keep], g.sh[keep])
 
 
@@ -132,7 +138,7 @@ def clean(g: Gaussians, cameras: list[Camera] | None, cfg: CleanConfig) -> tuple
     def drop(name, keep):
         nonlocal g
         removed[name] = int((~keep).sum())
-        g = _subset(g, keep)
+        g = subset(g, keep)
 
     finite = np.isfinite(g.means).all(1) & np.isfinite(g.log_scales).all(1) & np.isfinite(g.opacity_logits)
     drop("transparent", finite & (g.opacities >= cfg.min_opacity))

@@ -53,6 +53,9 @@ class RegisterConfig:
                                "after alignment to call it a success", ge=0, le=1)
     min_inliers: int = field(12, "least RANSAC inlier correspondences to call it a success", ge=3)
     seed: int = field(0, "RANSAC seed")
+    carve: bool = field(True, "with --apply: before merging, remove each field's Gaussians in space the other "
+                        "field's cameras saw to be empty (needs trained output folders, which know their cameras)")
+    progress_json: bool = field(False, "print one JSON line per stage on stdout (the add-on's progress)")
 
 
 @dataclass
@@ -122,25 +125,76 @@ def register(cfg: RegisterConfig) -> Registration:
         raise TesseraError("--apply writes the moved fields and needs --out")
     if cfg.out is not None:
         check_output(cfg.out, "register", [cfg.source, cfg.target])
+    stage = _stages(cfg.progress_json)
     t0 = time.perf_counter()
+    stage("reading and cleaning the fields")
     src, tgt = load_field(cfg.source), load_field(cfg.target)
+    stage("features, matching and ICP")
     reg = register_fields(src, tgt, cfg, {"load": time.perf_counter() - t0})
     if cfg.out is not None:
+        stage("writing")
         write_outputs(cfg, reg, src, tgt)
     return reg
+
+
+def _stages(enabled: bool, total: int = 3):
+    """A callable printing ``{"stage", "step", "total"}`` records, one per call (or nothing)."""
+    count = [0]
+
+    def stage(text: str) -> None:
+        count[0] += 1
+        if enabled:
+            print(json.dumps({"stage": text, "step": count[0], "total": total}), flush=True)
+
+    return stage
 
 
 def write_outputs(cfg: RegisterConfig, reg: Registration, src: Field, tgt: Field) -> None:
     from ..io.atomic import atomic_write_text
     from ..io.outdir import claim_output
     from ..io.ply import write_ply
-    from .field import read_gaussians
-    from .merge import merge
 
+    rep = reg.to_json(cfg, src, tgt)
     with claim_output(cfg.out, "register", [cfg.source, cfg.target]):
         out = Path(cfg.out)
         if cfg.apply:
-            moved = read_gaussians(src.path).transformed(reg.target_from_source)
+            moved, merged, rep["carved"] = merged_fields(cfg, reg, src, tgt)
             write_ply(out / "source_in_target.ply", moved)
-            write_ply(out / "merged.ply", merge([read_gaussians(tgt.path), moved]))
-        atomic_write_text(out / "registration.json", json.dumps(reg.to_json(cfg, src, tgt), indent=2))
+            write_ply(out / "merged.ply", merged)
+            if src.frames and tgt.frames:
+                write_scene(out / "scene", reg, src, tgt)
+        atomic_write_text(out / "registration.json", json.dumps(rep, indent=2))
+
+
+def merged_fields(cfg: RegisterConfig, reg: Registration, src: Field, tgt: Field):
+    """Every Gaussian of the source moved into the target frame, the merged field, and what
+    carving removed from each (None when it did not run: no cameras, or ``--no-carve``)."""
+    from .field import read_gaussians, subset
+    from .merge import merge
+
+    moved = read_gaussians(src.path).transformed(reg.target_from_source)
+    target = read_gaussians(tgt.path)
+    if not (cfg.carve and src.cameras and tgt.cameras):
+        return moved, merge([target, moved]), None
+    from .carve import camera_in_target, carve_pair
+
+    cams_src = [camera_in_target(c, reg.target_from_source) for c in src.cameras]
+    keep_src, keep_tgt = carve_pair(moved, cams_src, target, tgt.cameras)
+    carved = {"source": int((~keep_src).sum()), "target": int((~keep_tgt).sum())}
+    return moved, merge([subset(target, keep_tgt), subset(moved, keep_src)]), carved
+
+
+def write_scene(folder: Path, reg: Registration, src: Field, tgt: Field) -> None:
+    """A scene folder holding both fields' training photos with their cameras in the target
+    frame (the source's moved by the estimate) and the target's held-out views, if it has
+    them: ``core train --scene DIR --init merged.ply`` then fine-tunes the merged field on
+    both captures."""
+    from dataclasses import replace
+
+    from ..io.transforms import write_transforms
+    from .carve import camera_in_target
+
+    frames = [replace(f, camera=camera_in_target(f.camera, reg.target_from_source))
+              for f in src.frames if f.split == "train"] + list(tgt.frames)  # the target's test split stays
+    folder.mkdir(exist_ok=True)
+    write_transforms(folder / "transforms.json", frames)

@@ -24,7 +24,7 @@ from ..errors import Interrupted, TesseraError
 from ..interrupt import stop_requests
 from ..io.atomic import atomic_write, atomic_write_text
 from ..io.outdir import claim_output
-from ..io.ply import write_ply
+from ..io.ply import read_ply, write_ply
 from ..io.scene import read_scene
 from .data import View, load_views, scene_extent, split_train_test
 from .loss import photometric_loss, psnr, ssim
@@ -87,6 +87,8 @@ class TrainConfig:
     lr_quats: float = field(1e-3, "lr of quaternions", ge=0)
     ssim_weight: float = field(0.2, "λ in (1 − λ)·L1 + λ·D-SSIM", ge=0, le=1)
     init_points: int = field(100_000, "random initial Gaussians when the scene has no sparse points", ge=1)
+    init: Path | None = field(None, "start from these Gaussians (a PLY, e.g. register --apply's merged.ply) "
+                                    "instead of points")
     test_every: int = field(8, "hold out every n-th view when the scene has no test split", ge=1)
     checkpoint_every: int = field(1000, "steps between checkpoints", ge=1)
     progress_every: int = field(10, "steps between progress reports", ge=1)
@@ -161,7 +163,10 @@ class Trainer:
         self.train_views = [_view_on(v, self.device) for v in train_views]
         self.test_views = [_view_on(v, self.device) for v in test_views or []]
         self.extent = scene_extent([v.camera for v in train_views])
-        g = init if init is not None else self._initial_gaussians(scene)
+        if init is not None:
+            g = init
+        else:
+            g = read_ply(cfg.init) if cfg.init is not None else self._initial_gaussians(scene)
         self.params = {n: torch.nn.Parameter(p.data.to(self.device))
                        for n, p in params_from_gaussians(g, cfg.sh_degree).items()}
         self.optimizers = self._optimizers()
@@ -409,7 +414,7 @@ def train(cfg: TrainConfig) -> Trainer:
         from .kernels import set_threads
 
         set_threads(cfg.threads)
-    with claim_output(cfg.out, "train", [cfg.scene]):
+    with claim_output(cfg.out, "train", [cfg.scene] + ([cfg.init] if cfg.init else [])):
         return _train(cfg)
 
 

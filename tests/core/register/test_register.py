@@ -179,3 +179,47 @@ def test_merge_pads_sh_degrees():
     m = merge([a, b])
     assert m.sh.shape == (150, 9, 3) and np.all(m.sh[:100, 1:] == 0)
     np.testing.assert_array_equal(m.sh[100:], b.sh)
+
+
+def trained_folder(root, g, cameras, name):
+    """A folder as ``core train`` leaves it: gaussians.ply and config.json naming its scene."""
+    from core.io.transforms import Frame, write_transforms
+    from tests.helpers.scenes import write_png
+
+    scene = root / f"{name}_scene"
+    frames = [Frame(write_png(scene / "images" / f"{name}{i}.png", c.width, c.height, seed=i), c)
+              for i, c in enumerate(cameras)]
+    write_transforms(scene / "transforms.json", frames)
+    out = root / name
+    out.mkdir()
+    write_ply(out / "gaussians.ply", g)
+    (out / "config.json").write_text(json.dumps({"scene": str(scene)}))
+    return out
+
+
+def test_trained_folders_give_a_carved_merge_and_a_scene_of_both_captures(tmp_path):
+    from dataclasses import replace
+
+    from core.io.scene import read_scene
+    from core.register.carve import camera_in_target
+    from tests.core.register.test_carve import haze, side_cameras
+
+    rng = np.random.default_rng(11)
+    T = make_transform(rotation_from_quat(rng.normal(size=4)), [0.4, 0.2, -0.3])  # target_from_source
+    g = surface_field(5000)
+    src = merge([g, haze(150, [1.2, 0.0, 0.1], seed=2)])  # haze where the target's cameras look through
+    src_cams = [replace(c, cam_from_world=c.cam_from_world @ T) for c in side_cameras(-1.0)]
+    a = trained_folder(tmp_path, src.transformed(np.linalg.inv(T)), src_cams, "a")
+    b = trained_folder(tmp_path, surface_field(5000, seed=3), side_cameras(1.0), "b")
+    out = tmp_path / "reg"
+    reg = register(RegisterConfig(source=a, target=b, out=out, apply=True))
+    check_inverse(reg.target_from_source @ np.linalg.inv(T), np.eye(4))
+    rep = json.loads((out / "registration.json").read_text())
+    assert rep["carved"]["source"] >= 140 and rep["carved"]["target"] > 0
+    merged = read_ply(out / "merged.ply")
+    assert len(merged) == 10150 - rep["carved"]["source"] - rep["carved"]["target"]
+    frames = read_scene(out / "scene", load_points=False).frames
+    assert len(frames) == 12
+    for f, c in zip(frames[:6], src_cams):  # the source's cameras, moved into the target frame
+        np.testing.assert_allclose(f.camera.cam_from_world, camera_in_target(c, reg.target_from_source).cam_from_world,
+                                   atol=1e-6)

@@ -152,3 +152,19 @@ def test_image_of_another_size_than_declared_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "001.png: image is 20x16 but its camera declares 16x16" in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_init_starts_from_a_trained_field_and_is_an_input(scene, tmp_path, capsys):
+    from core.cli import main
+
+    first = train(config(scene, tmp_path / "a", steps=120))
+    ply = tmp_path / "a" / "gaussians.ply"
+    fresh = Trainer(config(scene, tmp_path / "b", steps=10))
+    warm = Trainer(config(scene, tmp_path / "c", steps=10, init=ply))
+    assert len(warm.params["means"]) == len(read_ply(ply))
+    assert warm.evaluate()["psnr"] > fresh.evaluate()["psnr"] + 3.0
+    assert abs(warm.evaluate()["psnr"] - first.evaluate()["psnr"]) < 0.2  # the same field, before any step
+    # the folder holding --init is an input: never an output
+    assert main(["train", "--scene", str(scene), "--out", str(tmp_path / "a"), "--init", str(ply),
+                 "--steps", "5"]) == 2
+    assert "error:" in capsys.readouterr().err

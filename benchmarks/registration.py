@@ -1,0 +1,158 @@
+"""Registration of Gaussian fields trained in different frames.
+
+    .venv/bin/python -m benchmarks.registration [--steps 3000] [--downscale 8]
+
+Case ``lego`` (the real case of the issue): lego's views, every 8th held out, the rest
+split in two by 2-means on the camera centres; each half is trained by Tessera in its own
+randomly moved frame (a uniform random rotation, a translation up to the object's size),
+then half 0 (source) is registered to half 1 (target). Printed: rotation error (geodesic,
+°), translation error (% of the object's box diagonal), the time of sampling +
+registration, and the held-out PSNR on all held-out views of each half, of the merged
+field (source moved by the estimate, joined with the target) and of one field trained on
+all training views at once — same steps, same settings, same process.
+Needs ../shared/data/lego beside the checkout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from core.io.ply import read_ply, write_ply
+from core.io.scene import read_scene
+from core.register.merge import merge
+from core.io.transforms import write_transforms
+from core.register.pipeline import RegisterConfig, register
+from core.register.rigid import rotation_error_deg
+from core.splat.data import split_train_test
+from core.splat.evaluate import EvalConfig, evaluate_file
+from core.splat.strategy import DensifyConfig
+from core.splat.trainer import TrainConfig, train
+from datagen.pairs import kmeans, random_rigid
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def moved(frames, world_from_block: np.ndarray, split: str):
+    """``frames`` with their cameras in a block frame: cam_from_block = cam_from_world @ world_from_block."""
+    return [dataclasses.replace(f, split=split, camera=dataclasses.replace(
+        f.camera, cam_from_world=f.camera.cam_from_world @ world_from_block)) for f in frames]
+
+
+def half_scenes(data: Path, out: Path, seed: int) -> tuple[list[Path], list[np.ndarray], Path]:
+    """Two half scenes in random frames (each with all held-out views as its test split),
+    their ``world_from_block``, and the whole scene (all training views, world frame)."""
+    rng = np.random.default_rng(seed)
+    scene = read_scene(data, load_points=False)
+    train_frames, test_frames = split_train_test(scene, 8)
+    centres = np.array([f.camera.center for f in train_frames])
+    labels = kmeans(centres, 2, rng)
+    size = float(np.linalg.norm(centres.max(0) - centres.min(0)))
+    folders, transforms = [], []
+    for b in range(2):
+        T = random_rigid(rng, math.pi, 0.5 * size)
+        half = [f for f, lab in zip(train_frames, labels) if lab == b]
+        folder = out / f"half{b}_scene"
+        folder.mkdir(parents=True, exist_ok=True)
+        write_transforms(folder / "transforms.json", moved(half, T, "train") + moved(test_frames, T, "test"))
+        folders.append(folder)
+        transforms.append(T)
+    whole = out / "whole_scene"
+    whole.mkdir(parents=True, exist_ok=True)
+    write_transforms(whole / "transforms.json", moved(train_frames, np.eye(4), "train")
+                     + moved(test_frames, np.eye(4), "test"))
+    return folders, transforms, whole
+
+
+def train_field(scene: Path, out: Path, args, steps: int | None = None, init: Path | None = None) -> tuple[Path, float]:
+    steps = steps or args.steps
+    densify = (DensifyConfig(refine_stop=int(0.6 * steps), reset_every=3000) if init is None else
+               DensifyConfig(refine_start=10 ** 9, refine_stop=0, reset_every=10 ** 9))  # fine-tune: no growth
+    cfg = TrainConfig(scene=scene, out=out, steps=steps, downscale=args.downscale, background="white",
+                      init_points=args.init_points, checkpoint_every=10 ** 9, init=init,
+                      densify=densify)
+    t0 = time.perf_counter()
+    train(cfg)
+    return out / "gaussians.ply", time.perf_counter() - t0
+
+
+def psnr(scene: Path, ply: Path, args, name: str) -> float:
+    rep = evaluate_file(EvalConfig(scene=scene, gaussians=ply, downscale=args.downscale, background="white",
+                                   out=args.out / "eval" / name))
+    return float(rep["psnr"])
+
+
+def lego(args) -> dict:
+    if args.out.exists():
+        shutil.rmtree(args.out)  # a fresh run: every time printed is measured now
+    scenes, world_from_block, whole = half_scenes(args.data, args.out, args.seed)
+    fields = [train_field(s, args.out / f"half{b}", args) for b, s in enumerate(scenes)]
+    full, full_s = train_field(whole, args.out / "whole", args)
+    t0 = time.perf_counter()
+    reg = register(RegisterConfig(source=args.out / "half0", target=args.out / "half1",
+                                  out=args.out / "registered", apply=True))
+    secs = time.perf_counter() - t0
+    reg_dir = args.out / "registered"
+    write_ply(reg_dir / "union.ply", merge([read_ply(fields[1][0]), read_ply(reg_dir / "source_in_target.ply")]))
+    tuned, tune_s = train_field(reg_dir / "scene", args.out / "finetuned", args, args.finetune_steps,
+                                reg_dir / "merged.ply")
+    truth = np.linalg.inv(world_from_block[1]) @ world_from_block[0]
+    lo, hi = np.percentile(read_points(full), [1, 99], axis=0)
+    diag = float(np.linalg.norm(hi - lo))
+    est = reg.target_from_source
+    row = dict(rotation_deg=rotation_error_deg(est, truth),
+               translation_pct=100 * float(np.linalg.norm(est[:3, 3] - truth[:3, 3])) / diag,
+               seconds=secs, seconds_parts=reg.seconds, overlap=reg.overlap, fitness=reg.fitness,
+               train_s=[fields[0][1], fields[1][1], full_s],
+               psnr_half0=psnr(scenes[0], fields[0][0], args, "half0"),
+               psnr_half1=psnr(scenes[1], fields[1][0], args, "half1"),
+               psnr_union=psnr(scenes[1], reg_dir / "union.ply", args, "union"),
+               psnr_merged=psnr(scenes[1], reg_dir / "merged.ply", args, "merged"),
+               psnr_finetuned=psnr(scenes[1], tuned, args, "finetuned"), finetune_s=tune_s,
+               psnr_whole=psnr(whole, full, args, "whole"))
+    print(f"lego halves: rotation error {row['rotation_deg']:.3f}°, translation {row['translation_pct']:.3f} % "
+          f"of the diagonal, {secs:.1f} s (sampling + registration {sum(reg.seconds.values()):.1f} s), "
+          f"overlap {reg.overlap:.2f}, carved {reg_carved(reg_dir)}\n  held-out PSNR: half 0 {row['psnr_half0']:.2f} dB, half 1 "
+          f"{row['psnr_half1']:.2f} dB; merged: plain union {row['psnr_union']:.2f} dB, carved "
+          f"{row['psnr_merged']:.2f} dB, + {args.finetune_steps} fine-tuning steps on both halves' photos "
+          f"{row['psnr_finetuned']:.2f} dB ({tune_s:.0f} s); all views at once ({args.steps} steps, "
+          f"{full_s:.0f} s) {row['psnr_whole']:.2f} dB", flush=True)
+    return row
+
+
+def reg_carved(reg_dir: Path) -> dict:
+    return json.loads((reg_dir / "registration.json").read_text()).get("carved")
+
+
+def read_points(ply: Path) -> np.ndarray:
+    from core.io.ply import read_ply
+
+    g = read_ply(ply)
+    return g.means[g.opacities > 0.5]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--downscale", type=float, default=8)
+    ap.add_argument("--init-points", type=int, default=20_000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--finetune-steps", type=int, default=1000)
+    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_registration")
+    args = ap.parse_args()
+    if not args.data.is_dir():
+        raise SystemExit(f"{args.data} is absent: this benchmark needs the reference data")
+    rows = {"lego": lego(args)}
+    (args.out / "bench.json").write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()
