@@ -11,6 +11,16 @@ registration, and the held-out PSNR on all held-out views of each half, of the m
 field (source moved by the estimate, joined with the target) and of one field trained on
 all training views at once — same steps, same settings, same process.
 Needs ../shared/data/lego beside the checkout.
+
+Case ``pairs`` (``--pairs N``): N datagen objects of categories held out of any training
+(every 4th category), rendered small (``--pair-resolution`` px, ``--pair-views`` views)
+into ``OUT/corpus`` unless already there; each of an object's two registration blocks is
+trained by Tessera from random points (no ground-truth points) in its own perturbed frame,
+then block 1 (source) is registered to block 0 (target). Printed: rotation error (mean,
+median, 90th percentile), translation error as % of the object's box diagonal, success
+at (5°, 5 %) and (10°, 10 %), seconds per pair (sampling + registration) and the same
+split by overlap (the fraction of the source's surface points within 2 voxels of the
+target's under the true transform). A failed registration counts as a failure.
 """
 
 from __future__ import annotations
@@ -71,11 +81,13 @@ def half_scenes(data: Path, out: Path, seed: int) -> tuple[list[Path], list[np.n
     return folders, transforms, whole
 
 
-def train_field(scene: Path, out: Path, args, steps: int | None = None, init: Path | None = None) -> tuple[Path, float]:
+def train_field(scene: Path, out: Path, args, steps: int | None = None, init: Path | None = None,
+                downscale: float | None = None) -> tuple[Path, float]:
     steps = steps or args.steps
-    densify = (DensifyConfig(refine_stop=int(0.6 * steps), reset_every=3000) if init is None else
+    densify = (DensifyConfig(refine_start=min(500, steps // 6), refine_stop=int(0.6 * steps), reset_every=3000)
+               if init is None else
                DensifyConfig(refine_start=10 ** 9, refine_stop=0, reset_every=10 ** 9))  # fine-tune: no growth
-    cfg = TrainConfig(scene=scene, out=out, steps=steps, downscale=args.downscale, background="white",
+    cfg = TrainConfig(scene=scene, out=out, steps=steps, downscale=downscale or args.downscale, background="white",
                       init_points=args.init_points, checkpoint_every=10 ** 9, init=init,
                       densify=densify)
     t0 = time.perf_counter()
@@ -90,18 +102,18 @@ def psnr(scene: Path, ply: Path, args, name: str) -> float:
 
 
 def lego(args) -> dict:
-    if args.out.exists():
-        shutil.rmtree(args.out)  # a fresh run: every time printed is measured now
-    scenes, world_from_block, whole = half_scenes(args.data, args.out, args.seed)
-    fields = [train_field(s, args.out / f"half{b}", args) for b, s in enumerate(scenes)]
-    full, full_s = train_field(whole, args.out / "whole", args)
+    out = args.out / "lego"
+    if out.exists():
+        shutil.rmtree(out)  # a fresh run: every time printed is measured now
+    scenes, world_from_block, whole = half_scenes(args.data, out, args.seed)
+    fields = [train_field(s, out / f"half{b}", args) for b, s in enumerate(scenes)]
+    full, full_s = train_field(whole, out / "whole", args)
     t0 = time.perf_counter()
-    reg = register(RegisterConfig(source=args.out / "half0", target=args.out / "half1",
-                                  out=args.out / "registered", apply=True))
+    reg = register(RegisterConfig(source=out / "half0", target=out / "half1", out=out / "registered", apply=True))
     secs = time.perf_counter() - t0
-    reg_dir = args.out / "registered"
+    reg_dir = out / "registered"
     write_ply(reg_dir / "union.ply", merge([read_ply(fields[1][0]), read_ply(reg_dir / "source_in_target.ply")]))
-    tuned, tune_s = train_field(reg_dir / "scene", args.out / "finetuned", args, args.finetune_steps,
+    tuned, tune_s = train_field(reg_dir / "scene", out / "finetuned", args, args.finetune_steps,
                                 reg_dir / "merged.ply")
     truth = np.linalg.inv(world_from_block[1]) @ world_from_block[0]
     lo, hi = np.percentile(read_points(full), [1, 99], axis=0)
@@ -138,6 +150,89 @@ def read_points(ply: Path) -> np.ndarray:
     return g.means[g.opacities > 0.5]
 
 
+def held_out_categories() -> list[str]:
+    from datagen.categories import categories
+
+    return categories()[3::4]
+
+
+def render_corpus(folder: Path, args) -> list[Path]:
+    """The benchmark's objects (rendered by datagen when missing)."""
+    import subprocess
+    import sys
+
+    if not (folder / "manifest.json").is_file() or len(list((folder / "objects").glob("*/item.json"))) < args.pairs:
+        subprocess.run([sys.executable, "-m", "datagen", "objects", "--out", str(folder), "--count", str(args.pairs),
+                        "--views", str(args.pair_views), "--resolution", str(args.pair_resolution),
+                        "--samples", "8", "--no-denoise", "--seed", "1000", "--test-fraction", "1.0",
+                        "--val-fraction", "0", "--categories", ",".join(held_out_categories())], check=True)
+    return sorted(p.parent for p in (folder / "objects").glob("*/item.json"))[:args.pairs]
+
+
+def block_scene(block: Path, folder: Path) -> Path:
+    """The block's views and cameras without its ground-truth points (training starts from
+    random points, as it would from photos alone)."""
+    frames = read_scene(block, load_points=False).frames
+    folder.mkdir(parents=True, exist_ok=True)
+    write_transforms(folder / "transforms.json", frames)
+    return folder
+
+
+def pair_row(obj: Path, args) -> dict:
+    from core.register.field import load_field, surface_points
+    from core.register.pipeline import RegistrationFailed
+    from scipy.spatial import cKDTree
+
+    work = args.out / "pairs" / obj.name
+    fields = []
+    for b in range(2):
+        scene = block_scene(obj / "blocks" / f"block_{b}", work / f"block_{b}_scene")
+        fields.append(train_field(scene, work / f"block_{b}", args, steps=args.pair_steps, downscale=1)[0].parent)
+    truth = np.array(json.loads((obj / "registration.json").read_text())["block0_from_block1"])
+    verts = np.load(obj / "mesh.npz")["vertices"]
+    diag = float(np.linalg.norm(verts.max(0) - verts.min(0)))
+    src, tgt = load_field(fields[1]), load_field(fields[0])
+    v = 0.02 * tgt.diagonal
+    ps, pt = surface_points(src.gaussians, v, 0.3)[0], surface_points(tgt.gaussians, v, 0.3)[0]
+    overlap = float((cKDTree(pt).query(ps @ truth[:3, :3].T + truth[:3, 3])[0] < 2 * v).mean())
+    row = dict(object=obj.name, overlap=overlap, diag=diag)
+    t0 = time.perf_counter()
+    try:
+        reg = register(RegisterConfig(source=fields[1], target=fields[0]))
+        est = reg.target_from_source
+        row.update(rotation_deg=rotation_error_deg(est, truth),
+                   translation_pct=100 * float(np.linalg.norm(est[:3, 3] - truth[:3, 3])) / diag, failed=False)
+    except RegistrationFailed as e:
+        row.update(rotation_deg=180.0, translation_pct=float("inf"), failed=True, why=str(e))
+    row["seconds"] = time.perf_counter() - t0
+    return row
+
+
+def summarise(rows: list[dict], label: str) -> str:
+    if not rows:
+        return f"{label}: no pairs"
+    r = np.array([x["rotation_deg"] for x in rows])
+    t = np.array([x["translation_pct"] for x in rows])
+    ok = lambda a, b: 100 * float(np.mean((r <= a) & (t <= b)))  # noqa: E731
+    return (f"{label} ({len(rows)} pairs): rotation mean {r.mean():.2f}° median {np.median(r):.2f}° "
+            f"p90 {np.percentile(r, 90):.2f}°; translation median {np.median(t):.2f} % of the diagonal; "
+            f"success (5°, 5 %) {ok(5, 5):.0f} %, (10°, 10 %) {ok(10, 10):.0f} %; failed "
+            f"{sum(x['failed'] for x in rows)}; {np.mean([x['seconds'] for x in rows]):.1f} s per pair")
+
+
+def pairs(args) -> dict:
+    rows = []
+    for obj in render_corpus(args.out / "corpus", args):
+        rows.append(pair_row(obj, args))
+        x = rows[-1]
+        print(f"  {x['object']}: overlap {x['overlap']:.2f}, rotation {x['rotation_deg']:.2f}°, "
+              f"translation {x['translation_pct']:.2f} %{' (failed)' if x['failed'] else ''}", flush=True)
+    print("fpfh " + summarise(rows, "all"))
+    for lo, hi in ((0, 0.3), (0.3, 0.6), (0.6, 1.01)):
+        print(f"     " + summarise([x for x in rows if lo <= x["overlap"] < hi], f"overlap {lo:.1f}-{min(hi, 1):.1f}"))
+    return dict(rows=rows)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=3000)
@@ -145,13 +240,24 @@ def main():
     ap.add_argument("--init-points", type=int, default=20_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--finetune-steps", type=int, default=1000)
+    ap.add_argument("--cases", default="lego,pairs")
+    ap.add_argument("--pairs", type=int, default=30, help="datagen objects (test split, held-out categories)")
+    ap.add_argument("--pair-views", type=int, default=40)
+    ap.add_argument("--pair-resolution", type=int, default=96)
+    ap.add_argument("--pair-steps", type=int, default=1000)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_registration")
     args = ap.parse_args()
-    if not args.data.is_dir():
-        raise SystemExit(f"{args.data} is absent: this benchmark needs the reference data")
-    rows = {"lego": lego(args)}
-    (args.out / "bench.json").write_text(json.dumps(rows, indent=2))
+    cases = args.cases.split(",")
+    rows = {}
+    if "lego" in cases:
+        if not args.data.is_dir():
+            raise SystemExit(f"{args.data} is absent: the lego case needs the reference data")
+        rows["lego"] = lego(args)
+    if "pairs" in cases:
+        rows["pairs"] = pairs(args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / f"bench_{'_'.join(cases)}.json").write_text(json.dumps(rows, indent=2))
 
 
 if __name__ == "__main__":

@@ -4,7 +4,11 @@ Cleaning (``clean``), in order, each step counted in ``Field.removed``:
 1. non-finite and nearly transparent Gaussians (opacity < ``min_opacity``);
 2. with cameras (a trained output folder names its scene): Gaussians that fewer than
    ``min_views`` training cameras see (in front, inside the image) — background and
-   floaters outside the cameras' common view;
+   floaters outside the cameras' common view; and when the photos have an alpha channel
+   (object captures), Gaussians that fall on transparent pixels (alpha < 0.5, the mask
+   grown by 1 % of the image size) in at least half of the views that see them:
+   background-coloured haze, which a field trained on a plain background holds wherever
+   the background showed (visual-hull carving);
 3. blobs whose largest axis exceeds ``max_scale`` × the diagonal of the field's robust box
    (the 1st–99th percentile of the means): backgrounds and sky;
 4. isolated Gaussians: the mean distance to their 8 nearest neighbours above the median
@@ -50,7 +54,10 @@ class Field:
         return [f.camera for f in self.frames if f.split == "train"] or None if self.frames else None
 
     def robust_box(self) -> tuple[np.ndarray, np.ndarray]:
-        return robust_box(self.gaussians.means)
+        """The robust box of the surface: Gaussians of opacity ≥ the surface threshold
+        (faint ones spread through the views' volume and would inflate it)."""
+        g = self.gaussians
+        return robust_box(g.means[g.opacities >= CleanConfig.surface_opacity])
 
     @property
     def diagonal(self) -> float:
@@ -109,7 +116,7 @@ def load_field(path: str | Path, cfg: CleanConfig = CleanConfig()) -> Field:
     g = read_gaussians(file)
     if len(g) == 0:
         raise TesseraError("holds no Gaussians", file)
-    kept, removed = clean(g, cameras, cfg)
+    kept, removed = clean(g, cameras, cfg, [f for f in frames if f.split == "train"] if frames else None)
     if len(kept) < 10 or (kept.opacities >= cfg.surface_opacity).sum() < 10:
         raise TesseraError(f"fewer than 10 Gaussians with opacity ≥ {cfg.surface_opacity} are left after "
                            f"cleaning ({removed}): nothing to register", file)
@@ -131,7 +138,34 @@ def seen_by(means: np.ndarray, cameras: list[Camera]) -> np.ndarray:
     return count
 
 
-def clean(g: Gaussians, cameras: list[Camera] | None, cfg: CleanConfig) -> tuple[Gaussians, dict]:
+def outside_silhouettes(means: np.ndarray, frames: list) -> np.ndarray | None:
+    """``[N]`` whether each point falls on transparent pixels in at least half of the
+    photos that see it; None when the photos have no alpha channel."""
+    from PIL import Image, ImageFilter
+
+    seen, out = np.zeros(len(means), np.int64), np.zeros(len(means), np.int64)
+    for f in frames:
+        try:
+            with Image.open(f.image_path) as im:
+                if "A" not in im.getbands():
+                    return None
+                a = im.getchannel("A").resize((f.camera.width, f.camera.height))
+                grow = 2 * max(1, round(0.01 * max(f.camera.width, f.camera.height))) + 1
+                alpha = np.asarray(a.filter(ImageFilter.MaxFilter(grow)))  # thin parts keep their Gaussians
+        except OSError:
+            return None  # a photo moved or unreadable: no carving rather than a wrong one
+        cam = f.camera
+        p = means @ cam.cam_from_world[:3, :3].T + cam.cam_from_world[:3, 3]
+        uv = (p @ cam.K.T)[:, :2] / np.maximum(p[:, 2], 1e-9)[:, None]
+        x, y = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+        inside = np.flatnonzero((p[:, 2] > 1e-6) & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height))
+        seen[inside] += 1
+        out[inside[alpha[y[inside], x[inside]] < 128]] += 1
+    return (seen > 0) & (2 * out >= seen)
+
+
+def clean(g: Gaussians, cameras: list[Camera] | None, cfg: CleanConfig,
+          frames: list | None = None) -> tuple[Gaussians, dict]:
     """The Gaussians of ``g`` kept by the steps of the module doc, and the counts removed."""
     removed = {}
 
@@ -144,6 +178,10 @@ def clean(g: Gaussians, cameras: list[Camera] | None, cfg: CleanConfig) -> tuple
     drop("transparent", finite & (g.opacities >= cfg.min_opacity))
     if cameras:
         drop("outside_views", seen_by(g.means.astype(np.float64), cameras) >= min(cfg.min_views, len(cameras)))
+    if frames:
+        outside = outside_silhouettes(g.means.astype(np.float64), frames)
+        if outside is not None:
+            drop("outside_silhouettes", ~outside)
     if len(g) > 8:
         lo, hi = robust_box(g.means)
         drop("large", g.scales.max(1) <= cfg.max_scale * np.linalg.norm(hi - lo))

@@ -223,3 +223,39 @@ def test_trained_folders_give_a_carved_merge_and_a_scene_of_both_captures(tmp_pa
     for f, c in zip(frames[:6], src_cams):  # the source's cameras, moved into the target frame
         np.testing.assert_allclose(f.camera.cam_from_world, camera_in_target(c, reg.target_from_source).cam_from_world,
                                    atol=1e-6)
+
+
+def test_photos_with_alpha_carve_background_haze(tmp_path):
+    """A field whose photos have an alpha channel loses the Gaussians that fall on the
+    transparent background in most views (haze a plain-background field leaves behind)."""
+    from PIL import Image
+
+    from core.io.transforms import Frame, write_transforms
+    from tests.core.register.test_carve import haze, side_cameras
+
+    g = surface_field(4000)
+    fog = haze(200, [0.0, 0.0, 0.9], seed=4)  # above the object, against the background everywhere
+    cams = side_cameras(1.0) + side_cameras(-1.0)
+    scene = tmp_path / "scene"
+    (scene / "images").mkdir(parents=True)
+    frames = []
+    for i, c in enumerate(cams):  # the object's silhouette as alpha: its surface points, projected
+        p = g.means.astype(np.float64) @ c.cam_from_world[:3, :3].T + c.cam_from_world[:3, 3]
+        uv = np.floor((p @ c.K.T)[:, :2] / p[:, 2:]).astype(int)
+        rgba = np.zeros((c.height, c.width, 4), np.uint8)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height)
+        rgba[uv[ok, 1], uv[ok, 0]] = 255
+        Image.fromarray(rgba).save(scene / "images" / f"{i}.png")
+        frames.append(Frame(scene / "images" / f"{i}.png", c))
+    write_transforms(scene / "transforms.json", frames)
+    out = tmp_path / "trained"
+    out.mkdir()
+    write_ply(out / "gaussians.ply", merge([g, fog]))
+    (out / "config.json").write_text(json.dumps({"scene": str(scene)}))
+    f = load_field(out)
+    assert f.removed["outside_silhouettes"] >= 190
+    assert len(f.gaussians) >= 0.97 * len(g)
+    from core.register.field import robust_box
+
+    lo, hi = robust_box(g.means)
+    assert f.diagonal <= 1.02 * np.linalg.norm(hi - lo)  # the box of the object, not of the haze
