@@ -12,11 +12,14 @@ field (source moved by the estimate, joined with the target) and of one field tr
 all training views at once — same steps, same settings, same process.
 Needs ../shared/data/lego beside the checkout.
 
-Case ``pairs`` (``--pairs N``): N datagen objects of categories held out of any training
+Case ``pairs`` (``--pairs N``, ``--methods fpfh,learned``): N datagen objects of categories held out of any training
 (every 4th category), rendered small (``--pair-resolution`` px, ``--pair-views`` views)
 into ``OUT/corpus`` unless already there; each of an object's two registration blocks is
-trained by Tessera from random points (no ground-truth points) in its own perturbed frame,
-then block 1 (source) is registered to block 0 (target). Printed: rotation error (mean,
+trained by Tessera in its own perturbed frame from the block's sparse points (datagen's
+surface samples, standing in for what SfM gives a real capture: from random points, a
+1000-step field of these small renders is too rough for any registration),
+then block 1 (source) is registered to block 0 (target) by each method (trained blocks are
+kept under OUT/pairs and reused by later runs). Printed per method: rotation error (mean,
 median, 90th percentile), translation error as % of the object's box diagonal, success
 at (5°, 5 %) and (10°, 10 %), seconds per pair (sampling + registration) and the same
 split by overlap (the fraction of the source's surface points within 2 voxels of the
@@ -45,6 +48,7 @@ from core.splat.data import split_train_test
 from core.splat.evaluate import EvalConfig, evaluate_file
 from core.splat.strategy import DensifyConfig
 from core.splat.trainer import TrainConfig, train
+from datagen.categories import held_out_categories
 from datagen.pairs import kmeans, random_rigid
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -150,12 +154,6 @@ def read_points(ply: Path) -> np.ndarray:
     return g.means[g.opacities > 0.5]
 
 
-def held_out_categories() -> list[str]:
-    from datagen.categories import categories
-
-    return categories()[3::4]
-
-
 def render_corpus(folder: Path, args) -> list[Path]:
     """The benchmark's objects (rendered by datagen when missing)."""
     import subprocess
@@ -169,67 +167,79 @@ def render_corpus(folder: Path, args) -> list[Path]:
     return sorted(p.parent for p in (folder / "objects").glob("*/item.json"))[:args.pairs]
 
 
-def block_scene(block: Path, folder: Path) -> Path:
-    """The block's views and cameras without its ground-truth points (training starts from
-    random points, as it would from photos alone)."""
-    frames = read_scene(block, load_points=False).frames
-    folder.mkdir(parents=True, exist_ok=True)
-    write_transforms(folder / "transforms.json", frames)
-    return folder
-
-
-def pair_row(obj: Path, args) -> dict:
-    from core.register.field import load_field, surface_points
-    from core.register.pipeline import RegistrationFailed
-    from scipy.spatial import cKDTree
-
+def pair_fields(obj: Path, args) -> list[Path]:
+    """The object's two blocks trained (kept between runs: the pairs' figures are
+    registration's, not training's)."""
     work = args.out / "pairs" / obj.name
     fields = []
     for b in range(2):
-        scene = block_scene(obj / "blocks" / f"block_{b}", work / f"block_{b}_scene")
-        fields.append(train_field(scene, work / f"block_{b}", args, steps=args.pair_steps, downscale=1)[0].parent)
+        out = work / f"block_{b}"
+        if not (out / "gaussians.ply").is_file():
+            if out.exists():
+                shutil.rmtree(out)  # an interrupted training
+            train_field(obj / "blocks" / f"block_{b}", out, args, steps=args.pair_steps, downscale=1)
+        fields.append(out)
+    return fields
+
+
+def pair_overlap(src, tgt, truth: np.ndarray) -> float:
+    from core.register.field import surface_points
+    from scipy.spatial import cKDTree
+
+    v = 0.02 * tgt.diagonal
+    ps, pt = surface_points(src.gaussians, v, 0.3)[0], surface_points(tgt.gaussians, v, 0.3)[0]
+    return float((cKDTree(pt).query(ps @ truth[:3, :3].T + truth[:3, 3])[0] < 2 * v).mean())
+
+
+def pair_row(obj: Path, args, methods: list[str]) -> dict:
+    from core.register.field import load_field
+    from core.register.pipeline import Method, RegistrationFailed
+
+    fields = pair_fields(obj, args)
     truth = np.array(json.loads((obj / "registration.json").read_text())["block0_from_block1"])
     verts = np.load(obj / "mesh.npz")["vertices"]
     diag = float(np.linalg.norm(verts.max(0) - verts.min(0)))
-    src, tgt = load_field(fields[1]), load_field(fields[0])
-    v = 0.02 * tgt.diagonal
-    ps, pt = surface_points(src.gaussians, v, 0.3)[0], surface_points(tgt.gaussians, v, 0.3)[0]
-    overlap = float((cKDTree(pt).query(ps @ truth[:3, :3].T + truth[:3, 3])[0] < 2 * v).mean())
-    row = dict(object=obj.name, overlap=overlap, diag=diag)
-    t0 = time.perf_counter()
-    try:
-        reg = register(RegisterConfig(source=fields[1], target=fields[0]))
-        est = reg.target_from_source
-        row.update(rotation_deg=rotation_error_deg(est, truth),
-                   translation_pct=100 * float(np.linalg.norm(est[:3, 3] - truth[:3, 3])) / diag, failed=False)
-    except RegistrationFailed as e:
-        row.update(rotation_deg=180.0, translation_pct=float("inf"), failed=True, why=str(e))
-    row["seconds"] = time.perf_counter() - t0
+    row = dict(object=obj.name, overlap=pair_overlap(load_field(fields[1]), load_field(fields[0]), truth), diag=diag)
+    for m in methods:
+        t0 = time.perf_counter()
+        try:
+            reg = register(RegisterConfig(source=fields[1], target=fields[0], method=Method(m)))
+            est = reg.target_from_source
+            res = dict(rotation_deg=rotation_error_deg(est, truth),
+                       translation_pct=100 * float(np.linalg.norm(est[:3, 3] - truth[:3, 3])) / diag, failed=False)
+        except RegistrationFailed as e:
+            res = dict(rotation_deg=180.0, translation_pct=float("inf"), failed=True, why=str(e))
+        res["seconds"] = time.perf_counter() - t0
+        row[m] = res
     return row
 
 
-def summarise(rows: list[dict], label: str) -> str:
-    if not rows:
+def summarise(results: list[dict], label: str) -> str:
+    if not results:
         return f"{label}: no pairs"
-    r = np.array([x["rotation_deg"] for x in rows])
-    t = np.array([x["translation_pct"] for x in rows])
+    r = np.array([x["rotation_deg"] for x in results])
+    t = np.array([x["translation_pct"] for x in results])
     ok = lambda a, b: 100 * float(np.mean((r <= a) & (t <= b)))  # noqa: E731
-    return (f"{label} ({len(rows)} pairs): rotation mean {r.mean():.2f}° median {np.median(r):.2f}° "
+    return (f"{label} ({len(results)} pairs): rotation mean {r.mean():.2f}° median {np.median(r):.2f}° "
             f"p90 {np.percentile(r, 90):.2f}°; translation median {np.median(t):.2f} % of the diagonal; "
             f"success (5°, 5 %) {ok(5, 5):.0f} %, (10°, 10 %) {ok(10, 10):.0f} %; failed "
-            f"{sum(x['failed'] for x in rows)}; {np.mean([x['seconds'] for x in rows]):.1f} s per pair")
+            f"{sum(x['failed'] for x in results)}; {np.mean([x['seconds'] for x in results]):.1f} s per pair")
 
 
 def pairs(args) -> dict:
+    methods = args.methods.split(",")
     rows = []
     for obj in render_corpus(args.out / "corpus", args):
-        rows.append(pair_row(obj, args))
+        rows.append(pair_row(obj, args, methods))
         x = rows[-1]
-        print(f"  {x['object']}: overlap {x['overlap']:.2f}, rotation {x['rotation_deg']:.2f}°, "
-              f"translation {x['translation_pct']:.2f} %{' (failed)' if x['failed'] else ''}", flush=True)
-    print("fpfh " + summarise(rows, "all"))
-    for lo, hi in ((0, 0.3), (0.3, 0.6), (0.6, 1.01)):
-        print(f"     " + summarise([x for x in rows if lo <= x["overlap"] < hi], f"overlap {lo:.1f}-{min(hi, 1):.1f}"))
+        print(f"  {x['object']}: overlap {x['overlap']:.2f}, " + ", ".join(
+            f"{m} {x[m]['rotation_deg']:.2f}° {x[m]['translation_pct']:.2f} %{' (failed)' if x[m]['failed'] else ''}"
+            for m in methods), flush=True)
+    for m in methods:
+        print(f"{m}: " + summarise([x[m] for x in rows], "all"))
+        for lo, hi in ((0, 0.3), (0.3, 0.6), (0.6, 1.01)):
+            print("    " + summarise([x[m] for x in rows if lo <= x["overlap"] < hi],
+                                     f"overlap {lo:.1f}-{min(hi, 1):.1f}"))
     return dict(rows=rows)
 
 
@@ -245,6 +255,7 @@ def main():
     ap.add_argument("--pair-views", type=int, default=40)
     ap.add_argument("--pair-resolution", type=int, default=96)
     ap.add_argument("--pair-steps", type=int, default=1000)
+    ap.add_argument("--methods", default="fpfh,learned")
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_registration")
     args = ap.parse_args()

@@ -100,6 +100,17 @@ def _register(args) -> int:
     return 0
 
 
+def _register_train(args) -> int:
+    from .config import dataclass_from_args
+    from .register.train_config import RegisterTrainConfig
+    from .register.train_model import train
+
+    cfg = dataclass_from_args(RegisterTrainConfig, args)
+    meta = train(cfg)
+    print(f"wrote {cfg.out} ({meta['seconds']:.0f} s, final loss {meta['loss'][-1]:.3f})", file=sys.stderr)
+    return 0
+
+
 class Parser(argparse.ArgumentParser):
     """Usage errors as one line naming the option (``error: argument --steps: ...``), exit 2."""
 
@@ -134,6 +145,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("register", help="put a Gaussian field into another's frame (target_from_source)")
     add_dataclass_arguments(p, RegisterConfig)
     p.set_defaults(func=_register)
+    from .register.train_config import RegisterTrainConfig
+
+    p = sub.add_parser("register-train", help="train the learned registration's weights from a seed")
+    add_dataclass_arguments(p, RegisterTrainConfig)
+    p.set_defaults(func=_register_train)
     p = sub.add_parser("demo", help="run the pipeline on an embedded demo scene")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.set_defaults(func=_demo)

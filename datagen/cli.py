@@ -13,7 +13,7 @@ import sys
 from core.config import add_dataclass_arguments, dataclass_from_args
 from core.errors import TesseraError
 
-from .config import ObjectsConfig, SceneConfig
+from .config import MeshesConfig, ObjectsConfig, SceneConfig
 
 
 def _objects(cfg: ObjectsConfig) -> int:
@@ -28,7 +28,14 @@ def _scene(cfg: SceneConfig) -> int:
     return main(cfg)
 
 
+def _meshes(cfg: MeshesConfig) -> int:
+    from .meshes import main
+
+    return main(cfg)
+
+
 COMMANDS = {
+    "meshes": (MeshesConfig, _meshes, "object meshes without rendering (training data for registration)"),
     "objects": (ObjectsConfig, _objects, "render a corpus of procedural objects with registration pairs"),
     "scene": (SceneConfig, _scene, "render a procedural town from an aerial or street trajectory"),
 }

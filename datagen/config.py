@@ -48,6 +48,16 @@ class ObjectsConfig:
 
 
 @dataclass
+class MeshesConfig:
+    """``python -m datagen meshes``: object meshes only (numpy, no rendering), for training."""
+
+    out: Path = field(help="output folder: one <index>_<category>.npz per mesh")
+    count: int = field(400, help="number of meshes", ge=1)
+    seed: int = field(0, help="seed: same seed, same meshes")
+    held_out: bool = field(False, help="include the held-out categories (the benchmark's; default: excluded)")
+
+
+@dataclass
 class SceneConfig:
     """``python -m datagen scene``: a procedural town seen from the air or the street, with GPS priors."""
 

@@ -26,15 +26,21 @@ class Cloud:
     coarse: np.ndarray  # [M, 3]
     normals: np.ndarray  # [M, 3]
     features: np.ndarray  # [M, 33]
+    colors: np.ndarray  # [M, 3] view-averaged, in [0, 1]
     fine: np.ndarray  # [F, 3]
     fine_normals: np.ndarray  # [F, 3]
 
 
 def make_cloud(f: Field, voxel: float, surface_opacity: float) -> Cloud:
-    coarse = surface_points(f.gaussians, voxel, surface_opacity)[0]
+    coarse, colors, _ = surface_points(f.gaussians, voxel, surface_opacity)
     fine = surface_points(f.gaussians, 0.5 * voxel, surface_opacity)[0]
+    return cloud_from_points(coarse, colors, fine, voxel)
+
+
+def cloud_from_points(coarse: np.ndarray, colors: np.ndarray, fine: np.ndarray, voxel: float) -> Cloud:
+    """Normals at 2 v and FPFH at 5 v of the coarse points; normals at v of the fine ones."""
     normals = estimate_normals(coarse, 2 * voxel, 30)
-    return Cloud(voxel, coarse, normals, fpfh(coarse, normals, 5 * voxel, 100), fine,
+    return Cloud(voxel, coarse, normals, fpfh(coarse, normals, 5 * voxel, 100), colors, fine,
                  estimate_normals(fine, voxel, 30))
 
 
@@ -48,18 +54,51 @@ class Estimate:
     overlap: float  # fraction of coarse source points within 1.5 v of the target
 
 
-def register_clouds(src: Cloud, tgt: Cloud, scale: bool, rng: np.random.Generator) -> Estimate:
-    """``target_from_source`` of two clouds (v is the target's voxel)."""
-    from scipy.spatial import cKDTree
+COLOR_WEIGHT = 50.0  # colour (0–1 per channel) against FPFH's three histograms of 100 each
 
+
+def descriptors(c: Cloud) -> np.ndarray:
+    """``[M, 36]`` what points are matched by: FPFH and the view-averaged colour."""
+    return np.c_[c.features, COLOR_WEIGHT * c.colors]
+
+
+def register_clouds(src: Cloud, tgt: Cloud, scale: bool, rng: np.random.Generator) -> Estimate:
+    """``target_from_source`` of two clouds (v is the target's voxel): FPFH matches, RANSAC, ICP."""
     v = tgt.voxel
-    corr = match_features(src.features, tgt.features)
+    corr = match_features(descriptors(src), descriptors(tgt))
     if len(corr) < 3:
         return Estimate(np.eye(4), 0, len(corr), 0.0, float("inf"), 0.0)
     coarse = ransac(src.coarse, tgt.coarse, corr, 1.5 * v, rng, scale=scale)
-    fine = icp(src.fine, tgt.fine, coarse.target_from_source, [1.5 * v, 0.8 * v, 0.4 * v],
+    best = pick(coarse.candidates, src, tgt)
+    return refine(src, tgt, best, scale, len(coarse.inliers), len(corr))
+
+
+def agreement(T: np.ndarray, src: Cloud, tgt: Cloud, max_color: float = 0.2) -> float:
+    """Fraction of the source's coarse points that ``T`` puts within 1.5 v of a target
+    point of a similar colour (each channel within ``max_color``): the whole surface,
+    colour included, judges a hypothesis — a symmetric shape's flip matches the geometry
+    but not the paint."""
+    from scipy.spatial import cKDTree
+
+    d, j = cKDTree(tgt.coarse).query(src.coarse @ T[:3, :3].T + T[:3, 3], k=1)
+    close = d < 1.5 * tgt.voxel
+    same = np.abs(src.colors[close] - tgt.colors[j[close]]).max(1) < max_color
+    return float(same.sum()) / max(len(src.coarse), 1)
+
+
+def pick(candidates: list[np.ndarray], src: Cloud, tgt: Cloud) -> np.ndarray:
+    """The candidate with the best ``agreement``."""
+    return max(candidates, key=lambda T: agreement(T, src, tgt))
+
+
+def refine(src: Cloud, tgt: Cloud, coarse: np.ndarray, scale: bool, inliers: int, correspondences: int) -> Estimate:
+    """ICP from a coarse ``target_from_source`` on the fine points, then the scores."""
+    from scipy.spatial import cKDTree
+
+    v = tgt.voxel
+    fine = icp(src.fine, tgt.fine, coarse, [1.5 * v, 0.8 * v, 0.4 * v],
                tgt_normals=None if scale else tgt.fine_normals, scale=scale)
     T = fine.target_from_source
     moved = src.coarse @ T[:3, :3].T + T[:3, 3]
     d = cKDTree(tgt.coarse).query(moved, k=1)[0]
-    return Estimate(T, len(coarse.inliers), len(corr), fine.fitness, fine.rmse, float((d < 1.5 * v).mean()))
+    return Estimate(T, inliers, correspondences, fine.fitness, fine.rmse, float((d < 1.5 * v).mean()))

@@ -29,6 +29,7 @@ if TYPE_CHECKING:
 
 class Method(str, enum.Enum):
     FPFH = "fpfh"  # FPFH + RANSAC + ICP (classical)
+    LEARNED = "learned"  # attention over the two fields' points (core/register/learned.py), then ICP
 
     def __str__(self) -> str:
         return self.value
@@ -53,6 +54,7 @@ class RegisterConfig:
                                "after alignment to call it a success", ge=0, le=1)
     min_inliers: int = field(12, "least RANSAC inlier correspondences to call it a success", ge=3)
     seed: int = field(0, "RANSAC seed")
+    weights: Path | None = field(None, "weights of --method learned (default: the shipped core/register/weights.pt)")
     carve: bool = field(True, "with --apply: before merging, remove each field's Gaussians in space the other "
                         "field's cameras saw to be empty (needs trained output folders, which know their cameras)")
     progress_json: bool = field(False, "print one JSON line per stage on stdout (the add-on's progress)")
@@ -93,7 +95,13 @@ def register_fields(src: Field, tgt: Field, cfg: RegisterConfig, seconds: dict |
     clean = CleanConfig()
     cs, ct = make_cloud(src, v_s, clean.surface_opacity), make_cloud(tgt, v_t, clean.surface_opacity)
     t1 = time.perf_counter()
-    est = register_clouds(cs, ct, cfg.scale, np.random.default_rng(cfg.seed))
+    rng = np.random.default_rng(cfg.seed)
+    if cfg.method is Method.LEARNED:
+        from .learned import load_model, register_learned
+
+        est = register_learned(load_model(cfg.weights), cs, ct, cfg.scale, rng)
+    else:
+        est = register_clouds(cs, ct, cfg.scale, rng)
     seconds.update(sample=t1 - t0, register=time.perf_counter() - t1)
     reg = Registration(est.target_from_source, cfg.method, scale_of(est.target_from_source), est.overlap,
                        est.fitness, est.rmse, est.inliers, est.correspondences, v_t,
@@ -125,6 +133,10 @@ def register(cfg: RegisterConfig) -> Registration:
         raise TesseraError("--apply writes the moved fields and needs --out")
     if cfg.out is not None:
         check_output(cfg.out, "register", [cfg.source, cfg.target])
+    if cfg.method is Method.LEARNED:
+        from .learned import load_model
+
+        load_model(cfg.weights)  # missing weights fail before any work
     stage = _stages(cfg.progress_json)
     t0 = time.perf_counter()
     stage("reading and cleaning the fields")

@@ -24,6 +24,7 @@ class RansacResult:
     inliers: np.ndarray  # [I] indices into the correspondences
     correspondences: np.ndarray  # [C, 2] (source index, target index)
     hypotheses: int  # how many were scored
+    candidates: list  # the best hypotheses [4, 4], refitted, most inliers first
 
 
 def match_features(f_src: np.ndarray, f_tgt: np.ndarray, min_mutual: int = 30) -> np.ndarray:
@@ -53,11 +54,13 @@ def _edge_ok(ps: np.ndarray, pt: np.ndarray, ratio: float, scale: bool) -> np.nd
 
 def ransac(src: np.ndarray, tgt: np.ndarray, corr: np.ndarray, distance: float, rng: np.random.Generator,
            scale: bool = False, max_hypotheses: int = 40_000, batch: int = 2000, confidence: float = 0.999,
-           edge_ratio: float = 0.9) -> RansacResult:
+           edge_ratio: float = 0.9, keep: int = 20) -> RansacResult:
     """Best ``target_from_source`` for points ``src [N, 3]``, ``tgt [M, 3]`` and
-    correspondences ``corr [C, 2]`` (C ≥ 3)."""
+    correspondences ``corr [C, 2]`` (C ≥ 3), and the ``keep`` best hypotheses (each
+    refitted to its inliers) for a caller that scores them on more than the matches."""
     ps, pt = src[corr[:, 0]], tgt[corr[:, 1]]
-    best_T, best_in, tried = np.eye(4), np.zeros(0, np.int64), 0
+    pool: list[tuple[int, np.ndarray]] = []  # (inlier count, hypothesis), best first
+    tried = 0
     while tried < max_hypotheses:
         pick = rng.integers(0, len(corr), size=(batch, 3))
         tri_s, tri_t = ps[pick], pt[pick]
@@ -68,20 +71,28 @@ def ransac(src: np.ndarray, tgt: np.ndarray, corr: np.ndarray, distance: float, 
         T = batched_kabsch(tri_s[ok], tri_t[ok], scale)
         moved = np.einsum("bij,cj->bci", T[:, :3, :3], ps) + T[:, None, :3, 3]
         count = (((moved - pt[None]) ** 2).sum(2) < distance * distance).sum(1)
-        b = int(count.argmax())
-        if count[b] > len(best_in):
-            best_T = T[b]
-            best_in = np.flatnonzero(((apply(best_T, ps) - pt) ** 2).sum(1) < distance * distance)
-        if _enough(len(best_in) / len(corr), tried, confidence):
+        top = np.argsort(-count, kind="stable")[:keep]
+        pool = sorted(pool + [(int(count[b]), T[b]) for b in top], key=lambda x: -x[0])[:keep]
+        if _enough(pool[0][0] / len(corr), tried, confidence):
             break
-    if len(best_in) >= 3:  # least squares on the inliers, twice
-        for _ in range(2):
-            T = procrustes(ps[best_in], pt[best_in], scale=scale)
-            inl = np.flatnonzero(((apply(T, ps) - pt) ** 2).sum(1) < distance * distance)
-            if len(inl) < len(best_in):
-                break
-            best_T, best_in = T, inl
-    return RansacResult(best_T, best_in, corr, tried)
+    fitted = [_refit(T, ps, pt, distance, scale) for _, T in pool] or [(np.eye(4), np.zeros(0, np.int64))]
+    fitted.sort(key=lambda x: -len(x[1]))
+    best_T, best_in = fitted[0]
+    return RansacResult(best_T, best_in, corr, tried, [T for T, _ in fitted])
+
+
+def _refit(T: np.ndarray, ps: np.ndarray, pt: np.ndarray, distance: float, scale: bool):
+    """``T`` least-squares refitted to its inliers (twice, while that keeps as many)."""
+    inl = np.flatnonzero(((apply(T, ps) - pt) ** 2).sum(1) < distance * distance)
+    for _ in range(2):
+        if len(inl) < 3:
+            break
+        T2 = procrustes(ps[inl], pt[inl], scale=scale)
+        inl2 = np.flatnonzero(((apply(T2, ps) - pt) ** 2).sum(1) < distance * distance)
+        if len(inl2) < len(inl):
+            break
+        T, inl = T2, inl2
+    return T, inl
 
 
 def _enough(inlier_ratio: float, tried: int, confidence: float) -> bool:

@@ -34,6 +34,12 @@ def categories() -> list[str]:
     return sorted(_REGISTRY)
 
 
+def held_out_categories() -> list[str]:
+    """Every 4th category: never in the registration model's training meshes, only in its
+    benchmark (so that it is measured on shapes it has not seen)."""
+    return categories()[3::4]
+
+
 def build_object(name: str, rng: np.random.Generator) -> Mesh:
     """The mesh of one object of category ``name`` drawn with ``rng``."""
     _load()

@@ -1,0 +1,24 @@
+"""The options of ``python -m core register-train`` (light: the CLI imports it to build its parser)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..config import field
+
+WEIGHTS = Path(__file__).with_name("weights.pt")  # the shipped weights of the learned registration
+
+
+@dataclass
+class RegisterTrainConfig:
+    """Training the learned registration."""
+
+    meshes: Path = field(help="folder of mesh .npz files (python -m datagen meshes --out DIR)")
+    out: Path = field(WEIGHTS, "weights file to write")
+    seed: int = field(0, "seed of the pairs, the initialisation and the order")
+    pairs: int = field(400, "synthetic training pairs", ge=2)
+    epochs: int = field(15, "passes over the pairs", ge=1)
+    lr: float = field(1e-3, "Adam learning rate", gt=0)
+    samples: int = field(6000, "surface samples per mesh", ge=100)
+    voxel: float = field(0.02, "voxel size as a fraction of the target's diagonal (as register uses)", gt=0)
