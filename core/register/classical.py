@@ -86,11 +86,15 @@ def agreement(T: np.ndarray, src: Cloud, tgt: Cloud, max_color: float = 0.2) -> 
     return float(same.sum()) / max(len(src.coarse), 1)
 
 
-def pick(candidates: list[np.ndarray], src: Cloud, tgt: Cloud) -> np.ndarray:
-    """The candidate with the best ``agreement``."""
-    return max(candidates, key=lambda T: agreement(T, src, tgt))
-
-
+def pick(candidates: list[np.ndarray], src: Cloud, tgt: Cloud, refine_best: int = 30) -> np.ndarray:
+    """The candidate with the best ``agreement`` after a short ICP on the coarse points:
+    the ``refine_best`` best by agreement are refined first (a near-miss of the true pose
+    then beats a wrong pose that happened to score higher unrefined)."""
+    ranked = sorted(candidates, key=lambda T: -agreement(T, src, tgt))[:refine_best]
+    v = tgt.voxel
+    refined = [icp(src.coarse, tgt.coarse, T, [1.5 * v], tgt_normals=tgt.normals, iterations=10).target_from_source
+               for T in ranked]
+    return max(refined, key=lambda T: agreement(T, src, tgt))
 def refine(src: Cloud, tgt: Cloud, coarse: np.ndarray, scale: bool, inliers: int, correspondences: int) -> Estimate:
     """ICP from a coarse ``target_from_source`` on the fine points, then the scores."""
     from scipy.spatial import cKDTree

@@ -52,7 +52,7 @@ class RegisterConfig:
     voxel: float = field(0.02, "voxel size as a fraction of each field's robust diagonal", gt=0, le=0.5)
     min_fitness: float = field(0.2, "least fraction of the source surface within 0.4 voxel of the target "
                                "after alignment to call it a success", ge=0, le=1)
-    min_inliers: int = field(12, "least RANSAC inlier correspondences to call it a success", ge=3)
+    min_inliers: int = field(6, "least RANSAC inlier correspondences to call it a success", ge=3)
     seed: int = field(0, "RANSAC seed")
     weights: Path | None = field(None, "weights of --method learned (default: the shipped core/register/weights.pt)")
     carve: bool = field(True, "with --apply: before merging, remove each field's Gaussians in space the other "

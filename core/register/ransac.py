@@ -54,10 +54,11 @@ def _edge_ok(ps: np.ndarray, pt: np.ndarray, ratio: float, scale: bool) -> np.nd
 
 def ransac(src: np.ndarray, tgt: np.ndarray, corr: np.ndarray, distance: float, rng: np.random.Generator,
            scale: bool = False, max_hypotheses: int = 40_000, batch: int = 2000, confidence: float = 0.999,
-           edge_ratio: float = 0.9, keep: int = 20) -> RansacResult:
+           edge_ratio: float = 0.9, keep: int = 100, min_hypotheses: int = 20_000) -> RansacResult:
     """Best ``target_from_source`` for points ``src [N, 3]``, ``tgt [M, 3]`` and
     correspondences ``corr [C, 2]`` (C ≥ 3), and the ``keep`` best hypotheses (each
-    refitted to its inliers) for a caller that scores them on more than the matches."""
+    refitted to its inliers) for a caller that scores them on more than the matches
+    (which is why at least ``min_hypotheses`` are drawn, whatever the confidence says)."""
     ps, pt = src[corr[:, 0]], tgt[corr[:, 1]]
     pool: list[tuple[int, np.ndarray]] = []  # (inlier count, hypothesis), best first
     tried = 0
@@ -73,7 +74,7 @@ def ransac(src: np.ndarray, tgt: np.ndarray, corr: np.ndarray, distance: float, 
         count = (((moved - pt[None]) ** 2).sum(2) < distance * distance).sum(1)
         top = np.argsort(-count, kind="stable")[:keep]
         pool = sorted(pool + [(int(count[b]), T[b]) for b in top], key=lambda x: -x[0])[:keep]
-        if _enough(pool[0][0] / len(corr), tried, confidence):
+        if tried >= min_hypotheses and _enough(pool[0][0] / len(corr), tried, confidence):
             break
     fitted = [_refit(T, ps, pt, distance, scale) for _, T in pool] or [(np.eye(4), np.zeros(0, np.int64))]
     fitted.sort(key=lambda x: -len(x[1]))

@@ -259,3 +259,26 @@ def test_photos_with_alpha_carve_background_haze(tmp_path):
 
     lo, hi = robust_box(g.means)
     assert f.diagonal <= 1.02 * np.linalg.norm(hi - lo)  # the box of the object, not of the haze
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_colour_tells_the_flips_of_a_symmetric_shape_apart(tmp_path, seed):
+    """A plain box is the same shape under 180° turns; its faces' colours are not. The
+    two fields sample the box independently (no point is in both)."""
+
+    def painted_box(sample_seed):
+        g = surface_field(6000, seed=sample_seed)
+        n = g.means / np.array([0.5, 0.3, 0.2])  # on a face: one |coordinate| at the half size
+        g = cut(g, np.all(np.abs(n) <= 1 + 1e-3, axis=1) & (np.abs(n).max(1) > 0.999))  # the box alone
+        n = g.means / np.array([0.5, 0.3, 0.2])
+        rgb = np.where(n[:, :1] > 0.99, [0.9, 0.1, 0.1], np.where(n[:, 1:2] > 0.99, [0.1, 0.8, 0.1], [0.4, 0.4, 0.4]))
+        g.sh[:, 0] = ((rgb - 0.5) / 0.28209479177387814).astype(np.float32)
+        return g
+
+    g, other = painted_box(seed), painted_box(seed + 10)
+    rng = np.random.default_rng(seed)
+    T = make_transform(rotation_from_quat(rng.normal(size=4)), rng.normal(size=3))
+    write_ply(tmp_path / "s.ply", other.transformed(T))
+    write_ply(tmp_path / "t.ply", g)
+    reg = register(RegisterConfig(source=tmp_path / "s.ply", target=tmp_path / "t.ply"))
+    check_inverse(reg.target_from_source, T, rot_deg=1.0, trans_frac=0.01)
