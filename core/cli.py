@@ -119,37 +119,35 @@ class Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def _verb(sub, name: str, cls, func, help_: str) -> None:
+    """A subcommand whose options are generated from the dataclass ``cls``."""
+    from .config import add_dataclass_arguments
+
+    p = sub.add_parser(name, help=help_)
+    add_dataclass_arguments(p, cls)
+    p.set_defaults(func=func)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(prog="python -m core", description="Tessera reconstruction tools")
     sub = parser.add_subparsers(dest="verb", required=True)
     p = sub.add_parser("info", help="summarise a PLY/.splat file, scene folder or COLMAP model")
     p.add_argument("path", type=Path)
     p.set_defaults(func=_info)
-    from .config import add_dataclass_arguments
-    from .splat.evaluate import EvalConfig
     from .blocks.config import BlockwiseConfig
-
-    p = sub.add_parser("train", help="train 3D Gaussians on a scene folder (block by block with --blocks K)")
-    add_dataclass_arguments(p, BlockwiseConfig)
-    p.set_defaults(func=_train)
-    p = sub.add_parser("eval", help="held-out PSNR/SSIM of trained Gaussians, renders and report")
-    add_dataclass_arguments(p, EvalConfig)
-    p.set_defaults(func=_eval)
-    from .sfm.config import SfmConfig
-
-    p = sub.add_parser("sfm", help="structure from motion: photos to a scene folder")
-    add_dataclass_arguments(p, SfmConfig)
-    p.set_defaults(func=_sfm)
     from .register.pipeline import RegisterConfig
-
-    p = sub.add_parser("register", help="put a Gaussian field into another's frame (target_from_source)")
-    add_dataclass_arguments(p, RegisterConfig)
-    p.set_defaults(func=_register)
     from .register.train_config import RegisterTrainConfig
+    from .sfm.config import SfmConfig
+    from .splat.evaluate import EvalConfig
 
-    p = sub.add_parser("register-train", help="train the learned registration's weights from a seed")
-    add_dataclass_arguments(p, RegisterTrainConfig)
-    p.set_defaults(func=_register_train)
+    for name, cls, func, help_ in (
+        ("train", BlockwiseConfig, _train, "train 3D Gaussians on a scene folder (block by block with --blocks K)"),
+        ("eval", EvalConfig, _eval, "held-out PSNR/SSIM of trained Gaussians, renders and report"),
+        ("sfm", SfmConfig, _sfm, "structure from motion: photos to a scene folder"),
+        ("register", RegisterConfig, _register, "put a Gaussian field into another's frame (target_from_source)"),
+        ("register-train", RegisterTrainConfig, _register_train, "train the learned registration's weights"),
+    ):
+        _verb(sub, name, cls, func, help_)
     p = sub.add_parser("demo", help="run the pipeline on an embedded demo scene")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.set_defaults(func=_demo)

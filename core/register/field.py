@@ -32,6 +32,9 @@ from ..gaussians import Gaussians
 from .fpfh import voxel_downsample
 
 
+MASK_SIDE = 256  # photos' alpha masks are judged at most this many pixels wide or high
+
+
 @dataclass
 class CleanConfig:
     min_opacity: float = 0.05
@@ -149,16 +152,19 @@ def outside_silhouettes(means: np.ndarray, frames: list) -> np.ndarray | None:
             with Image.open(f.image_path) as im:
                 if "A" not in im.getbands():
                     return None
-                a = im.getchannel("A").resize((f.camera.width, f.camera.height))
-                grow = 2 * max(1, round(0.01 * max(f.camera.width, f.camera.height))) + 1
-                alpha = np.asarray(a.filter(ImageFilter.MaxFilter(grow)))  # thin parts keep their Gaussians
+                # at most MASK_SIDE pixels: any coverage of a reduced pixel counts, then the
+                # mask grows by 1 % of the image (thin parts keep their Gaussians)
+                k = min(1.0, MASK_SIDE / max(f.camera.width, f.camera.height))
+                w, h = max(1, round(f.camera.width * k)), max(1, round(f.camera.height * k))
+                a = im.getchannel("A").resize((w, h), Image.BOX).point(lambda x: 255 if x > 0 else 0)
+                alpha = np.asarray(a.filter(ImageFilter.MaxFilter(2 * max(1, round(0.01 * max(w, h))) + 1)))
         except OSError:
             return None  # a photo moved or unreadable: no carving rather than a wrong one
         cam = f.camera
         p = means @ cam.cam_from_world[:3, :3].T + cam.cam_from_world[:3, 3]
-        uv = (p @ cam.K.T)[:, :2] / np.maximum(p[:, 2], 1e-9)[:, None]
+        uv = (p @ cam.K.T)[:, :2] / np.maximum(p[:, 2], 1e-9)[:, None] * np.array([w / cam.width, h / cam.height])
         x, y = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
-        inside = np.flatnonzero((p[:, 2] > 1e-6) & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height))
+        inside = np.flatnonzero((p[:, 2] > 1e-6) & (x >= 0) & (x < w) & (y >= 0) & (y < h))
         seen[inside] += 1
         out[inside[alpha[y[inside], x[inside]] < 128]] += 1
     return (seen > 0) & (2 * out >= seen)

@@ -6,15 +6,19 @@ no rigid motion changes — the FPFH histogram, the colour, and the point's dist
 cloud's centroid over the cloud's RMS radius — so the network needs no rotation
 augmentation to be equivariant: positions enter only as weighted averages. Then ``layers``
 blocks of self-attention (within a field) and cross-attention (between the fields); per
-point an overlap logit and a soft assignment over the other field's points, whose
-weighted average is the point's predicted position in the other field. Both directions'
-predictions go, weighted by overlap × confidence, into one Procrustes fit and into RANSAC
-(the better of the two by inlier count), then ICP (``classical``) refines.
+point an overlap logit and a soft assignment over the other field's points — a prior from
+the distance between the classical descriptors (FPFH and colour) plus the attention's own
+scores, gated — whose weighted average is the point's predicted position in the other
+field. Both directions' predictions go, weighted by overlap × confidence, into one
+Procrustes fit and into RANSAC; the candidates are judged as the classical path judges
+its own (``classical.pick``), then ICP refines.
 
 This replaces the 3D CNN over density grids that DReg-NeRF uses: a grid CNN has to learn
 SO(3) equivariance from augmentation, which a CPU training budget does not buy; the grid
-(``grid.py``) is kept for a later model. Weights: ``weights.pt`` beside this file,
-reproduced by ``python -m core register-train`` (see ``train_model``).
+(``grid.py``) is kept for a later model. Weights: ``weights.pt`` beside this file, made by
+``python -m core register-train`` (see ``train_model``). None ship yet: trained for 9 CPU
+minutes the model scores below the classical path (README), so ``--method learned``
+names the command that makes them instead of registering badly.
 """
 
 from __future__ import annotations
@@ -69,6 +73,8 @@ class Matcher(nn.Module):
         self.overlap = nn.Linear(d, 1)
         self.key = nn.Linear(d, d)
         self.log_temperature = nn.Parameter(torch.tensor(0.0))
+        self.log_beta = nn.Parameter(torch.tensor(3.0))  # sharpness of the descriptor prior
+        self.gate = nn.Parameter(torch.tensor(0.1))  # weight of the learned scores over the prior
 
     def forward(self, fa: torch.Tensor, fb: torch.Tensor):
         """Features ``fa [Na, F]``, ``fb [Nb, F]`` → overlap logits ``[Na]``, ``[Nb]`` and
@@ -77,8 +83,16 @@ class Matcher(nn.Module):
         for blk in self.blocks:
             a, b = blk(a, b)
         a, b = a[0], b[0]
-        scores = self.key(a) @ self.key(b).T / (self.cfg.dim ** 0.5) * torch.exp(self.log_temperature)
-        return self.overlap(a)[:, 0], self.overlap(b)[:, 0], scores
+        learned = self.key(a) @ self.key(b).T / (self.cfg.dim ** 0.5) * torch.exp(self.log_temperature)
+        prior = -torch.cdist(descriptor(fa), descriptor(fb)) ** 2 * torch.exp(self.log_beta)
+        return self.overlap(a)[:, 0], self.overlap(b)[:, 0], prior + self.gate * learned
+
+
+def descriptor(tokens: torch.Tensor) -> torch.Tensor:
+    """The matching descriptor inside the tokens: FPFH / 100 and half the colour — the
+    classical matcher's (``classical.descriptors``) up to a factor, so an untrained model
+    starts from the classical nearest-neighbour matching and learns corrections to it."""
+    return torch.cat([tokens[:, :33], 0.5 * tokens[:, 33:36]], dim=1)
 
 
 def point_features(points: np.ndarray, features: np.ndarray, colors: np.ndarray) -> np.ndarray:
@@ -132,9 +146,9 @@ def predicted_matches(model: Matcher, pa: np.ndarray, fa: np.ndarray, pb: np.nda
 
 def register_learned(model: Matcher, src, tgt, scale: bool, rng: np.random.Generator):
     """``classical.Estimate`` of two ``classical.Cloud``s through the model, then ICP."""
-    from .classical import refine
+    from .classical import pick, refine
     from .ransac import ransac
-    from .rigid import apply, procrustes
+    from .rigid import procrustes
 
     i, j = subset(len(src.coarse)), subset(len(tgt.coarse), 1)
     pa, pb = src.coarse[i], tgt.coarse[j]
@@ -143,9 +157,9 @@ def register_learned(model: Matcher, src, tgt, scale: bool, rng: np.random.Gener
     v = tgt.voxel
     candidates = [procrustes(a, b, w, scale)]
     top = np.flatnonzero(w >= np.quantile(w, 0.5))
-    corr = np.stack([top, top], axis=1)
+    inliers = 0
     if len(top) >= 3:
-        candidates.append(ransac(a, b, corr, 1.5 * v, rng, scale=scale).target_from_source)
-    inl = [int((np.linalg.norm(apply(T, a[top]) - b[top], axis=1) < 1.5 * v).sum()) for T in candidates]
-    k = int(np.argmax(inl))
-    return refine(src, tgt, candidates[k], scale, inl[k], len(top))
+        res = ransac(a, b, np.stack([top, top], axis=1), 1.5 * v, rng, scale=scale)
+        candidates += res.candidates
+        inliers = len(res.inliers)
+    return refine(src, tgt, pick(candidates, src, tgt), scale, inliers, len(top))
