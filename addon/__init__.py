@@ -6,8 +6,8 @@ Classes are registered in the order of ``classes`` and unregistered in reverse.
 import bpy
 
 from . import dataset, jobs, panels, preferences, properties
-from .operators import (cancel_job, export_gaussians, import_gaussians, merge_gaussians, reconstruct,
-                        register_gaussians, render_dataset, train_gaussians)
+from .operators import (apply_gaussians_transform, cancel_job, export_gaussians, import_gaussians,
+                        merge_gaussians, reconstruct, register_gaussians, render_dataset, train_gaussians)
 
 classes = (
     preferences.TESSERA_AP_preferences,
@@ -20,6 +20,7 @@ classes = (
     render_dataset.TESSERA_OT_render_dataset,
     register_gaussians.TESSERA_OT_register_gaussians,
     merge_gaussians.TESSERA_OT_merge_gaussians,
+    apply_gaussians_transform.TESSERA_OT_apply_gaussians_transform,
     panels.TESSERA_PT_main,
     panels.TESSERA_PT_reconstruct,
     panels.TESSERA_PT_train,

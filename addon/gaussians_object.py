@@ -123,3 +123,26 @@ def import_gaussians(context, path: str) -> bpy.types.Object:
     """Read ``path`` and create its object; nothing is created when reading fails."""
     g = read_gaussians(path)
     return create_gaussians_object(context, g, Path(path).stem or "Gaussians")
+
+
+def apply_transform(obj) -> bool:
+    """Move ``obj``'s splats by its ``matrix_world`` (means, rotations, scales and SH) and
+    reset the matrix to identity: the object looks the same and its splats are now in
+    world space. False when the matrix was not a similarity (then shapes are approximated)."""
+    from mathutils import Matrix
+
+    from .transform import transform_gaussians
+
+    if obj.mode == "EDIT":
+        obj.update_from_editmode()
+    g, exact = transform_gaussians(gaussians_from_object(obj), np.array(obj.matrix_world))
+    old = obj.data
+    mesh = mesh_from_gaussians(g, old.name)
+    for mat in old.materials:
+        mesh.materials.append(mat)
+    obj.data = mesh
+    if old.users == 0:
+        bpy.data.meshes.remove(old)
+    obj.matrix_world = Matrix.Identity(4)
+    obj[MARKER] = g.sh_degree
+    return exact

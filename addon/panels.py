@@ -115,6 +115,7 @@ class TESSERA_PT_gaussians(SidebarPanel, bpy.types.Panel):
         if not is_gaussians_object(obj):
             return
         layout.label(text=f"{len(obj.data.vertices)} Gaussians, SH degree {obj.get('tessera_gaussians', 0)}")
+        layout.operator("tessera.apply_gaussians_transform", icon="OBJECT_ORIGIN")
         mod = obj.modifiers.get("Tessera Gaussians")
         if mod is not None and mod.node_group is not None:
             for item in mod.node_group.interface.items_tree:

@@ -12,7 +12,7 @@ from tests.addon.conftest import disable, enable
 PANELS = ("TESSERA_PT_main", "TESSERA_PT_reconstruct", "TESSERA_PT_train", "TESSERA_PT_render_dataset",
           "TESSERA_PT_gaussians")
 OPERATORS = ("import_gaussians", "export_gaussians", "train_gaussians", "reconstruct", "render_dataset", "cancel_job",
-             "register_gaussians", "merge_gaussians")
+             "register_gaussians", "merge_gaussians", "apply_gaussians_transform")
 BLENDER_EXT = Path(bpy.__file__).parents[2] / "addons_core" / "bl_pkg" / "cli" / "blender_ext.py"
 
 

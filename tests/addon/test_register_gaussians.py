@@ -105,3 +105,29 @@ def test_merge_carries_each_object_by_its_transform(tessera, registration, tmp_p
     np.testing.assert_allclose(got.sh[half], expected.sh, atol=1e-4)
     np.testing.assert_allclose(got.log_scales[half], expected.log_scales, atol=1e-4)
     np.testing.assert_allclose(np.array(merged.matrix_world), np.eye(4))
+
+
+def test_apply_transform_bakes_the_matrix_into_the_splats(tessera, registration, tmp_path):
+    g, (a, b) = gaussians_objects(tmp_path, n=300, degree1=True)
+    T = make_transform(rotation_from_quat([0.2, 0.9, -0.3, 0.1]), [0.5, -1.0, 2.0], 0.7)
+    a.matrix_world = Matrix(T.tolist())
+    select(a)
+    before = tmp_path / "before.ply"
+    assert bpy.ops.tessera.export_gaussians(filepath=str(before)) == {"FINISHED"}  # world space
+    assert bpy.ops.tessera.apply_gaussians_transform() == {"FINISHED"}
+    np.testing.assert_allclose(np.array(a.matrix_world), np.eye(4), atol=1e-7)
+    from importlib import import_module
+
+    got = import_module(f"{tessera.__name__}.addon.gaussians_object").gaussians_from_object(a)
+    expected = g.transformed(T)
+    np.testing.assert_allclose(got.means, expected.means, atol=1e-5)
+    np.testing.assert_allclose(got.sh, expected.sh, atol=1e-5)
+    np.testing.assert_allclose(got.log_scales, expected.log_scales, atol=1e-5)
+    after = tmp_path / "after.ply"  # the object exports the same splats as before the apply
+    assert bpy.ops.tessera.export_gaussians(filepath=str(after)) == {"FINISHED"}
+    from core.io.ply import read_ply
+
+    x, y = read_ply(before), read_ply(after)
+    np.testing.assert_allclose(y.means, x.means, atol=1e-5)
+    np.testing.assert_allclose(y.sh, x.sh, atol=1e-5)
+    assert a.modifiers.get("Tessera Gaussians") is not None and len(a.data.materials) == 1
