@@ -12,6 +12,9 @@ field (source moved by the estimate, joined with the target) and of one field tr
 all training views at once — same steps, same settings, same process.
 Needs ../shared/data/lego beside the checkout.
 
+Case ``lego_scale``: the lego halves as bare PLY files (no cameras, so no cleaning by
+them), rigid and with half 0 scaled by 1.7 (registered with ``--scale``).
+
 Case ``pairs`` (``--pairs N``, ``--methods fpfh,learned``): N datagen objects of categories held out of any training
 (every 4th category), rendered small (``--pair-resolution`` px, ``--pair-views`` views)
 into ``OUT/corpus`` unless already there; each of an object's two registration blocks is
@@ -147,6 +150,36 @@ def reg_carved(reg_dir: Path) -> dict:
     return json.loads((reg_dir / "registration.json").read_text()).get("carved")
 
 
+def lego_scale(args) -> dict:
+    """Half 0 moved by a similarity (scale 1.7, as two SfM runs of one site differ) and
+    registered with ``--scale`` to half 1, as bare PLY files (no cameras to clean with);
+    the same pair without the scale as the reference. Needs the lego case's halves."""
+    from core.register.rigid import make_transform, scale_of
+    from core.gaussians import rotation_from_quat
+
+    out = args.out / "lego"
+    if not (out / "half1" / "gaussians.ply").is_file():
+        lego(args)
+    world_from_block = half_scenes(args.data, args.out / "lego_truth", args.seed)[1]
+    truth = np.linalg.inv(world_from_block[1]) @ world_from_block[0]
+    S = make_transform(rotation_from_quat([0.3, 0.1, -0.8, 0.4]), [0.5, 1.0, -0.2], 1.7)  # scaled_from_half0
+    write_ply(args.out / "half0_scaled.ply", read_ply(out / "half0" / "gaussians.ply").transformed(S))
+    diag = float(np.linalg.norm(np.subtract(*np.percentile(read_points(out / "whole" / "gaussians.ply"), [99, 1], axis=0))))
+    rows = {}
+    for name, src, T, scale in (("rigid", out / "half0" / "gaussians.ply", truth, False),
+                                ("similarity", args.out / "half0_scaled.ply", truth @ np.linalg.inv(S), True)):
+        t0 = time.perf_counter()
+        est = register(RegisterConfig(source=src, target=out / "half1" / "gaussians.ply", scale=scale)).target_from_source
+        rows[name] = dict(rotation_deg=rotation_error_deg(est, T), scale_error_pct=100 * abs(scale_of(est) / scale_of(T) - 1),
+                          translation_pct=100 * float(np.linalg.norm(est[:3, 3] - T[:3, 3])) / diag,
+                          seconds=time.perf_counter() - t0)
+        r = rows[name]
+        print(f"lego halves as bare PLYs, {name}: rotation {r['rotation_deg']:.3f}°, scale error "
+              f"{r['scale_error_pct']:.2f} %, translation {r['translation_pct']:.2f} % of the diagonal, "
+              f"{r['seconds']:.1f} s", flush=True)
+    return rows
+
+
 def read_points(ply: Path) -> np.ndarray:
     from core.io.ply import read_ply
 
@@ -265,6 +298,8 @@ def main():
         if not args.data.is_dir():
             raise SystemExit(f"{args.data} is absent: the lego case needs the reference data")
         rows["lego"] = lego(args)
+    if "lego_scale" in cases:
+        rows["lego_scale"] = lego_scale(args)
     if "pairs" in cases:
         rows["pairs"] = pairs(args)
     args.out.mkdir(parents=True, exist_ok=True)
