@@ -283,16 +283,20 @@ def main():
     ap.add_argument("--init-points", type=int, default=20_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--finetune-steps", type=int, default=1000)
-    ap.add_argument("--cases", default="lego,pairs")
+    ap.add_argument("--cases", default="lego,lego_scale,pairs")
     ap.add_argument("--pairs", type=int, default=30, help="datagen objects (test split, held-out categories)")
     ap.add_argument("--pair-views", type=int, default=40)
     ap.add_argument("--pair-resolution", type=int, default=96)
     ap.add_argument("--pair-steps", type=int, default=1000)
-    ap.add_argument("--methods", default="fpfh,learned")
+    ap.add_argument("--methods", default=None, help="default: fpfh, and learned when its weights exist")
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_registration")
     args = ap.parse_args()
     cases = args.cases.split(",")
+    if args.methods is None:
+        from core.register.train_config import WEIGHTS
+
+        args.methods = "fpfh,learned" if WEIGHTS.is_file() else "fpfh"
     rows = {}
     if "lego" in cases:
         if not args.data.is_dir():
