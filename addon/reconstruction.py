@@ -44,11 +44,9 @@ def start(context) -> jobs.Job:
 
 
 def tick(context) -> Outcome:
-    job, state = training.collect(context)
-    if job is None:
-        return Outcome(state, "no job")
-    if state is jobs.State.RUNNING:
-        return Outcome(state, "structure from motion (features, matching, mapping)")
+    job, state, outcome = training.poll(context, "structure from motion (features, matching, mapping)")
+    if outcome is not None:
+        return outcome
     if state is not jobs.State.DONE:
         return Outcome(state, job.error if state is jobs.State.FAILED else "reconstruction cancelled")
     try:

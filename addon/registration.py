@@ -86,11 +86,9 @@ def start(context, scale: bool = False) -> jobs.Job:
 
 
 def tick(context) -> Outcome:
-    job, state = training.collect(context)
-    if job is None:
-        return Outcome(state, "no job")
-    if state is jobs.State.RUNNING:
-        return Outcome(state, job.progress.text)
+    job, state, outcome = training.poll(context)
+    if outcome is not None:
+        return outcome
     req = job.request
     try:
         if state is jobs.State.FAILED:  # name the objects, not the temporary files

@@ -97,13 +97,23 @@ def collect(context) -> tuple[jobs.Job | None, jobs.State]:
     return job, state
 
 
-def tick(context) -> Outcome:
-    """Poll the scene's job; when it has ended, forget it and (on success) import its result."""
+def poll(context, running_text: str | None = None) -> tuple[jobs.Job | None, jobs.State, Outcome | None]:
+    """``collect``, with the outcome already made when there is nothing else to do (no job,
+    or a running one: its progress text, or ``running_text``); else the ended job, its state
+    and None, for the caller to take the result."""
     job, state = collect(context)
     if job is None:
-        return Outcome(state, "no job")
+        return None, state, Outcome(state, "no job")
     if state is jobs.State.RUNNING:
-        return Outcome(state, job.progress.text)
+        return job, state, Outcome(state, running_text or job.progress.text)
+    return job, state, None
+
+
+def tick(context) -> Outcome:
+    """Poll the scene's job; when it has ended, forget it and (on success) import its result."""
+    job, state, outcome = poll(context)
+    if outcome is not None:
+        return outcome
     if state is jobs.State.FAILED:
         return Outcome(state, job.error)
     if state is jobs.State.CANCELLED:

@@ -155,6 +155,17 @@ def project(
     return pixels, z
 
 
+def pixels_in_image(K: np.ndarray, cam_from_world: np.ndarray, points_world: np.ndarray, width: int,
+                    height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The points (``[N, 3]``) a pinhole camera sees in its ``width`` × ``height`` image:
+    their indices ``[M]``, integer pixel column and row ``[M]`` and depth ``[M]``."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv, z = project(K, cam_from_world, points_world)
+    x, y = np.floor(uv[:, 0]), np.floor(uv[:, 1])
+    idx = np.flatnonzero((z > 1e-6) & (x >= 0) & (x < width) & (y >= 0) & (y < height))
+    return idx, x[idx].astype(np.int64), y[idx].astype(np.int64), z[idx]
+
+
 # --- OpenGL / NeRF / Blender camera axes -------------------------------------------------
 
 

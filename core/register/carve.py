@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..cameras import Camera
+from ..cameras import Camera, change_world, pixels_in_image
 from ..gaussians import Gaussians
 
 MAX_SIDE = 160  # renders for the votes are at most this many pixels wide or high
@@ -69,12 +69,8 @@ def votes(g: Gaussians, other: Gaussians, cameras: list[Camera], cfg: CarveConfi
     for cam in cameras:
         K, w, h = _small(cam)
         alpha, depth = _render(other, K, cam.cam_from_world, w, h)
-        p = means @ cam.cam_from_world[:3, :3].T + cam.cam_from_world[:3, 3]
-        z = p[:, 2]
-        uv = (p @ K.T)[:, :2] / np.maximum(z, 1e-9)[:, None]
-        x, y = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
-        inside = np.flatnonzero((z > 1e-6) & (x >= 0) & (x < w) & (y >= 0) & (y < h))
-        a, d, zi = alpha[y[inside], x[inside]], depth[y[inside], x[inside]], z[inside]
+        inside, x, y, zi = pixels_in_image(K, cam.cam_from_world, means, w, h)
+        a, d = alpha[y, x], depth[y, x]
         surface = a > cfg.min_alpha
         free = (a < cfg.empty_alpha) | (surface & (zi < d * (1 - cfg.margin)))
         v.seen[inside] += 1
@@ -102,7 +98,7 @@ def camera_in_target(cam: Camera, target_from_source: np.ndarray) -> Camera:
     pose, which projection does not see): cam_from_target = s · cam_from_source · T⁻¹."""
     from dataclasses import replace
 
-    M = cam.cam_from_world @ np.linalg.inv(target_from_source)
+    M = change_world(cam.cam_from_world, target_from_source)
     s = float(np.cbrt(np.linalg.det(target_from_source[:3, :3])))
     M[:3] *= s
     return replace(cam, cam_from_world=M)

@@ -73,14 +73,15 @@ def register_clouds(src: Cloud, tgt: Cloud, scale: bool, rng: np.random.Generato
     return refine(src, tgt, best, scale, len(coarse.inliers), len(corr))
 
 
-def agreement(T: np.ndarray, src: Cloud, tgt: Cloud, max_color: float = 0.2) -> float:
+def agreement(T: np.ndarray, src: Cloud, tgt: Cloud, max_color: float = 0.2, tree=None) -> float:
     """Fraction of the source's coarse points that ``T`` puts within 1.5 v of a target
     point of a similar colour (each channel within ``max_color``): the whole surface,
     colour included, judges a hypothesis — a symmetric shape's flip matches the geometry
-    but not the paint."""
+    but not the paint. ``tree``: a ``cKDTree`` of ``tgt.coarse``, when the caller has one."""
     from scipy.spatial import cKDTree
 
-    d, j = cKDTree(tgt.coarse).query(src.coarse @ T[:3, :3].T + T[:3, 3], k=1)
+    tree = cKDTree(tgt.coarse) if tree is None else tree
+    d, j = tree.query(src.coarse @ T[:3, :3].T + T[:3, 3], k=1)
     close = d < 1.5 * tgt.voxel
     same = np.abs(src.colors[close] - tgt.colors[j[close]]).max(1) < max_color
     return float(same.sum()) / max(len(src.coarse), 1)
@@ -90,11 +91,17 @@ def pick(candidates: list[np.ndarray], src: Cloud, tgt: Cloud, refine_best: int 
     """The candidate with the best ``agreement`` after a short ICP on the coarse points:
     the ``refine_best`` best by agreement are refined first (a near-miss of the true pose
     then beats a wrong pose that happened to score higher unrefined)."""
-    ranked = sorted(candidates, key=lambda T: -agreement(T, src, tgt))[:refine_best]
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(tgt.coarse)
+    score = lambda T: agreement(T, src, tgt, tree=tree)  # noqa: E731
+    ranked = sorted(candidates, key=lambda T: -score(T))[:refine_best]
     v = tgt.voxel
     refined = [icp(src.coarse, tgt.coarse, T, [1.5 * v], tgt_normals=tgt.normals, iterations=10).target_from_source
                for T in ranked]
-    return max(refined, key=lambda T: agreement(T, src, tgt))
+    return max(refined, key=score)
+
+
 def refine(src: Cloud, tgt: Cloud, coarse: np.ndarray, scale: bool, inliers: int, correspondences: int) -> Estimate:
     """ICP from a coarse ``target_from_source`` on the fine points, then the scores."""
     from scipy.spatial import cKDTree

@@ -26,10 +26,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..cameras import Camera
+from ..cameras import Camera, pixels_in_image
 from ..errors import TesseraError
 from ..gaussians import Gaussians
-from .fpfh import voxel_downsample
 
 
 MASK_SIDE = 256  # photos' alpha masks are judged at most this many pixels wide or high
@@ -54,7 +53,7 @@ class Field:
     @property
     def cameras(self) -> list[Camera] | None:
         """The training cameras."""
-        return [f.camera for f in self.frames if f.split == "train"] or None if self.frames else None
+        return [f.camera for f in self.frames or () if f.split == "train"] or None
 
     def robust_box(self) -> tuple[np.ndarray, np.ndarray]:
         """The robust box of the surface: Gaussians of opacity ≥ the surface threshold
@@ -115,11 +114,11 @@ def read_gaussians(path: Path) -> Gaussians:
 def load_field(path: str | Path, cfg: CleanConfig = CleanConfig()) -> Field:
     """Read and clean a field; a field with nothing left raises naming the file."""
     file, frames = field_files(Path(path))
-    cameras = [f.camera for f in frames if f.split == "train"] if frames else None
+    train = [f for f in frames or () if f.split == "train"]
     g = read_gaussians(file)
     if len(g) == 0:
         raise TesseraError("holds no Gaussians", file)
-    kept, removed = clean(g, cameras, cfg, [f for f in frames if f.split == "train"] if frames else None)
+    kept, removed = clean(g, [f.camera for f in train] or None, cfg, train or None)
     if len(kept) < 10 or (kept.opacities >= cfg.surface_opacity).sum() < 10:
         raise TesseraError(f"fewer than 10 Gaussians with opacity ≥ {cfg.surface_opacity} are left after "
                            f"cleaning ({removed}): nothing to register", file)
@@ -134,10 +133,7 @@ def seen_by(means: np.ndarray, cameras: list[Camera]) -> np.ndarray:
     """``[N]`` how many cameras see each point (in front, projecting inside the image)."""
     count = np.zeros(len(means), np.int64)
     for cam in cameras:
-        p = means @ cam.cam_from_world[:3, :3].T + cam.cam_from_world[:3, 3]
-        z = p[:, 2]
-        uv = (p @ cam.K.T)[:, :2] / np.maximum(z, 1e-9)[:, None]
-        count += (z > 1e-6) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        count[pixels_in_image(cam.K, cam.cam_from_world, means, cam.width, cam.height)[0]] += 1
     return count
 
 
@@ -160,13 +156,10 @@ def outside_silhouettes(means: np.ndarray, frames: list) -> np.ndarray | None:
                 alpha = np.asarray(a.filter(ImageFilter.MaxFilter(2 * max(1, round(0.01 * max(w, h))) + 1)))
         except OSError:
             return None  # a photo moved or unreadable: no carving rather than a wrong one
-        cam = f.camera
-        p = means @ cam.cam_from_world[:3, :3].T + cam.cam_from_world[:3, 3]
-        uv = (p @ cam.K.T)[:, :2] / np.maximum(p[:, 2], 1e-9)[:, None] * np.array([w / cam.width, h / cam.height])
-        x, y = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
-        inside = np.flatnonzero((p[:, 2] > 1e-6) & (x >= 0) & (x < w) & (y >= 0) & (y < h))
+        K = np.diag([w / f.camera.width, h / f.camera.height, 1.0]) @ f.camera.K  # at the mask's size
+        inside, x, y, _ = pixels_in_image(K, f.camera.cam_from_world, means, w, h)
         seen[inside] += 1
-        out[inside[alpha[y[inside], x[inside]] < 128]] += 1
+        out[inside[alpha[y, x] < 128]] += 1
     return (seen > 0) & (2 * out >= seen)
 
 
@@ -214,5 +207,3 @@ def surface_points(g: Gaussians, voxel: float, min_opacity: float) -> tuple[np.n
     col = np.stack([np.bincount(inv, weights=op * color[:, a], minlength=m) for a in range(3)], 1) / w[:, None]
     return pts, col, w
 
-
-__all__ = ["CleanConfig", "Field", "load_field", "clean", "surface_points", "seen_by", "voxel_downsample"]

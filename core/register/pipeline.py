@@ -92,8 +92,8 @@ def register_fields(src: Field, tgt: Field, cfg: RegisterConfig, seconds: dict |
     t0 = time.perf_counter()
     v_t = cfg.voxel * tgt.diagonal
     v_s = cfg.voxel * src.diagonal if cfg.scale else v_t
-    clean = CleanConfig()
-    cs, ct = make_cloud(src, v_s, clean.surface_opacity), make_cloud(tgt, v_t, clean.surface_opacity)
+    opaque = CleanConfig.surface_opacity
+    cs, ct = make_cloud(src, v_s, opaque), make_cloud(tgt, v_t, opaque)
     t1 = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)
     if cfg.method is Method.LEARNED:

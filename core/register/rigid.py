@@ -1,8 +1,8 @@
 """Weighted Procrustes and the errors of an estimated transform.
 
 ``procrustes(src, dst)`` solves ``min Σ w_i ‖s R src_i + t - dst_i‖²`` in closed form
-(Kabsch for the rotation, Umeyama 1991 for the scale); ``batched_kabsch`` does the same
-for a batch of tiny point sets (RANSAC's hypotheses).
+(``core.sfm.align.umeyama`` as a matrix); ``batched_kabsch`` does the same for a batch of
+tiny point sets (RANSAC's hypotheses).
 """
 
 from __future__ import annotations
@@ -28,20 +28,11 @@ def apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 def procrustes(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None,
                scale: bool = False) -> np.ndarray:
     """``dst_from_src [4, 4]`` minimising the weighted squared distances of matched points
-    ``src [N, 3]`` → ``dst [N, 3]`` (N ≥ 3, not collinear); a similarity when ``scale``."""
-    src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
-    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3:
-        raise ValueError(f"{src.shape=} {dst.shape=}, expected equal (N, 3)")
-    w = np.ones(len(src)) if weights is None else np.asarray(weights, np.float64)
-    w = w / w.sum()
-    mu_s, mu_d = w @ src, w @ dst
-    a, b = src - mu_s, dst - mu_d
-    H = (a * w[:, None]).T @ b  # [3, 3] Σ w a bᵀ
-    U, S, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
-    R = Vt.T @ D @ U.T
-    s = float(np.trace(np.diag(S) @ D) / (w @ (a * a).sum(1))) if scale else 1.0
-    return make_transform(R, mu_d - s * R @ mu_s, s)
+    ``src [N, 3]`` → ``dst [N, 3]`` (N ≥ 3, not collinear); a similarity when ``scale``.
+    The matrix of ``core.sfm.align.umeyama``, the project's one closed-form fit."""
+    from ..sfm.align import umeyama
+
+    return umeyama(src, dst, with_scale=scale, weights=weights).matrix()
 
 
 def batched_kabsch(src: np.ndarray, dst: np.ndarray, scale: bool = False) -> np.ndarray:

@@ -50,19 +50,23 @@ def _check_points(source: np.ndarray, target: np.ndarray) -> None:
         raise ValueError(f"{source.shape=}, {target.shape=}, expected both (N, 3)")
 
 
-def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = True) -> Sim3:
-    """Least-squares ``target_from_source`` for points ``[N, 3]`` (N >= 3; Umeyama 1991)."""
+def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = True,
+            weights: np.ndarray | None = None) -> Sim3:
+    """Least-squares ``target_from_source`` for points ``[N, 3]`` (N >= 3; Umeyama 1991),
+    each pair weighted by ``weights [N]`` when given."""
     source, target = np.asarray(source, np.float64), np.asarray(target, np.float64)
     _check_points(source, target)
-    mu_s, mu_t = source.mean(0), target.mean(0)
+    w = np.full(len(source), 1.0 / len(source)) if weights is None else np.asarray(weights, np.float64)
+    w = w / w.sum()
+    mu_s, mu_t = w @ source, w @ target
     xs, xt = source - mu_s, target - mu_t
-    cov = xt.T @ xs / len(source)
+    cov = (xt * w[:, None]).T @ xs
     U, d, Vt = np.linalg.svd(cov)
     S = np.eye(3)
     if np.linalg.det(U) * np.linalg.det(Vt) < 0:
         S[2, 2] = -1
     R = U @ S @ Vt
-    var_s = (xs**2).sum() / len(source)
+    var_s = float(w @ (xs**2).sum(1))
     scale = float(np.trace(np.diag(d) @ S) / var_s) if with_scale and var_s > 0 else 1.0
     return Sim3(scale, R, mu_t - scale * R @ mu_s)
 
