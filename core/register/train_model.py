@@ -146,11 +146,28 @@ def pair_loss(model: Matcher, batch) -> torch.Tensor:
     return loss
 
 
+def check_weights_path(out: Path) -> None:
+    """``--out`` may be new or an earlier weights file of this command, nothing else (a
+    user's file is never overwritten); its folder must exist. Checked before any work."""
+    if out.is_dir():
+        raise TesseraError("is a folder: --out names the weights file to write", out)
+    if not out.parent.is_dir():
+        raise TesseraError("the folder for the weights file does not exist", out.parent)
+    if out.exists():
+        try:
+            ours = "meta" in torch.load(out, weights_only=True)
+        except Exception:  # not a torch file at all
+            ours = False
+        if not ours:
+            raise TesseraError("exists and is not a weights file of register-train: not overwriting it", out)
+
+
 def train(cfg: RegisterTrainConfig) -> dict:
     """Make the pairs, train, write the weights; returns the training record."""
     from ..config import validate
 
     validate(cfg)
+    check_weights_path(Path(cfg.out))
     t0 = time.perf_counter()
     pairs = make_pairs(cfg)
     batches = [tensors(p) for p in pairs]
@@ -174,7 +191,6 @@ def train(cfg: RegisterTrainConfig) -> dict:
     meta = {"seed": cfg.seed, "pairs": cfg.pairs, "epochs": cfg.epochs, "loss": history,
             "meshes": sorted(p.stem for p in Path(cfg.meshes).glob("*.npz"))[:3] + ["..."],
             "seconds": round(time.perf_counter() - t0, 1)}
-    Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(cfg.out).with_suffix(".tmp")
     save_model(model, tmp, meta)
     tmp.replace(cfg.out)

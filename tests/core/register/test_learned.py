@@ -86,3 +86,12 @@ def test_missing_weights_are_a_clean_error(tmp_path, capsys):
     assert "register-train" in capsys.readouterr().err
     assert main(["register-train", "--meshes", str(tmp_path), "--out", str(tmp_path / "w.pt")]) == 2
     assert "no mesh" in capsys.readouterr().err
+
+
+def test_register_train_never_overwrites_a_file_of_the_user(tmp_path, capsys):
+    mine = tmp_path / "notes.pt"
+    mine.write_bytes(b"my own file")
+    for out, why in ((mine, "not overwriting"), (tmp_path, "is a folder"), (tmp_path / "no" / "w.pt", "does not exist")):
+        assert main(["register-train", "--meshes", str(tmp_path), "--out", str(out)]) == 2
+        assert why in capsys.readouterr().err
+    assert mine.read_bytes() == b"my own file"
