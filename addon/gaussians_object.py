@@ -23,8 +23,7 @@ import numpy as np
 
 from ..core.errors import TesseraError
 from ..core.gaussians import Gaussians
-from ..core.io.ply import read_ply
-from ..core.io.splat import read_splat
+from ..core.io.gaussians_file import NAMES, read_gaussians_file
 from . import display
 
 MARKER = "tessera_gaussians"  # custom property on the object: the SH degree
@@ -110,13 +109,10 @@ def gaussians_from_object(obj) -> Gaussians:
 
 
 def read_gaussians(path: str) -> Gaussians:
-    """Gaussians from ``path`` by its suffix (.splat, otherwise PLY); raises ``TesseraError``."""
+    """Gaussians from ``path`` by its suffix (.ply, .splat, .spz); raises ``TesseraError``."""
     if not path:
-        raise TesseraError("no file given: choose a .ply or .splat file")
-    p = Path(bpy.path.abspath(path))
-    if p.is_dir():
-        raise TesseraError("is a folder, not a .ply or .splat file", p)
-    return read_splat(p) if p.suffix.lower() == ".splat" else read_ply(p)
+        raise TesseraError(f"no file given: choose {NAMES}")
+    return read_gaussians_file(Path(bpy.path.abspath(path)))
 
 
 def import_gaussians(context, path: str) -> bpy.types.Object:

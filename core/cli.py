@@ -131,7 +131,7 @@ def _verb(sub, name: str, cls, func, help_: str) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(prog="python -m core", description="Tessera reconstruction tools")
     sub = parser.add_subparsers(dest="verb", required=True)
-    p = sub.add_parser("info", help="summarise a PLY/.splat file, scene folder or COLMAP model")
+    p = sub.add_parser("info", help="summarise a PLY/.splat/.spz file, scene folder or COLMAP model")
     p.add_argument("path", type=Path)
     p.set_defaults(func=_info)
     from .blocks.config import BlockwiseConfig

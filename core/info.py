@@ -1,4 +1,4 @@
-"""``python -m core info PATH``: a summary of a PLY/.splat file, scene folder or COLMAP model."""
+"""``python -m core info PATH``: a summary of a PLY/.splat/.spz file, scene folder or COLMAP model."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def describe_frames(frames: list[Frame]) -> list[str]:
 
 def describe(path: Path) -> list[str]:
     """Lines describing ``path``; raises ``TesseraError`` for anything unreadable."""
-    from .io import ply, scene, splat
+    from .io import ply, scene, splat, spz
 
     if not path.exists():
         raise TesseraError("does not exist", path)
@@ -50,6 +50,10 @@ def describe(path: Path) -> list[str]:
         return describe_gaussians(ply.read_ply(path), "3DGS PLY")
     if path.is_file() and path.suffix.lower() == ".splat":
         return describe_gaussians(splat.read_splat(path), ".splat")
+    if path.is_file() and path.suffix.lower() == ".spz":
+        g, h = spz.read_spz(path, with_header=True)
+        aa = ", antialiased" if h.antialiased else ""
+        return describe_gaussians(g, f".spz (version {h.version}{aa})")
     if path.is_dir() and any((path / f"cameras{s}").is_file() for s in (".bin", ".txt")):
         from .io.colmap import read_colmap
 
@@ -64,7 +68,7 @@ def describe(path: Path) -> list[str]:
         if s.gaussians_path:
             lines += describe_gaussians(ply.read_ply(s.gaussians_path), "gaussians.ply")
         return lines
-    raise TesseraError("unknown kind of file (expected .ply, .splat, a scene or COLMAP folder)", path)
+    raise TesseraError("unknown kind of file (expected .ply, .splat, .spz, a scene or COLMAP folder)", path)
 
 
 def main(path: Path) -> int:

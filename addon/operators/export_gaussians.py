@@ -1,4 +1,4 @@
-"""File > Export: the active Gaussians object as a 3DGS PLY or .splat, in world space."""
+"""File > Export: the active Gaussians object as a 3DGS PLY, .splat or .spz, in world space."""
 
 from __future__ import annotations
 
@@ -9,8 +9,7 @@ import numpy as np
 from bpy_extras.io_utils import ExportHelper
 
 from ...core.errors import TesseraError
-from ...core.io.ply import write_ply
-from ...core.io.splat import write_splat
+from ...core.io.gaussians_file import FILTER_GLOB, NAMES, SUFFIXES, write_gaussians_file
 from ..gaussians_object import gaussians_from_object, is_gaussians_object
 from ..transform import transform_gaussians
 
@@ -18,30 +17,30 @@ from ..transform import transform_gaussians
 def export_gaussians(obj, path: str) -> list[str]:
     """Write ``obj``'s Gaussians, moved by its ``matrix_world``; warnings about what is approximated."""
     if not path:
-        raise TesseraError("no file given: choose a .ply or .splat file")
+        raise TesseraError(f"no file given: choose {NAMES}")
     if not is_gaussians_object(obj):
         name = getattr(obj, "name", "nothing")
         raise TesseraError(f"{name!r} is not a Gaussians object (select one, or import one first)")
     p = Path(bpy.path.abspath(path))
-    if p.suffix.lower() not in (".ply", ".splat"):
-        raise TesseraError("unknown format: the file name must end in .ply or .splat", p)
+    if p.suffix.lower() not in SUFFIXES:
+        raise TesseraError(f"unknown format: the file name must end in {', '.join(SUFFIXES)}", p)
     if obj.mode == "EDIT":
         obj.update_from_editmode()
     T = np.array(obj.matrix_world)
     g, exact = transform_gaussians(gaussians_from_object(obj), T)
-    (write_splat if p.suffix.lower() == ".splat" else write_ply)(p, g)
+    write_gaussians_file(p, g)
     return [] if exact else [f"{obj.name}: scale not uniform (or mirrored), splat shapes approximated"]
 
 
 class TESSERA_OT_export_gaussians(bpy.types.Operator, ExportHelper):
-    """Export the active Gaussians object (with its transform) to a 3DGS PLY or .splat file"""
+    """Export the active Gaussians object (with its transform) to a 3DGS PLY, .splat or .spz file"""
 
     bl_idname = "tessera.export_gaussians"
     bl_label = "Export Gaussians"
 
     filename_ext = ".ply"
-    check_extension = None  # the suffix chooses the format: .ply or .splat
-    filter_glob: bpy.props.StringProperty(default="*.ply;*.splat", options={"HIDDEN"})
+    check_extension = None  # the suffix chooses the format: .ply, .splat or .spz
+    filter_glob: bpy.props.StringProperty(default=FILTER_GLOB, options={"HIDDEN"})
 
     @classmethod
     def poll(cls, context):
@@ -60,4 +59,4 @@ class TESSERA_OT_export_gaussians(bpy.types.Operator, ExportHelper):
 
 
 def menu_export(self, context):
-    self.layout.operator(TESSERA_OT_export_gaussians.bl_idname, text="Gaussians (.ply, .splat)")
+    self.layout.operator(TESSERA_OT_export_gaussians.bl_idname, text="Gaussians (.ply, .splat, .spz)")

@@ -73,7 +73,7 @@ def robust_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def field_files(path: Path) -> tuple[Path, list | None]:
-    """The Gaussians file of ``path`` (a .ply/.splat file or a trained output folder) and,
+    """The Gaussians file of ``path`` (a .ply/.splat/.spz file or a trained output folder) and,
     for a folder, its training frames (refined cameras when it has them)."""
     from ..io.scene import read_scene
 
@@ -101,14 +101,9 @@ def field_files(path: Path) -> tuple[Path, list | None]:
 
 
 def read_gaussians(path: Path) -> Gaussians:
-    from ..io.ply import read_ply
-    from ..io.splat import read_splat
+    from ..io.gaussians_file import read_gaussians_file
 
-    if path.suffix.lower() == ".splat":
-        return read_splat(path)
-    if path.suffix.lower() == ".ply":
-        return read_ply(path)
-    raise TesseraError("unknown Gaussians file (expected .ply or .splat)", path)
+    return read_gaussians_file(path)
 
 
 def load_field(path: str | Path, cfg: CleanConfig = CleanConfig()) -> Field:

@@ -1,4 +1,4 @@
-"""Export Gaussians: the active object's splats, moved by its transform, as PLY or .splat."""
+"""Export Gaussians: the active object's splats, moved by its transform, as PLY, .splat or .spz."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import bpy
 from core.gaussians import Gaussians
 from core.io.ply import read_ply, write_ply
 from core.io.splat import read_splat
+from core.io.spz import read_spz
 from core.splat.sh import sh_to_color
 from tests.addon.helpers import object_names, remove_objects
 
@@ -90,6 +91,22 @@ def test_export_splat(imported, tmp_path):
     np.testing.assert_allclose(np.sort(out.means, axis=0), np.sort(want, axis=0), atol=1e-5)
 
 
+def test_export_spz_then_import_it(imported, tmp_path):
+    g, obj = imported
+    T = place(obj, 1.3)
+    assert bpy.ops.tessera.export_gaussians(filepath=str(tmp_path / "out.spz")) == {"FINISHED"}
+    out = read_spz(tmp_path / "out.spz")
+    np.testing.assert_allclose(out.means, g.means @ T[:3, :3].T + T[:3, 3], atol=2e-4)
+    np.testing.assert_allclose(out.log_scales, g.log_scales + np.log(1.3), atol=1 / 32 + 1e-5)
+    before = object_names()
+    assert bpy.ops.tessera.import_gaussians(filepath=str(tmp_path / "out.spz")) == {"FINISHED"}
+    (name,) = object_names() - before
+    try:
+        assert len(bpy.data.objects[name].data.vertices) == len(g)
+    finally:
+        remove_objects([name])
+
+
 def test_non_uniform_scale_warns(imported, tmp_path, capsys):
     g, obj = imported
     obj.scale = (1.0, 2.0, 1.0)
@@ -100,7 +117,7 @@ def test_non_uniform_scale_warns(imported, tmp_path, capsys):
 
 def test_bad_export_requests_are_reported(imported, tmp_path):
     g, obj = imported
-    with pytest.raises(RuntimeError, match="must end in .ply or .splat"):
+    with pytest.raises(RuntimeError, match="must end in .ply, .splat, .spz"):
         bpy.ops.tessera.export_gaussians(filepath=str(tmp_path / "out.obj"))
     with pytest.raises(RuntimeError, match="no file given"):
         bpy.ops.tessera.export_gaussians(filepath="")

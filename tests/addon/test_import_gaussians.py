@@ -1,4 +1,4 @@
-"""Import Gaussians: PLY (SH 0-3) and .splat files become one-vertex-per-splat objects."""
+"""Import Gaussians: PLY (SH 0-3), .splat and .spz files become one-vertex-per-splat objects."""
 
 from __future__ import annotations
 
@@ -117,9 +117,11 @@ def operator_class(tessera, module: str, name: str):
     (_mesh_ply, "not a 3DGS PLY"), (_truncated_ply, "truncated"),
     (lambda p: p.write_bytes(b"hello"), "not a PLY"), (lambda p: p.write_bytes(b"x" * 33), "not a .splat"),
     (None, "no file given"), (lambda p: None, "cannot read"),
+    (lambda p: p.write_bytes(b"\x1f\x8b\x08\x00broken"), "truncated or corrupt .spz"),
 ])
 def test_bad_input_is_reported_and_creates_nothing(tessera, tmp_path, new_objects, make, expect):
-    path = tmp_path / ("bad.splat" if expect == "not a .splat" else "bad.ply")
+    suffix = {"not a .splat": ".splat", "truncated or corrupt .spz": ".spz"}.get(expect, ".ply")
+    path = tmp_path / f"bad{suffix}"
     if make is not None:
         make(path)
     filepath = str(path) if make is not None else ""
