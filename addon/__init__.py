@@ -6,8 +6,9 @@ Classes are registered in the order of ``classes`` and unregistered in reverse.
 import bpy
 
 from . import dataset, jobs, panels, preferences, properties
-from .operators import (apply_gaussians_transform, cancel_job, export_gaussians, import_gaussians,
-                        merge_gaussians, reconstruct, register_gaussians, render_dataset, train_gaussians)
+from .operators import (apply_gaussians_transform, cancel_job, cleanup_gaussians, export_gaussians,
+                        import_gaussians, merge_gaussians, reconstruct, register_gaussians, render_dataset,
+                        train_gaussians)
 
 classes = (
     preferences.TESSERA_AP_preferences,
@@ -21,6 +22,7 @@ classes = (
     register_gaussians.TESSERA_OT_register_gaussians,
     merge_gaussians.TESSERA_OT_merge_gaussians,
     apply_gaussians_transform.TESSERA_OT_apply_gaussians_transform,
+    *cleanup_gaussians.classes,
     panels.TESSERA_PT_main,
     panels.TESSERA_PT_reconstruct,
     panels.TESSERA_PT_train,

@@ -132,6 +132,14 @@ def apply_transform(obj) -> bool:
     if obj.mode == "EDIT":
         obj.update_from_editmode()
     g, exact = transform_gaussians(gaussians_from_object(obj), np.array(obj.matrix_world))
+    replace_gaussians(obj, g)
+    obj.matrix_world = Matrix.Identity(4)
+    return exact
+
+
+def replace_gaussians(obj, g: Gaussians) -> None:
+    """Give ``obj`` a new mesh holding ``g`` (object space), keeping its materials and
+    modifiers; the old mesh is removed when nothing else uses it."""
     old = obj.data
     mesh = mesh_from_gaussians(g, old.name)
     for mat in old.materials:
@@ -139,6 +147,4 @@ def apply_transform(obj) -> bool:
     obj.data = mesh
     if old.users == 0:
         bpy.data.meshes.remove(old)
-    obj.matrix_world = Matrix.Identity(4)
     obj[MARKER] = g.sh_degree
-    return exact

@@ -116,6 +116,14 @@ class TESSERA_PT_gaussians(SidebarPanel, bpy.types.Panel):
             return
         layout.label(text=f"{len(obj.data.vertices)} Gaussians, SH degree {obj.get('tessera_gaussians', 0)}")
         layout.operator("tessera.apply_gaussians_transform", icon="OBJECT_ORIGIN")
+        col = layout.column(align=True)
+        col.label(text="Cleanup")
+        row = col.row(align=True)
+        row.operator("tessera.add_crop_box", text="Crop Box", icon="CUBE")
+        row.operator("tessera.crop_gaussians", text="Crop", icon="SELECT_INTERSECT").keep = "INSIDE"
+        row = col.row(align=True)
+        row.operator_menu_enum("tessera.select_gaussians", "criterion", text="Select", icon="RESTRICT_SELECT_OFF")
+        row.operator("tessera.delete_gaussians", text="Delete", icon="TRASH")
         mod = obj.modifiers.get("Tessera Gaussians")
         if mod is not None and mod.node_group is not None:
             for item in mod.node_group.interface.items_tree:
