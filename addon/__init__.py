@@ -5,7 +5,7 @@ Classes are registered in the order of ``classes`` and unregistered in reverse.
 
 import bpy
 
-from . import dataset, jobs, panels, preferences, properties
+from . import dataset, jobs, panels, preferences, preview, properties
 from .operators import (apply_gaussians_transform, cancel_job, cleanup_gaussians, export_gaussians,
                         import_gaussians, merge_gaussians, reconstruct, register_gaussians, render_dataset,
                         train_gaussians)
@@ -13,6 +13,7 @@ from .operators import (apply_gaussians_transform, cancel_job, cleanup_gaussians
 classes = (
     preferences.TESSERA_AP_preferences,
     *properties.classes,
+    preview.TESSERA_PG_preview,
     import_gaussians.TESSERA_OT_import_gaussians,
     export_gaussians.TESSERA_OT_export_gaussians,
     train_gaussians.TESSERA_OT_train_gaussians,
@@ -46,6 +47,7 @@ def register():
     for cls in classes:
         bpy.utils.register_class(cls)
     properties.register()
+    preview.register()
     for menu, entry in MENUS:
         menu.append(entry)
     bpy.app.handlers.load_pre.append(_cancel_jobs)
@@ -58,6 +60,7 @@ def unregister():
     dataset.discard_all()
     for menu, entry in reversed(MENUS):
         menu.remove(entry)
+    preview.unregister()
     properties.unregister()
     for cls in reversed(classes):
         bpy.utils.unregister_class(cls)

@@ -24,7 +24,7 @@ import numpy as np
 from ..core.errors import TesseraError
 from ..core.gaussians import Gaussians
 from ..core.io.gaussians_file import NAMES, read_gaussians_file
-from . import display
+from . import display, preview
 
 MARKER = "tessera_gaussians"  # custom property on the object: the SH degree
 
@@ -71,6 +71,7 @@ def create_gaussians_object(context, g: Gaussians, name: str) -> bpy.types.Objec
     obj = bpy.data.objects.new(name, mesh_from_gaussians(g, name))
     obj[MARKER] = g.sh_degree
     display.add_display(obj, len(g))
+    preview.enable(obj)
     context.collection.objects.link(obj)
     for other in context.view_layer.objects:
         if other.select_get():
