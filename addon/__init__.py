@@ -5,7 +5,7 @@ Classes are registered in the order of ``classes`` and unregistered in reverse.
 
 import bpy
 
-from . import dataset, jobs, panels, preferences, preview, properties
+from . import dataset, jobs, join_guard, panels, preferences, preview, properties
 from .operators import (apply_gaussians_transform, cancel_job, cleanup_gaussians, export_gaussians,
                         import_gaussians, merge_gaussians, reconstruct, register_gaussians, render_dataset,
                         train_gaussians)
@@ -48,6 +48,7 @@ def register():
         bpy.utils.register_class(cls)
     properties.register()
     preview.register()
+    join_guard.register()
     for menu, entry in MENUS:
         menu.append(entry)
     bpy.app.handlers.load_pre.append(_cancel_jobs)
@@ -60,6 +61,7 @@ def unregister():
     dataset.discard_all()
     for menu, entry in reversed(MENUS):
         menu.remove(entry)
+    join_guard.unregister()
     preview.unregister()
     properties.unregister()
     for cls in reversed(classes):

@@ -24,7 +24,7 @@ import numpy as np
 from ..core.errors import TesseraError
 from ..core.gaussians import Gaussians
 from ..core.io.gaussians_file import NAMES, read_gaussians_file
-from . import display, preview
+from . import display, join_guard, preview
 
 MARKER = "tessera_gaussians"  # custom property on the object: the SH degree
 
@@ -70,6 +70,7 @@ def create_gaussians_object(context, g: Gaussians, name: str) -> bpy.types.Objec
     """Link a new Gaussians object (identity transform) to the active collection and select it."""
     obj = bpy.data.objects.new(name, mesh_from_gaussians(g, name))
     obj[MARKER] = g.sh_degree
+    join_guard.stamp(obj)
     display.add_display(obj, len(g))
     preview.enable(obj)
     context.collection.objects.link(obj)
@@ -149,3 +150,4 @@ def replace_gaussians(obj, g: Gaussians) -> None:
     if old.users == 0:
         bpy.data.meshes.remove(old)
     obj[MARKER] = g.sh_degree
+    join_guard.stamp(obj)

@@ -116,6 +116,13 @@ class TESSERA_PT_gaussians(SidebarPanel, bpy.types.Panel):
             return
         layout.label(text=f"{len(obj.data.vertices)} Gaussians, SH degree {obj.get('tessera_gaussians', 0)}")
         layout.operator("tessera.apply_gaussians_transform", icon="OBJECT_ORIGIN")
+        pv = obj.tessera_preview
+        col = layout.column(align=True)
+        col.prop(pv, "enabled", text="Sorted Preview", icon="SHADING_RENDERED")
+        if pv.enabled:
+            col.prop(pv, "sh_degree")
+            col.prop(pv, "density")
+            col.prop(pv, "size")
         col = layout.column(align=True)
         col.label(text="Cleanup")
         row = col.row(align=True)

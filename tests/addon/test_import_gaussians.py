@@ -61,6 +61,9 @@ def test_modifier_instances_one_splat_per_point_and_density_thins(tessera, tmp_p
     bpy.ops.tessera.import_gaussians(filepath=str(tmp_path / "g.ply"))
     obj = bpy.data.objects[new_objects()[0]]
     mod = obj.modifiers[0]
+    assert obj.tessera_preview.enabled and not mod.show_viewport and mod.show_render  # preview on at import
+    obj.tessera_preview.enabled = False  # the instanced display comes back in the viewport
+    assert mod.show_viewport
     density = next(i.identifier for i in mod.node_group.interface.items_tree if i.name == "Density")
 
     def instances() -> int:

@@ -61,6 +61,8 @@ def test_panels_draw_idle_running_and_with_gaussians(panels, tmp_path):
     try:
         log = draw(panels.TESSERA_PT_gaussians)
         assert any(c[0] == "label" and "5 Gaussians" in c[2].get("text", "") for c in log)
-        assert sum(c[0] == "prop" for c in log) == 2  # Density, Sigma
+        props = [c[1][1] for c in log if c[0] == "prop"]
+        assert props[:4] == ["enabled", "sh_degree", "density", "size"]  # the sorted preview, on at import
+        assert len(props) == 6  # and the render display's Density, Sigma
     finally:
         remove_objects(object_names() - before)
