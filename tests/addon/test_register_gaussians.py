@@ -107,6 +107,32 @@ def test_merge_carries_each_object_by_its_transform(tessera, registration, tmp_p
     np.testing.assert_allclose(np.array(merged.matrix_world), np.eye(4))
 
 
+def test_merge_then_export_equals_separate_exports_concatenated(tessera, registration, tmp_path):
+    """#17: two objects with different rotations, translations and uniform scales."""
+    from core.io.ply import read_ply
+
+    g, (a, b) = gaussians_objects(tmp_path, n=300, degree1=True)
+    a.matrix_world = Matrix(make_transform(rotation_from_quat([0.9, -0.3, 0.2, 0.1]), [0.4, 1.0, -0.2], 0.6).tolist())
+    b.matrix_world = Matrix(make_transform(rotation_from_quat([0.3, 0.5, 0.7, -0.4]), [-1.5, 0.2, 2.0], 1.8).tolist())
+    bpy.context.view_layer.update()
+    parts = []
+    for o in (a, b):
+        select(o)
+        assert bpy.ops.tessera.export_gaussians(filepath=str(tmp_path / f"{o.name}.ply")) == {"FINISHED"}
+        parts.append(read_ply(tmp_path / f"{o.name}.ply"))
+    select(a, b)
+    assert bpy.ops.tessera.merge_gaussians() == {"FINISHED"}
+    assert bpy.ops.tessera.export_gaussians(filepath=str(tmp_path / "merged.ply")) == {"FINISHED"}
+    got = read_ply(tmp_path / "merged.ply")
+    sign = lambda q: q * np.where(q[:, :1] < 0, -1, 1) / np.linalg.norm(q, axis=1, keepdims=True)  # noqa: E731
+    for field in ("means", "quats", "log_scales", "sh", "opacity_logits"):
+        want = np.concatenate([getattr(p, field) for p in parts])
+        have = getattr(got, field)
+        if field == "quats":
+            want, have = sign(want), sign(have)
+        np.testing.assert_allclose(have, want, atol=1e-5, err_msg=field)
+
+
 def test_apply_transform_bakes_the_matrix_into_the_splats(tessera, registration, tmp_path):
     g, (a, b) = gaussians_objects(tmp_path, n=300, degree1=True)
     T = make_transform(rotation_from_quat([0.2, 0.9, -0.3, 0.1]), [0.5, -1.0, 2.0], 0.7)
