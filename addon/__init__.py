@@ -7,14 +7,15 @@ import bpy
 
 from . import dataset, jobs, join_guard, panels, preferences, preview, properties
 from .operators import (apply_gaussians_transform, cancel_job, cleanup_gaussians, export_gaussians,
-                        import_gaussians, merge_gaussians, reconstruct, register_gaussians, render_dataset,
-                        train_gaussians)
+                        import_cameras, import_gaussians, merge_gaussians, reconstruct, register_gaussians,
+                        render_dataset, train_gaussians)
 
 classes = (
     preferences.TESSERA_AP_preferences,
     *properties.classes,
     preview.TESSERA_PG_preview,
     import_gaussians.TESSERA_OT_import_gaussians,
+    import_cameras.TESSERA_OT_import_cameras,
     export_gaussians.TESSERA_OT_export_gaussians,
     train_gaussians.TESSERA_OT_train_gaussians,
     reconstruct.TESSERA_OT_reconstruct,
@@ -33,6 +34,7 @@ classes = (
 
 MENUS = (
     (bpy.types.TOPBAR_MT_file_import, import_gaussians.menu_import),
+    (bpy.types.TOPBAR_MT_file_import, import_cameras.menu_import),
     (bpy.types.TOPBAR_MT_file_export, export_gaussians.menu_export),
 )
 

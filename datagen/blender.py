@@ -154,6 +154,7 @@ def pose_camera(obj, camera: Camera):
     data.lens, data.sensor_fit = lens.lens, lens.sensor_fit
     data.sensor_width, data.sensor_height = lens.sensor_width, lens.sensor_height
     data.shift_x, data.shift_y = lens.shift_x, lens.shift_y
+    obj.rotation_mode = "QUATERNION"  # fewer float32 round-offs than an Euler triple
     obj.matrix_world = Matrix(cameras.opengl_from_cam_from_world(camera.cam_from_world).tolist())
     return lens
 
