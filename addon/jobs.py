@@ -49,7 +49,11 @@ class Progress:
 
 
 def describe(rec: dict) -> tuple[float, str]:
-    """Fraction done and a one-line status from a progress record (trainer format)."""
+    """Fraction done and a one-line status from a progress record (trainer, register or sfm format)."""
+    if isinstance(rec.get("fraction"), (int, float)):  # a command of weighted stages (sfm)
+        eta = rec.get("eta_s")
+        text = str(rec.get("text") or rec.get("stage", ""))
+        return min(max(float(rec["fraction"]), 0.0), 1.0), text + (f" · ETA {eta:.0f} s" if eta else "")
     step, total = rec.get("step"), rec.get("total")
     if not step or not total:
         return 0.0, str(rec)

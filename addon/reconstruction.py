@@ -27,7 +27,7 @@ class SfmRequest:
 
     def argv(self, python) -> list[str]:
         cmd = [str(python), "-m", "core", "sfm", "--images", str(self.images_dir), "--out", str(self.out_dir),
-               "--method", self.method]
+               "--method", self.method, "--progress-json"]
         return cmd + (["--priors", self.priors] if self.priors else [])
 
 

@@ -355,7 +355,11 @@ def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work
     """AdaSfM on a matched database; the merged pycolmap Reconstruction, or None.
     ``cluster_mapper(tasks, workers)`` maps the clusters (default: a local process pool;
     ``distributed.ClusterGroup.map`` under torchrun)."""
-    map_clusters_ = cluster_mapper or map_clusters
+    def map_clusters_(todo, workers):
+        if cluster_mapper is not None:  # torchrun's ranks: progress by stage only
+            return cluster_mapper(todo, workers)
+        return map_clusters(todo, workers, lambda k: report.tick("clusters", k, len(todo)))
+
     mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
     with report.stage("guidance"):
         subset = guidance_subset(names, priors, cfg.guidance_max)

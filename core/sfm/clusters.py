@@ -65,11 +65,20 @@ def _retry_locked(run, index: int, tries: int = 8):
     raise AssertionError("unreachable")
 
 
-def map_clusters(tasks: list[ClusterTask], workers: int) -> list[ClusterResult]:
-    """Every task, in ``workers`` spawned processes (1: in this process); results in task order."""
+def map_clusters(tasks: list[ClusterTask], workers: int, done=None) -> list[ClusterResult]:
+    """Every task, in ``workers`` spawned processes (1: in this process); results in task order.
+    ``done(k)`` is called as the k-th cluster finishes (progress)."""
+    done = done or (lambda k: None)
     if workers <= 1 or len(tasks) <= 1:
-        return [reconstruct_cluster(t) for t in tasks]
+        out = []
+        for t in tasks:
+            out.append(reconstruct_cluster(t))
+            done(len(out))
+        return out
     context = multiprocessing.get_context("spawn")  # no fork after COLMAP's threads have started
     with concurrent.futures.ProcessPoolExecutor(min(workers, len(tasks)), mp_context=context) as pool:
-        return list(pool.map(reconstruct_cluster, tasks))
+        futures = [pool.submit(reconstruct_cluster, t) for t in tasks]
+        for k, _ in enumerate(concurrent.futures.as_completed(futures), start=1):
+            done(k)
+        return [f.result() for f in futures]
 

@@ -58,5 +58,7 @@ class SfmConfig:
                            "its recovered view overlaps but that were not matched (0: off)", ge=0)
     undistort: bool = field(True, help="write undistorted PINHOLE images (else the photos and model as is)")
     seed: int = field(0, help="random seed of the mappers and RANSAC")
+    progress_json: bool = field(False, help="print one JSON progress record per stage on stdout (the add-on's "
+                                "progress bar); the summary line still ends the output")
     verbose: bool = field(False, help="show COLMAP's log on stderr as well (it is always written to OUT/logs)")
     rank_timeout_s: float = field(7200.0, help="under torchrun: how long a rank waits for the others, seconds", gt=0)

@@ -21,7 +21,7 @@ from .pairs import choose_pairs
 from .poses import camera_poses, centers, to_pycolmap
 from .prior_ba import prior_bundle_adjustment
 from .priors import read_priors
-from .report import Report, reconstruction_stats
+from .report import Report, json_lines, reconstruction_stats
 
 
 def prior_array(names: list[str], priors: dict[str, np.ndarray]) -> np.ndarray | None:
@@ -100,7 +100,7 @@ def run_sfm(cfg: SfmConfig) -> dict:
 
 
 def _run_sfm(cfg: SfmConfig, cluster_mapper) -> dict:
-    report = Report()
+    report = Report(progress=json_lines if cfg.progress_json else None)
     with report.stage("inputs"):
         photos = find_photos(cfg.images)
         priors = read_priors(cfg.priors, photos.root, photos.names, photos.skipped)
@@ -108,7 +108,9 @@ def _run_sfm(cfg: SfmConfig, cluster_mapper) -> dict:
                         priors=len(priors))
     inputs = [cfg.images] + ([Path(cfg.priors)] if cfg.priors not in ("", "exif") else [])
     with claim_output(cfg.out, "sfm", inputs, inside_ok=False):
-        return _reconstruct(cfg, photos, priors, report, cluster_mapper)
+        result = _reconstruct(cfg, photos, priors, report, cluster_mapper)
+    report.finished()
+    return result
 
 
 def _reconstruct(cfg: SfmConfig, photos: Photos, priors: dict, report: Report, cluster_mapper) -> dict:

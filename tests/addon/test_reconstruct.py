@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -25,7 +27,21 @@ def test_reconstruct_herz_jesus_cameras_match_ground_truth(reconstruction, share
     downscale_photos(herz / "images", photos, 480)
     s = bpy.context.scene.tessera_sfm
     s.images_dir, s.out_dir, s.method = str(photos), str(tmp_path / "scene"), "incremental"
-    assert bpy.ops.tessera.reconstruct() == {"FINISHED"}
+    # the operator's loop (execute), recording the progress the panel and status bar show
+    job = reconstruction.start(bpy.context)
+    seen = []
+    while (outcome := reconstruction.tick(bpy.context)).state is reconstruction.jobs.State.RUNNING:
+        p = job.progress
+        if not seen or seen[-1][1] != p.text:
+            seen.append((p.fraction, p.text))
+        time.sleep(0.05)
+    assert outcome.state is reconstruction.jobs.State.DONE, outcome.message
+    print("progress recorded:", seen)
+    fractions = [f for f, _ in seen]
+    assert fractions == sorted(fractions) and fractions[-1] > 0.5, seen  # rises, never falls
+    stages = {t.split(" · ")[0] for f, t in seen if 0 < f < 1}
+    assert len(stages) >= 3, seen  # e.g. SIFT features, matching pairs, mapping, writing the scene
+    assert any("ETA" in t for _, t in seen), seen
     cams = {o.name: o for o in bpy.data.objects if o.type == "CAMERA" and o.name[:4].isdigit()}
     assert len(cams) == 8
     truth = read_strecha_poses(herz / "gt_dense_cameras")

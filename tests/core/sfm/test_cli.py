@@ -25,9 +25,19 @@ def _photos_with_corrupt(herz_photos, tmp_path):
 def test_cli_writes_a_scene_folder(herz_photos, tmp_path, capsys):
     photos = _photos_with_corrupt(herz_photos, tmp_path)
     out = tmp_path / "scene"
-    assert main(["sfm", "--images", str(photos), "--out", str(out), "--threads", "2"]) == 0
+    assert main(["sfm", "--images", str(photos), "--out", str(out), "--threads", "2", "--progress-json"]) == 0
     captured = capsys.readouterr()
     assert "registered 8/8 photos, 1 skipped" in captured.out
+    records = [json.loads(ln) for ln in captured.out.splitlines() if ln.startswith("{")]
+    fractions = [r["fraction"] for r in records]
+    assert fractions == sorted(fractions) and fractions[0] == 0 and fractions[-1] == 1.0
+    stages = [r["stage"] for r in records]
+    assert {"extraction", "matching", "guidance", "clusters", "merge", "output", "done"} <= set(stages)
+    ticks = [r["text"] for r in records if r["stage"] == "clusters" and "/" in r["text"]]
+    adaptive = json.loads((out / "report.json").read_text())["adaptive"]
+    k = len(adaptive["clusters"])
+    assert len(ticks) == k + adaptive["retried"] and ticks[k - 1].endswith(f"{k}/{k}"), ticks  # one per cluster
+    assert any(r["eta_s"] is not None for r in records)
     assert "warning: skipped broken.jpg: cannot decode" in captured.err
     report = json.loads((out / "report.json").read_text())
     assert list(report["skipped"]) == ["broken.jpg"] and "cannot decode" in report["skipped"]["broken.jpg"]
