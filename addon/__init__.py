@@ -6,8 +6,8 @@ Classes are registered in the order of ``classes`` and unregistered in reverse.
 import bpy
 
 from . import dataset, jobs, join_guard, panels, preferences, preview, properties
-from .operators import (apply_gaussians_transform, cancel_job, cleanup_gaussians, export_gaussians,
-                        import_cameras, import_gaussians, merge_gaussians, reconstruct, register_gaussians,
+from .operators import (apply_gaussians_transform, cancel_job, cleanup_gaussians, environment,
+                        export_gaussians, import_cameras, import_gaussians, merge_gaussians, reconstruct, register_gaussians,
                         render_dataset, train_gaussians)
 
 classes = (
@@ -25,6 +25,7 @@ classes = (
     merge_gaussians.TESSERA_OT_merge_gaussians,
     apply_gaussians_transform.TESSERA_OT_apply_gaussians_transform,
     *cleanup_gaussians.classes,
+    *environment.classes,
     panels.TESSERA_PT_main,
     panels.TESSERA_PT_reconstruct,
     panels.TESSERA_PT_train,

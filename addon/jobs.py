@@ -1,7 +1,10 @@
 """Background jobs: ``python -m core <verb> …`` in a child process (no bpy here).
 
-The child runs with the checkout as working directory, so ``core`` imports as a top-level
-package. A reader thread parses each stdout line as JSON (the ``--progress-json``
+The child runs in a job folder of its own (not the installed extension's), finds ``core``
+through ``PYTHONPATH`` (the package root: the checkout, or the installed extension), and
+keeps every cache — bytecode, numba's, matplotlib's, torch's — under a cache folder the
+add-on gives (its user folder), so nothing is ever written into the installed package
+(``child_env``). A reader thread parses each stdout line as JSON (the ``--progress-json``
 records: ``step, total, loss, psnr, gaussians, eta_s``) into a queue; ``Job.poll`` drains
 it into ``Job.progress`` and returns the job's ``State``. ``cancel`` terminates the child
 (then kills it after a timeout); whatever the child wrote (the trainer's checkpoint) stays
@@ -24,14 +27,19 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-CHECKOUT = Path(__file__).resolve().parents[1]  # the project root: core/, addon/, .venv/
+CHECKOUT = Path(__file__).resolve().parents[1]  # the package root: core/, addon/ (and, in a checkout, .venv/)
+
+
+def venv_python(venv: Path) -> Path:
+    """The interpreter of the virtual environment ``venv``."""
+    if sys.platform == "win32":
+        return venv / "Scripts" / "python.exe"
+    return venv / "bin" / "python"
 
 
 def default_python(root: Path = CHECKOUT) -> Path:
     """The project's virtual-environment interpreter under ``root``."""
-    if sys.platform == "win32":
-        return root / ".venv" / "Scripts" / "python.exe"
-    return root / ".venv" / "bin" / "python"
+    return venv_python(root / ".venv")
 
 
 class State(enum.Enum):
@@ -69,18 +77,25 @@ def describe(rec: dict) -> tuple[float, str]:
     return min(step / total, 1.0), " · ".join(parts)
 
 
-def child_env() -> dict[str, str]:
-    """The environment without Blender's Python settings (the child has its own venv)."""
+def child_env(cache: Path | None = None, package_root: Path = CHECKOUT) -> dict[str, str]:
+    """The child's environment: without Blender's Python settings (the child has its own
+    venv), ``core`` importable from ``package_root``, and every cache under ``cache``."""
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONHOME", "PYTHONPATH")}
     env["PYTHONUNBUFFERED"] = "1"
+    env["PYTHONPATH"] = str(package_root)
+    if cache is not None:
+        env.update(PYTHONPYCACHEPREFIX=str(cache / "pycache"), NUMBA_CACHE_DIR=str(cache / "numba"),
+                   MPLCONFIGDIR=str(cache / "matplotlib"), TORCH_HOME=str(cache / "torch"),
+                   TORCHINDUCTOR_CACHE_DIR=str(cache / "torchinductor"), XDG_CACHE_HOME=str(cache))
     return env
 
 
 class Job:
     """One child process; ``start`` it, ``poll`` it from the UI thread, ``cancel`` it."""
 
-    def __init__(self, argv: list[str], label: str, cwd: Path = CHECKOUT, request=None):
-        self.argv, self.label, self.cwd = [str(a) for a in argv], label, Path(cwd)
+    def __init__(self, argv: list[str], label: str, cwd: Path = CHECKOUT, request=None,
+                 cache: Path | None = None):
+        self.argv, self.label, self.cwd, self.cache = [str(a) for a in argv], label, Path(cwd), cache
         self.request = request  # what the job was started for (e.g. a TrainRequest)
         self.progress = Progress()
         self.state = State.RUNNING
@@ -96,8 +111,9 @@ class Job:
 
     def start(self) -> "Job":
         """Start the child; ``OSError`` if the interpreter cannot be run."""
-        self.proc = subprocess.Popen(self.argv, cwd=self.cwd, env=child_env(), stdin=subprocess.DEVNULL,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
+        self.proc = subprocess.Popen(self.argv, cwd=self.cwd, env=child_env(self.cache),
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, bufsize=1)
         for target, stream in ((self._read_stdout, self.proc.stdout), (self._read_stderr, self.proc.stderr)):
             t = threading.Thread(target=target, args=(stream,), daemon=True)
             t.start()

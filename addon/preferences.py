@@ -1,4 +1,4 @@
-"""Add-on preferences: where the project's Python is, which device jobs use, work folder."""
+"""Add-on preferences: the jobs' interpreter (or the compute environment), device, work folder."""
 
 import bpy
 
@@ -25,9 +25,34 @@ class TESSERA_AP_preferences(bpy.types.AddonPreferences):
         description="Default folder for reconstructions and trained models",
         subtype="DIR_PATH",
     )
+    base_python: bpy.props.StringProperty(
+        name="Base interpreter",
+        description="Python 3.11 the compute environment is made from (empty: Blender's own)",
+        subtype="FILE_PATH",
+    )
+    requirements: bpy.props.StringProperty(
+        name="Requirements",
+        description="Pinned packages of the compute environment (empty: the requirements.lock shipped inside)",
+        subtype="FILE_PATH",
+    )
 
     def draw(self, context):
+        from .operators.environment import last_check
+        from .setup_env import current_job
+
         layout = self.layout
         layout.prop(self, "python")
         layout.prop(self, "device")
         layout.prop(self, "work_dir")
+        box = layout.box()
+        box.label(text="Compute environment (used when no interpreter is chosen above)")
+        box.prop(self, "base_python")
+        box.prop(self, "requirements")
+        row = box.row()
+        row.operator("tessera.setup_environment", icon="CONSOLE")
+        row.operator("tessera.check_environment", icon="CHECKMARK")
+        job = current_job()
+        if job is not None:
+            box.progress(factor=job.progress.fraction, type="BAR", text=job.progress.text)
+        for line in last_check:
+            box.label(text=line)

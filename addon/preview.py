@@ -152,7 +152,8 @@ class GpuSplats:
 
     @classmethod
     def build(cls, g: Gaussians, key: tuple, density: float, size: float) -> "GpuSplats":
-        g = g.subset(core_preview.subsample(len(g), density))
+        if density < 1:
+            g = g.subset(core_preview.subsample(len(g), density))
         return cls(g, _texture(core_preview.pack_static(g, size)), _corners(len(g)), key)
 
     def update_view(self, view_from_object: np.ndarray, degree: int) -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 import bpy
 
 from ..core.errors import TesseraError
-from . import jobs
+from . import environment, jobs
 from .gaussians_object import import_gaussians
 from .preferences import ADDON_PACKAGE
 
@@ -33,13 +33,8 @@ def current_job(scene) -> jobs.Job | None:
 
 
 def python_path(context) -> Path:
-    """The interpreter jobs run: the ``python`` preference, else the checkout's .venv."""
-    addon = context.preferences.addons.get(ADDON_PACKAGE)
-    chosen = addon.preferences.python if addon else ""
-    path = Path(bpy.path.abspath(chosen)) if chosen else jobs.default_python()
-    if not path.is_file():
-        raise TesseraError("Python interpreter not found: set it in the Tessera preferences", path)
-    return path
+    """The interpreter jobs run (``environment.python_path``)."""
+    return environment.python_path(context)
 
 
 def work_dir(context) -> str:
@@ -65,10 +60,13 @@ def start_job(context, req, label: str) -> jobs.Job:
     scene = context.scene
     if current_job(scene) is not None:
         raise TesseraError(f"scene {scene.name!r} already has a job running")
-    job = jobs.Job(req.argv(python_path(context)), label=label, request=req)
+    argv = req.argv(python_path(context))
+    folder = environment.job_folder(context, argv[3] if argv[1:3] == ["-m", "core"] else "job")
+    job = jobs.Job(argv, label=label, request=req, cwd=folder, cache=environment.cache_dir())
     try:
         job.start()
     except OSError as e:
+        environment.drop_job_folder(folder)
         raise TesseraError(f"cannot start the job: {e.strerror}", job.argv[0]) from None
     jobs.JOBS[key(scene)] = job
     return job
@@ -94,6 +92,7 @@ def collect(context) -> tuple[jobs.Job | None, jobs.State]:
     state = job.poll()
     if state is not jobs.State.RUNNING:
         del jobs.JOBS[key(context.scene)]
+        environment.drop_job_folder(job.cwd)
     return job, state
 
 

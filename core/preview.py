@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .gaussians import SH_C0, Gaussians, rotation_from_quat, sh_basis
+from .gaussians import SH_C0, Gaussians, sh_basis
 
 TEXELS_PER_SPLAT = 3
 TEXTURE_WIDTH = 4096  # texels a row; splat i's texel j is at k = 3 i + j → (k mod W, k div W)
@@ -30,25 +30,36 @@ TEXTURE_WIDTH = 4096  # texels a row; splat i's texel j is at k = 3 i + j → (k
 CV_FROM_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
-def covariances(g: Gaussians) -> np.ndarray:
-    """``[N, 3, 3]`` Σ = R S² Rᵀ (float64)."""
-    q = g.quats.astype(np.float64)
-    R = rotation_from_quat(q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-30))
-    s2 = np.exp(2 * g.log_scales.astype(np.float64))
-    return (R * s2[:, None, :]) @ np.swapaxes(R, -1, -2)
+def covariance_entries(g: Gaussians, size_scale: float = 1.0) -> np.ndarray:
+    """``[N, 6]`` float32 (Σxx, Σxy, Σxz, Σyy, Σyz, Σzz) of Σ = R S² Rᵀ, S scaled by
+    ``size_scale`` — column-wise float32 arithmetic (1M splats in a fraction of a second)."""
+    q = g.quats.astype(np.float32)
+    q = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-30)
+    w, x, y, z = q.T
+    s = np.exp(g.log_scales.astype(np.float32)) * np.float32(size_scale)
+    # M = R · S, row by row: R's rows times the scales
+    m = [(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+         (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+         (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))]
+    m = [[r[k] * s[:, k] for k in range(3)] for r in m]
+    dot = lambda a, b: a[0] * b[0] + a[1] * b[1] + a[2] * b[2]  # noqa: E731
+    return np.stack([dot(m[0], m[0]), dot(m[0], m[1]), dot(m[0], m[2]), dot(m[1], m[1]), dot(m[1], m[2]),
+                     dot(m[2], m[2])], axis=1)
 
 
 def pack_static(g: Gaussians, size_scale: float = 1.0) -> np.ndarray:
     """``[rows, TEXTURE_WIDTH, 4]`` float32 texture of 3 texels a splat (see module docstring);
     ``size_scale`` multiplies every standard deviation (the preview's splat-size option)."""
     n = len(g)
-    cov = covariances(g) * size_scale ** 2
-    texels = np.zeros((n, TEXELS_PER_SPLAT, 4), np.float32)
+    rows = max(1, -(-TEXELS_PER_SPLAT * n // TEXTURE_WIDTH))
+    out = np.zeros((rows * TEXTURE_WIDTH, 4), np.float32)
+    texels = out[: TEXELS_PER_SPLAT * n].reshape(n, TEXELS_PER_SPLAT, 4)
     texels[:, 0, :3] = g.means
-    texels[:, 0, 3] = g.opacities
-    texels[:, 1, :3] = cov[:, 0, [0, 1, 2]]
-    texels[:, 2, :3] = cov[:, [1, 1, 2], [1, 2, 2]]
-    return _rows(texels.reshape(-1, 4))
+    texels[:, 0, 3] = 1.0 / (1.0 + np.exp(-g.opacity_logits.astype(np.float32)))
+    cov = covariance_entries(g, size_scale)
+    texels[:, 1, :3] = cov[:, 0:3]
+    texels[:, 2, :3] = cov[:, 3:6]
+    return out.reshape(rows, TEXTURE_WIDTH, 4)
 
 
 def _rows(texels: np.ndarray) -> np.ndarray:
@@ -84,7 +95,7 @@ def depth_order(means: np.ndarray, view_from_object: np.ndarray) -> np.ndarray:
     """``[N]`` indices back to front: by decreasing view-space depth (−z of OpenGL view space)."""
     V = np.asarray(view_from_object, np.float64)
     z = means.astype(np.float64) @ V[2, :3] + V[2, 3]  # OpenGL: the camera looks along −z
-    return np.argsort(z, kind="stable").astype(np.int32)  # most negative z = farthest first
+    return np.argsort(z).astype(np.int32)  # most negative z = farthest first (ties: any order)
 
 
 def quad_indices(order: np.ndarray) -> np.ndarray:

@@ -53,10 +53,16 @@ def test_crash_reports_exit_status_and_last_line(jobs, tmp_path):
     assert job.error == "job: exit status 1: boom"
 
 
-def test_child_runs_in_the_checkout_with_core_importable(jobs):
-    job = jobs.Job(child("import core.gaussians, os, json; print(json.dumps(dict(cwd=os.getcwd())))"), "cwd")
+def test_child_runs_in_its_folder_with_core_importable_and_caches_outside(jobs, tmp_path):
+    code = ("import core.gaussians, os, sys, json; print(json.dumps(dict(cwd=os.getcwd(), "
+            "core=core.gaussians.__file__, numba=os.environ['NUMBA_CACHE_DIR'], pyc=sys.pycache_prefix)))")
+    (tmp_path / "job").mkdir()
+    job = jobs.Job(child(code), "cwd", cwd=tmp_path / "job", cache=tmp_path / "cache")
     assert job.start().wait(timeout=60) is jobs.State.DONE, job.stderr
-    assert job.progress.record["cwd"] == str(jobs.CHECKOUT)
+    rec = job.progress.record
+    assert rec["cwd"] == str(tmp_path / "job")
+    assert rec["core"].startswith(str(jobs.CHECKOUT))  # found through PYTHONPATH, not the folder
+    assert rec["numba"] == str(tmp_path / "cache" / "numba") and rec["pyc"] == str(tmp_path / "cache" / "pycache")
 
 
 def test_cancel_terminates_the_child(jobs, tmp_path):

@@ -21,9 +21,9 @@ def test_packing_equals_the_ply_attributes(tmp_path):
     R = Rotation.from_quat(g.quats[:, [1, 2, 3, 0]]).as_matrix()  # scipy: xyzw
     S2 = (1.5 * np.exp(g.log_scales.astype(np.float64))) ** 2
     cov = np.einsum("nij,nj,nkj->nik", R, S2, R)
-    np.testing.assert_allclose(t[:, 1, :3], cov[:, 0, :], rtol=1e-5, atol=1e-9)
-    np.testing.assert_allclose(t[:, 2, :3], np.stack([cov[:, 1, 1], cov[:, 1, 2], cov[:, 2, 2]], 1),
-                               rtol=1e-5, atol=1e-9)
+    tol = 1e-5 * np.abs(cov).max(axis=(1, 2))[:, None]  # float32 arithmetic
+    assert (np.abs(t[:, 1, :3] - cov[:, 0, :]) <= tol).all()
+    assert (np.abs(t[:, 2, :3] - np.stack([cov[:, 1, 1], cov[:, 1, 2], cov[:, 2, 2]], 1)) <= tol).all()
     assert not t[:, 1:, 3].any()
 
 
@@ -35,6 +35,7 @@ def test_depth_order_is_argsort_of_view_depth():
     V[:3, 3] = [0.1, 0.2, -6.0]
     order = depth_order(means, V)
     z_view = (means.astype(np.float64) @ V[:3, :3].T + V[:3, 3])[:, 2]
+    assert len(np.unique(z_view)) == len(z_view)  # no ties: one right order
     np.testing.assert_array_equal(order, np.argsort(z_view, kind="stable"))  # farthest (most negative z) first
     depth = -z_view[order]
     assert (np.diff(depth) <= 0).all()  # back to front
