@@ -37,8 +37,9 @@ class TESSERA_OT_check_environment(bpy.types.Operator):
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
         last_check[:] = lines
-        for line in lines:
+        for line in lines[:-1]:
             self.report({"INFO"}, line)
+        self.report({"INFO"} if lines[-1] == "ready" else {"WARNING"}, lines[-1])
         return {"FINISHED"}
 
 
