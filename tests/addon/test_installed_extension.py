@@ -104,6 +104,8 @@ def test_installed_copy_sets_up_its_environment_and_runs_every_job(installed, sh
     p.python = sys.executable
     from core.sfm.datasets import downscale_photos
 
+    objects, collections = set(bpy.data.objects.keys()), set(bpy.data.collections.keys())
+
     downscale_photos(shared_data / "strecha" / "Herz-Jesus-P8" / "images", tmp_path / "photos", 320)
     s = bpy.context.scene.tessera_sfm
     s.images_dir, s.out_dir, s.method = str(tmp_path / "photos"), str(tmp_path / "scene"), "incremental"
@@ -118,5 +120,7 @@ def test_installed_copy_sets_up_its_environment_and_runs_every_job(installed, sh
     jobs_root = tmp_path / "work" / ".tessera-jobs"
     assert jobs_root.is_dir() and not any(jobs_root.iterdir()), "empty job folders are removed"
     assert (user / "cache").is_dir()
-    for o in new:
-        bpy.data.objects.remove(o)
+    for name in set(bpy.data.objects.keys()) - objects:  # the cameras, points and splats made here
+        bpy.data.objects.remove(bpy.data.objects[name])
+    for name in set(bpy.data.collections.keys()) - collections:
+        bpy.data.collections.remove(bpy.data.collections[name])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -42,7 +43,8 @@ def test_reconstruct_herz_jesus_cameras_match_ground_truth(reconstruction, share
     stages = {t.split(" · ")[0] for f, t in seen if 0 < f < 1}
     assert len(stages) >= 3, seen  # e.g. SIFT features, matching pairs, mapping, writing the scene
     assert any("ETA" in t for _, t in seen), seen
-    cams = {o.name: o for o in bpy.data.objects if o.type == "CAMERA" and o.name[:4].isdigit()}
+    (coll,) = [c for c in bpy.data.collections if c.name == f"Tessera {Path(s.out_dir).name}"]
+    cams = {o.name: o for o in coll.objects if o.type == "CAMERA"}
     assert len(cams) == 8
     truth = read_strecha_poses(herz / "gt_dense_cameras")
     names = sorted(cams)
