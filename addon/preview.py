@@ -10,7 +10,8 @@ depth-written). Buffers (``core.preview``):
 - a float texture of 3 texels a splat (mean, opacity, Σ), built once per object and again
   when its mesh changes (a depsgraph handler drops the cache on a geometry update);
 - a colour texture (SH of the chosen degree along the view) and the quads' index buffer in
-  depth order, rebuilt when the view moves.
+  depth order, rebuilt when the view moves — in the viewport the sort and the SH colours
+  run on a worker thread while the last order is drawn, then swap in (a redraw is asked).
 
 Per object (``Object.tessera_preview``): on/off (on at import; the geometry-nodes display
 is then hidden in the viewport, kept for renders), SH degree 0–3, a density (the fraction
@@ -148,6 +149,7 @@ class GpuSplats:
     batch: gpu.types.GPUBatch | None = None
     sorted_for: np.ndarray | None = None  # view_from_object [4, 4] of the current order
     colored_for: tuple | None = None  # (eye, degree) of the current colours
+    pending: tuple | None = None  # (view, colour key, Future) of a sort running off the UI thread
     stats: dict = field(default_factory=dict)
 
     @classmethod
@@ -156,27 +158,49 @@ class GpuSplats:
             g = g.subset(core_preview.subsample(len(g), density))
         return cls(g, _texture(core_preview.pack_static(g, size)), _corners(len(g)), key)
 
-    def update_view(self, view_from_object: np.ndarray, degree: int) -> None:
-        """Re-sort (and re-colour, for SH > 0) when the view moved since the last draw."""
-        eye = core_preview.camera_center(view_from_object)
+    def update_view(self, view_from_object: np.ndarray, degree: int, wait: bool = True) -> bool:
+        """Bring the colours (SH > 0) and the depth order up to this view. ``wait``: now, on
+        this thread (offscreen draws, the first frame); else the numpy work — sort, SH —
+        goes to a worker thread while the last order is drawn, and the GPU buffers are swapped
+        in on a later draw (``_redraw_when_done`` asks for it). True when up to date."""
         degree = min(degree, self.g.sh_degree)
+        eye = core_preview.camera_center(view_from_object)
         want = (tuple(np.round(eye, 6)) if degree > 0 else None, degree)
-        if self.colors is None or self.colored_for != want:
-            self.colors = _texture(core_preview.view_colors(self.g, eye, degree))
-            self.colored_for = want
-        if self.batch is None or not np.array_equal(self.sorted_for, view_from_object):
-            order = core_preview.depth_order(self.g.means, view_from_object)
-            elem = gpu.types.GPUIndexBuf(type="TRIS", seq=core_preview.quad_indices(order))
-            self.batch = gpu.types.GPUBatch(type="TRIS", buf=self.corners, elem=elem)
-            self.sorted_for = np.array(view_from_object)
+        V = np.array(view_from_object)
+        self._take_pending()
+        current = self.batch is not None and np.array_equal(self.sorted_for, V) and self.colored_for == want
+        if current:
+            return True
+        if wait or self.batch is None:
+            self._apply(V, want, *_view_work(self.g, V, eye, degree, self.colored_for != want))
+            return True
+        if self.pending is None:
+            self.pending = (V, want, _worker().submit(_view_work, self.g, V, eye, degree, self.colored_for != want))
+            _redraw_when_done(self.pending[2])
+        return False
+
+    def _take_pending(self) -> None:
+        if self.pending is not None and self.pending[2].done():
+            V, want, future = self.pending
+            self.pending = None
+            self._apply(V, want, *future.result())
+
+    def _apply(self, V: np.ndarray, want: tuple, tris: np.ndarray, colors: np.ndarray | None) -> None:
+        """GPU side (this thread): the index buffer of ``tris`` and the colour texture."""
+        if colors is not None:
+            self.colors, self.colored_for = _texture(colors), want
+        elem = gpu.types.GPUIndexBuf(type="TRIS", seq=tris)
+        self.batch = gpu.types.GPUBatch(type="TRIS", buf=self.corners, elem=elem)
+        self.sorted_for = V
 
     def draw(self, view_from_object: np.ndarray, projection: np.ndarray, width: int, height: int,
-             degree: int, srgb_target: bool = False) -> None:
+             degree: int, srgb_target: bool = False, wait: bool = True) -> None:
         """Draw into the bound framebuffer (``width × height``) from an OpenGL view; colours
-        are converted to linear for an sRGB framebuffer (``srgb_target``, the viewport's)."""
+        are converted to linear for an sRGB framebuffer (``srgb_target``, the viewport's);
+        ``wait`` False: re-sorting off this thread (``update_view``)."""
         if len(self.g) == 0:
             return
-        self.update_view(view_from_object, degree)
+        self.update_view(view_from_object, degree, wait)
         intr, perspective = core_preview.intrinsics_from_projection(projection, width, height)
         sh = shader()
         sh.bind()
@@ -191,6 +215,39 @@ class GpuSplats:
         gpu.state.depth_mask_set(False)
         self.batch.draw(sh)
         gpu.state.blend_set("NONE")
+
+
+def _view_work(g: Gaussians, V: np.ndarray, eye: np.ndarray, degree: int, recolor: bool):
+    """(triangles [2N, 3] in depth order, colour texels or None): numpy only, any thread."""
+    tris = core_preview.quad_indices(core_preview.depth_order(g.means, V))
+    return tris, core_preview.view_colors(g, eye, degree) if recolor else None
+
+
+_pool = None
+
+
+def _worker():
+    global _pool
+    if _pool is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tessera-sort")
+    return _pool
+
+
+def _redraw_when_done(future) -> None:
+    """Redraw the 3D views once ``future`` (a sort off the UI thread) is done: a timer on the
+    main thread polls it (bpy is not to be called from the worker)."""
+    def check():
+        if not future.done():
+            return 0.02
+        for window in getattr(bpy.context.window_manager, "windows", ()):
+            for area in window.screen.areas:
+                if area.type == "VIEW_3D":
+                    area.tag_redraw()
+        return None
+
+    bpy.app.timers.register(check, first_interval=0.02)
 
 
 def _gl(m: np.ndarray):
@@ -230,11 +287,11 @@ def forget(obj=None) -> None:
 
 
 def draw_object(obj, view_from_world: np.ndarray, projection: np.ndarray, width: int, height: int,
-                srgb_target: bool = False) -> None:
+                srgb_target: bool = False, wait: bool = True) -> None:
     """Draw ``obj``'s splats with the current framebuffer bound (viewport or offscreen)."""
     view_from_object = np.asarray(view_from_world, np.float64) @ np.array(obj.matrix_world)
     gpu_splats(obj).draw(view_from_object, np.asarray(projection, np.float64), width, height,
-                         settings(obj).sh_degree, srgb_target)
+                         settings(obj).sh_degree, srgb_target, wait)
 
 
 def draw_offscreen(obj, view_from_world: np.ndarray, projection: np.ndarray, width: int, height: int
@@ -273,7 +330,7 @@ def _draw_viewport() -> None:
     gpu.state.depth_test_set("LESS_EQUAL")
     for obj in context.visible_objects:
         if is_gaussians_object(obj) and settings(obj).enabled:
-            draw_object(obj, view, proj, region.width, region.height, srgb_target=True)
+            draw_object(obj, view, proj, region.width, region.height, srgb_target=True, wait=False)
     gpu.state.depth_test_set("NONE")
     gpu.state.depth_mask_set(True)
 
@@ -324,11 +381,15 @@ def register() -> None:
 
 
 def unregister() -> None:
-    global _handle
+    global _handle, _shader, _pool
     if _handle is not None:
         bpy.types.SpaceView3D.draw_handler_remove(_handle, "WINDOW")
         _handle = None
     if _on_depsgraph in bpy.app.handlers.depsgraph_update_post:
         bpy.app.handlers.depsgraph_update_post.remove(_on_depsgraph)
     forget()
+    _shader = None  # GPU objects must not outlive Blender's GPU context (freed at exit)
+    if _pool is not None:
+        _pool.shutdown(wait=True)
+        _pool = None
     del bpy.types.Object.tessera_preview

@@ -64,14 +64,23 @@ def prefs():
     return bpy.context.preferences.addons[MODULE].preferences
 
 
+@pytest.fixture
+def own_scene():
+    """A scene of the test's own as the context scene (its settings do not outlive the test)."""
+    sc = bpy.data.scenes.new("installed_test")
+    with bpy.context.temp_override(scene=sc, view_layer=sc.view_layers[0]):
+        yield sc
+    bpy.data.scenes.remove(sc)
+
+
 @pytest.mark.slow
-def test_installed_copy_sets_up_its_environment_and_runs_every_job(installed, shared_data, tmp_path):
+def test_installed_copy_sets_up_its_environment_and_runs_every_job(installed, own_scene, shared_data, tmp_path):
     package, user = installed
     assert (package / "requirements.lock").is_file(), "the lock file ships inside the build"
     assert not (package / "tests").exists() and not (package / ".venv").exists()
     before = listing(package)
     p = prefs()
-    p.python, p.work_dir = "", str(tmp_path / "work")
+    p.python, p.work_dir = "", str(tmp_path / "work")  # the installed copy's own preferences
 
     # 1. the compute environment, from a tiny requirements file
     (tmp_path / "tiny.txt").write_text("tqdm==4.67.1\n")

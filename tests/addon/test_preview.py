@@ -149,3 +149,29 @@ def test_edit_rebuilds_the_buffers(preview, tmp_path):
         assert np.abs(gpu_render(preview, obj, K, V)).max() == 0  # nothing left to draw
     finally:
         remove_objects([obj.name])
+
+
+def test_viewport_sorts_off_the_ui_thread_and_swaps_in(preview, tmp_path):
+    """``wait=False`` (the viewport): a moved view keeps drawing the last order while the sort
+    runs on the worker; once done, the next draw takes it — the same order a waited sort gives."""
+    import time as _time
+
+    obj = import_field(surface_field(4000), tmp_path)
+    try:
+        splats = preview.gpu_splats(obj)
+        K, V0 = camera((2.0, -1.5, 1.2))
+        _, V1 = camera((-1.5, 2.0, 0.5))
+        view = lambda V: CV_FROM_GL @ V  # noqa: E731
+        assert splats.update_view(view(V0), 0, wait=False)  # the first frame: at once
+        assert not splats.update_view(view(V1), 0, wait=False)  # moved: still the old order
+        np.testing.assert_array_equal(splats.sorted_for, view(V0))
+        t0 = _time.monotonic()
+        while not splats.update_view(view(V1), 0, wait=False):
+            assert _time.monotonic() - t0 < 30
+            _time.sleep(0.01)
+        np.testing.assert_array_equal(splats.sorted_for, view(V1))
+        async_img = gpu_render(preview, obj, K, V1)
+        preview.forget(obj)
+        assert psnr(gpu_render(preview, obj, K, V1), async_img) > 80  # = the waited sort
+    finally:
+        remove_objects([obj.name])
