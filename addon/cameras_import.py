@@ -47,6 +47,14 @@ def _images_of_model(model_dir: Path) -> Path:
     return model_dir.parent / "images" if (model_dir.parent / "images").is_dir() else model_dir
 
 
+def _scene_name(model_dir: Path) -> str:
+    """SCENE for SCENE/sparse/0 or SCENE/sparse, else the model folder's own name."""
+    for d in (model_dir, model_dir.parent):
+        if d.name == "sparse":
+            return d.parent.name
+    return model_dir.name
+
+
 def _points(model_dir: Path | None):
     if model_dir is None or not any((model_dir / f"points3D{s}").is_file() for s in (".bin", ".txt")):
         return None, None
@@ -69,8 +77,7 @@ def read_camera_source(path: str | Path) -> CameraSource:
         frames, model = read_transforms(p), find_sparse(p.parent)
         return CameraSource(p.parent.name, frames, *_points(model))
     if _is_model(p):
-        return CameraSource(p.name if p.name not in ("0", "sparse") else p.parent.name,
-                            read_colmap_frames(p, _images_of_model(p)), *_points(p))
+        return CameraSource(_scene_name(p), read_colmap_frames(p, _images_of_model(p)), *_points(p))
     model = find_sparse(p)
     if transforms_files(p):
         return CameraSource(p.name, read_transforms(p), *_points(model))

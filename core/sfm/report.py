@@ -14,7 +14,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-# Share of a typical run's time (measured on the demo and the datagen towns) per stage.
+# Rough share of a run's time per stage (from the demo's report.json: matching and mapping dominate);
+# only the progress bar's pace depends on it.
 WEIGHTS = {"inputs": 0.01, "extraction": 0.14, "pairs": 0.01, "matching": 0.30, "mapping": 0.44,
            "guidance": 0.20, "partition": 0.01, "clusters": 0.14, "alignment": 0.03, "merge": 0.02,
            "completion": 0.02, "covisible": 0.02, "final_bundle_adjustment": 0.03,

@@ -34,6 +34,15 @@ def remove_objects(names) -> None:
             bpy.data.objects.remove(obj)
 
 
+def select(active, *others) -> None:
+    """Select exactly ``active`` and ``others``, ``active`` the active object."""
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    for o in (active, *others):
+        o.select_set(True)
+    bpy.context.view_layer.objects.active = active
+
+
 def addon_module(tessera, name: str):
     """Generator for a fixture: the add-on's module ``name``; afterwards its jobs are
     cancelled and the objects the test created removed."""

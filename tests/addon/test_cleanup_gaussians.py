@@ -11,7 +11,7 @@ from mathutils import Euler, Matrix, Vector
 import bpy
 from core.gaussians import Gaussians
 from core.io.ply import write_ply
-from tests.addon.helpers import object_names, remove_objects
+from tests.addon.helpers import object_names, remove_objects, select
 
 N = 400
 
@@ -71,14 +71,6 @@ def run_undoable(op, **kw):
     return result
 
 
-def activate(obj, *others):
-    for o in bpy.context.view_layer.objects:
-        o.select_set(False)
-    for o in (obj, *others):
-        o.select_set(True)
-    bpy.context.view_layer.objects.active = obj
-
-
 @pytest.mark.parametrize("keep", ["INSIDE", "OUTSIDE"])
 def test_crop_keeps_what_a_pointwise_mask_keeps_and_undo_restores(splats, keep, capsys):
     g, obj, made = splats
@@ -86,7 +78,7 @@ def test_crop_keeps_what_a_pointwise_mask_keeps_and_undo_restores(splats, keep, 
     inv = box.matrix_world.inverted()
     inside = np.array([max(abs(c) for c in inv @ p) <= 0.8 for p in world_points(g, obj)])
     assert 0 < inside.sum() < N
-    activate(obj, box)
+    select(obj, box)
     name = obj.name
     assert run_undoable(bpy.ops.tessera.crop_gaussians, keep=keep) == {"FINISHED"}
     want = inside if keep == "INSIDE" else ~inside
@@ -99,7 +91,7 @@ def test_crop_keeps_what_a_pointwise_mask_keeps_and_undo_restores(splats, keep, 
 
 def test_crop_without_a_box_is_refused_and_changes_nothing(splats):
     g, obj, _ = splats
-    activate(obj)
+    select(obj)
     with pytest.raises(RuntimeError, match="select a box empty"):
         bpy.ops.tessera.crop_gaussians()
     assert len(obj.data.vertices) == N
@@ -107,7 +99,7 @@ def test_crop_without_a_box_is_refused_and_changes_nothing(splats):
 
 def test_add_crop_box_spans_the_splats(splats):
     g, obj, made = splats
-    activate(obj)
+    select(obj)
     before = object_names()
     assert bpy.ops.tessera.add_crop_box() == {"FINISHED"}
     (box_name,) = object_names() - before
@@ -120,7 +112,7 @@ def test_add_crop_box_spans_the_splats(splats):
 
 def test_select_by_opacity_then_delete(splats, capsys):
     g, obj, _ = splats
-    activate(obj)
+    select(obj)
     assert bpy.ops.tessera.select_gaussians(criterion="OPACITY", threshold=0.3) == {"FINISHED"}
     want = 1 / (1 + np.exp(-g.opacity_logits.astype(np.float64))) < 0.3
     np.testing.assert_array_equal(np.flatnonzero(selected(obj)), np.flatnonzero(want))
@@ -141,7 +133,7 @@ def test_select_by_opacity_then_delete(splats, capsys):
 
 def test_select_by_world_size_extends(splats):
     g, obj, _ = splats
-    activate(obj)
+    select(obj)
     bpy.ops.tessera.select_gaussians(criterion="OPACITY", threshold=0.2)
     first = selected(obj).copy()
     big = np.exp(g.log_scales.astype(np.float64)).max(axis=1) * 1.5 > 0.15  # world std: × the object's scale
@@ -163,7 +155,7 @@ def test_select_by_distance_from_the_cameras(splats, criterion):
     bpy.context.view_layer.update()
     centers = [o.matrix_world.translation for o in bpy.context.scene.objects if o.type == "CAMERA"]
     nearest = np.array([min((p - c).length for c in centers) for p in world_points(g, obj)])
-    activate(obj)
+    select(obj)
     assert bpy.ops.tessera.select_gaussians(criterion=criterion, threshold=4.0) == {"FINISHED"}
     want = nearest > 4.0 if criterion == "FAR" else nearest < 4.0
     assert 0 < want.sum() < N

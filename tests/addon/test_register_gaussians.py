@@ -10,7 +10,7 @@ import bpy
 from core.gaussians import rotation_from_quat
 from core.io.ply import write_ply
 from core.register.rigid import make_transform, rotation_error_deg
-from tests.addon.helpers import addon_module
+from tests.addon.helpers import addon_module, select
 from tests.helpers.fields import surface_field
 
 
@@ -31,14 +31,6 @@ def gaussians_objects(tmp_path, n=5000, degree1=False):
         objs.append(bpy.context.active_object)
         objs[-1].name = name
     return g, objs
-
-
-def select(active, *others):
-    for o in bpy.context.view_layer.objects:
-        o.select_set(False)
-    for o in (active, *others):
-        o.select_set(True)
-    bpy.context.view_layer.objects.active = active
 
 
 def test_register_moves_the_selected_object_onto_the_active_one(tessera, registration, tmp_path):

@@ -46,17 +46,14 @@ def core_alpha(g: Gaussians, cam: Camera) -> np.ndarray:
     return core_render(g, cam).alpha.numpy()
 
 
-def cycles_render(path, keep) -> np.ndarray:
-    """Premultiplied linear RGBA [H, W, 4] of a Cycles render showing only the objects in ``keep``."""
+def render_exr(path, keep, configure) -> np.ndarray:
+    """Premultiplied linear RGBA [H, W, 4] of a render (engine set by ``configure(scene)``)
+    showing only the objects in ``keep``, transparent film, read back from OpenEXR."""
     scene = bpy.context.scene
     hidden = [o for o in scene.objects if o.name not in keep and not o.hide_render]
     for o in hidden:  # the startup file's cube and light
         o.hide_render = True
-    scene.render.engine = "CYCLES"
-    c = scene.cycles
-    c.device, c.samples, c.use_denoising, c.use_adaptive_sampling = "CPU", 16, False, False
-    c.transparent_max_bounces, c.max_bounces, c.filter_width = 256, 256, 0.01
-    c.seed = 0
+    configure(scene)
     scene.render.film_transparent = True
     scene.render.image_settings.file_format = "OPEN_EXR"
     scene.render.filepath = str(path)
@@ -71,6 +68,32 @@ def cycles_render(path, keep) -> np.ndarray:
     return px[::-1]  # [H, W, 4]; Blender's rows go bottom-up
 
 
+def cycles(scene) -> None:
+    scene.render.engine = "CYCLES"
+    c = scene.cycles
+    c.device, c.samples, c.use_denoising, c.use_adaptive_sampling = "CPU", 16, False, False
+    c.transparent_max_bounces, c.max_bounces, c.filter_width = 256, 256, 0.01
+    c.seed = 0
+
+
+def render_splats(tmp_path, configure):
+    """(Gaussians, test camera, render RGBA, core's render) of ``splats()`` imported and
+    rendered through a camera built with core's OpenCV → Blender conversion."""
+    g = splats()
+    write_ply(tmp_path / "g.ply", g)
+    cam = Camera(W, H, intrinsics(50.0, 50.0, W / 2 + 1.5, H / 2 - 1.0),
+                 look_at(np.array([2.0, -1.2, 1.0]), np.zeros(3)))
+    before = object_names()
+    assert bpy.ops.tessera.import_gaussians(filepath=str(tmp_path / "g.ply")) == {"FINISHED"}
+    scene, cam_obj = blender_camera(cam)
+    scene.camera = cam_obj
+    try:
+        rgba = render_exr(tmp_path / "render.exr", object_names() - before, configure)
+    finally:
+        remove_objects(object_names() - before)
+    return g, cam, rgba, core_render(g, cam)
+
+
 def unpremultiplied_srgb(rgba: np.ndarray) -> np.ndarray:
     """[H, W, 3] display colour of a premultiplied scene-linear RGBA render."""
     lin = np.clip(rgba[..., :3] / np.maximum(rgba[..., 3:], 1e-6), 0, None)
@@ -83,19 +106,7 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.mark.slow
 def test_cycles_matches_core_rasterizer(tessera, tmp_path):
-    g = splats()
-    write_ply(tmp_path / "g.ply", g)
-    cam = Camera(W, H, intrinsics(50.0, 50.0, W / 2 + 1.5, H / 2 - 1.0),
-                 look_at(np.array([2.0, -1.2, 1.0]), np.zeros(3)))
-    before = object_names()
-    assert bpy.ops.tessera.import_gaussians(filepath=str(tmp_path / "g.ply")) == {"FINISHED"}
-    scene, cam_obj = blender_camera(cam)
-    scene.camera = cam_obj
-    try:
-        rgba = cycles_render(tmp_path / "render.exr", object_names() - before)
-    finally:
-        remove_objects(object_names() - before)
-    ref = core_render(g, cam)
+    g, cam, rgba, ref = render_splats(tmp_path, cycles)
     ours, theirs = rgba[..., 3] > 0.5, ref.alpha.numpy() > 0.5
     assert theirs.sum() > 0.1 * W * H, "the test scene should cover a good part of the image"
     assert iou(ours, theirs) > IOU_MIN, f"IoU {iou(ours, theirs):.3f}"
