@@ -28,28 +28,26 @@ class SparseModel:
     colors: np.ndarray  # [P, 3] uint8 RGB
 
 
-def _camera_params(cam) -> tuple[np.ndarray, np.ndarray]:
-    """(K, dist[5]) of a pycolmap camera; raises for models that are not pinhole/OpenCV."""
-    p = np.asarray(cam.params, dtype=np.float64)
-    name = cam.model.name
+def pinhole(model: str, p: np.ndarray, where: str, path=None) -> tuple[np.ndarray, np.ndarray]:
+    """(K, dist [5]) of a pinhole-family COLMAP camera (``model`` by name, parameters ``p``);
+    ``TesseraError`` for other models. numpy only (the add-on's reader uses it too)."""
+    p = np.asarray(p, dtype=np.float64)
     dist = np.zeros(5)
-    if name == "SIMPLE_PINHOLE":
+    if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"):
+        dist[: len(p) - 3] = p[3:]
         return intrinsics(p[0], p[0], p[1], p[2]), dist
-    if name == "PINHOLE":
+    if model in ("PINHOLE", "OPENCV"):
+        dist[: len(p) - 4] = p[4:]
         return intrinsics(*p[:4]), dist
-    if name == "SIMPLE_RADIAL":
-        dist[0] = p[3]
-        return intrinsics(p[0], p[0], p[1], p[2]), dist
-    if name == "RADIAL":
-        dist[:2] = p[3:5]
-        return intrinsics(p[0], p[0], p[1], p[2]), dist
-    if name == "OPENCV":
-        dist[:4] = p[4:8]
-        return intrinsics(*p[:4]), dist
-    if name == "FULL_OPENCV" and not np.any(p[9:]):
+    if model == "FULL_OPENCV" and not np.any(p[9:]):
         dist[:4], dist[4] = p[4:8], p[8]
         return intrinsics(*p[:4]), dist
-    raise TesseraError(f"camera {cam.camera_id}: model {name} not supported (pinhole/OpenCV only)")
+    raise TesseraError(f"{where}: model {model} not supported (pinhole/OpenCV only)", path)
+
+
+def _camera_params(cam) -> tuple[np.ndarray, np.ndarray]:
+    """(K, dist[5]) of a pycolmap camera; raises for models that are not pinhole/OpenCV."""
+    return pinhole(cam.model.name, cam.params, f"camera {cam.camera_id}")
 
 
 _CAMERA_PARAMS = {0: 3, 1: 4, 2: 4, 3: 5, 4: 8, 5: 8, 6: 12, 7: 5, 8: 4, 9: 5, 10: 12}  # COLMAP model id -> params

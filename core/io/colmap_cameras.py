@@ -19,30 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cameras import Camera, intrinsics
+from ..cameras import Camera
 from ..errors import TesseraError
 from ..gaussians import rotation_from_quat
-from .colmap import _CAMERA_PARAMS, suspect_file
+from .colmap import _CAMERA_PARAMS, pinhole, suspect_file
 from .transforms import Frame
 
 MODEL_NAMES = {0: "SIMPLE_PINHOLE", 1: "PINHOLE", 2: "SIMPLE_RADIAL", 3: "RADIAL", 4: "OPENCV",
                5: "OPENCV_FISHEYE", 6: "FULL_OPENCV", 7: "FOV", 8: "SIMPLE_RADIAL_FISHEYE",
                9: "RADIAL_FISHEYE", 10: "THIN_PRISM_FISHEYE"}
-
-
-def pinhole(model: str, p: np.ndarray, where: str, path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(K, dist [5]) of a pinhole-family camera; ``TesseraError`` for other models."""
-    dist = np.zeros(5)
-    if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"):
-        dist[: len(p) - 3] = p[3:]
-        return intrinsics(p[0], p[0], p[1], p[2]), dist
-    if model in ("PINHOLE", "OPENCV"):
-        dist[: len(p) - 4] = p[4:]
-        return intrinsics(*p[:4]), dist
-    if model == "FULL_OPENCV" and not np.any(p[9:]):
-        dist[:4], dist[4] = p[4:8], p[8]
-        return intrinsics(*p[:4]), dist
-    raise TesseraError(f"{where}: model {model} not supported (pinhole/OpenCV only)", path)
 
 
 def _cameras_bin(path: Path) -> dict[int, tuple]:
