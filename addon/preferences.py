@@ -2,6 +2,8 @@
 
 import bpy
 
+from ..core.splat.choices import Device
+
 # The extension's package (``bl_ext.<repo>.tessera``), the key Blender stores preferences by.
 ADDON_PACKAGE = __package__.rpartition(".")[0]
 
@@ -9,16 +11,12 @@ ADDON_PACKAGE = __package__.rpartition(".")[0]
 class TESSERA_AP_preferences(bpy.types.AddonPreferences):
     bl_idname = ADDON_PACKAGE
 
-    python: bpy.props.StringProperty(
-        name="Python interpreter",
-        description="Python that runs Tessera's jobs (empty: the project's .venv)",
-        subtype="FILE_PATH",
-    )
+    python: bpy.props.StringProperty(subtype="FILE_PATH", name="Python interpreter",
+                                     description="Python that runs Tessera's jobs (empty: the project's .venv)")
     device: bpy.props.EnumProperty(
         name="Device",
-        items=[("cpu", "CPU", "Run jobs on the CPU"), ("cuda", "CUDA", "NVIDIA GPU"),
-               ("mps", "MPS", "Apple GPU")],
-        default="cpu",
+        items=[(d.value, d.name, d.description) for d in Device],
+        default=Device.CPU.value,
     )
     work_dir: bpy.props.StringProperty(
         name="Work folder",
@@ -26,15 +24,11 @@ class TESSERA_AP_preferences(bpy.types.AddonPreferences):
         subtype="DIR_PATH",
     )
     base_python: bpy.props.StringProperty(
-        name="Base interpreter",
-        description="Python 3.11 the compute environment is made from (empty: Blender's own)",
-        subtype="FILE_PATH",
-    )
+        subtype="FILE_PATH", name="Base interpreter",
+        description="Python 3.11 the compute environment is made from (empty: Blender's own)")
     requirements: bpy.props.StringProperty(
-        name="Requirements",
-        description="Pinned packages of the compute environment (empty: the requirements.lock shipped inside)",
-        subtype="FILE_PATH",
-    )
+        subtype="FILE_PATH", name="Requirements",
+        description="Pinned packages of the compute environment (empty: the requirements.lock shipped inside)")
 
     def draw(self, context):
         from .operators.environment import last_check

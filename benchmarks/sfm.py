@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from core.sfm.config import Priors
+
 ROOT = Path(__file__).resolve().parents[1]
 HERZ = ROOT.parent / "shared" / "data" / "strecha" / "Herz-Jesus-P8"
 METHODS = ("incremental", "global", "hierarchical", "adaptive")
@@ -43,15 +45,15 @@ class Dataset:
     name: str
     images: Path
     truth: dict  # name -> cam_from_world [4, 4]
-    priors: str  # SfmConfig.priors: "" or a file
+    priors: Priors  # none, or the datagen priors file
 
 
 def herz(out: Path, size: int) -> Dataset:
-    from core.sfm.datasets import downscale_photos, read_strecha_poses
+    from benchmarks.datasets import downscale_photos, read_strecha_poses
 
     images = out / f"herz_{size}"
     downscale_photos(HERZ / "images", images, size)
-    return Dataset("herz", images, read_strecha_poses(HERZ / "gt_dense_cameras"), "")
+    return Dataset("herz", images, read_strecha_poses(HERZ / "gt_dense_cameras"), Priors())
 
 
 def aerial(out: Path, n: int, resolution: int, gps_sigma: float) -> Dataset:
@@ -65,7 +67,7 @@ def aerial(out: Path, n: int, resolution: int, gps_sigma: float) -> Dataset:
         print("rendering:", " ".join(cmd), flush=True)
         subprocess.run(cmd, check=True, cwd=ROOT)
     truth = {f.name: f.camera.cam_from_world for f in read_transforms(folder / "transforms.json")}
-    return Dataset("aerial", folder / "images", truth, str(folder / "priors.json"))
+    return Dataset("aerial", folder / "images", truth, Priors(file=folder / "priors.json"))
 
 
 def prepare(ds: Dataset, work: Path, args, exhaustive: bool = False):

@@ -22,8 +22,18 @@ class ImageFormat(enum.StrEnum):
     PNG = "png"
 
 
-@dataclass
-class ObjectsConfig:
+@dataclass(kw_only=True)
+class RenderJob:
+    """How a rendering command renders (Cycles on the CPU): the options both datasets share."""
+
+    workers: int = field(1, help="render worker processes")
+    samples: int = field(32, help="Cycles samples per pixel")
+    denoise: bool = field(True, help="denoise renders (OpenImageDenoise)")
+    threads: int = field(0, help="CPU threads per worker (0: cores / workers)")
+
+
+@dataclass(kw_only=True)
+class ObjectsConfig(RenderJob):
     """``python -m datagen objects``: a corpus of procedural objects with registration pairs."""
 
     out: Path = field(help="output folder of the corpus")
@@ -32,10 +42,6 @@ class ObjectsConfig:
     resolution: int = field(800, help="image width and height, pixels")
     seed: int = field(0, help="corpus seed: same seed, same objects, cameras and splits")
     categories: str = field("", help="comma-separated categories to cycle through (default: all)")
-    workers: int = field(1, help="render worker processes")
-    samples: int = field(32, help="Cycles samples per pixel")
-    denoise: bool = field(True, help="denoise renders (OpenImageDenoise)")
-    threads: int = field(0, help="CPU threads per worker (0: cores / workers)")
     fov_deg: float = field(45.0, help="horizontal field of view, degrees")
     min_distance: float = field(1.2, help="closest view, in multiples of the distance that fits the object")
     max_distance: float = field(1.8, help="farthest view, in multiples of the distance that fits the object")
@@ -57,8 +63,8 @@ class MeshesConfig:
     held_out: bool = field(False, help="include the held-out categories (the benchmark's; default: excluded)")
 
 
-@dataclass
-class SceneConfig:
+@dataclass(kw_only=True)
+class SceneConfig(RenderJob):
     """``python -m datagen scene``: a procedural town seen from the air or the street, with GPS priors."""
 
     out: Path = field(help="output folder of the dataset")
@@ -69,10 +75,6 @@ class SceneConfig:
     gps_sigma: float = field(3.0, help="horizontal position-prior noise (standard deviation), metres")
     gps_sigma_z: float | None = field(None, help="vertical prior noise, metres (default 1.5 x gps-sigma)")
     rotation_sigma_deg: float = field(0.0, help="rotation-prior noise, degrees (0: no rotation prior)")
-    workers: int = field(1, help="render worker processes")
-    samples: int = field(32, help="Cycles samples per pixel")
-    denoise: bool = field(True, help="denoise renders (OpenImageDenoise)")
-    threads: int = field(0, help="CPU threads per worker (0: cores / workers)")
     blocks: int = field(3, help="the town is a grid of blocks x blocks city blocks")
     altitude: float = field(60.0, help="aerial flight height above the ground, metres")
     oblique_deg: float = field(35.0, help="tilt of aerial oblique views away from nadir, degrees")

@@ -35,7 +35,8 @@ from ..io.ply import read_ply, write_ply
 from ..io.scene import read_scene
 from ..splat.data import load_views, split_train_test
 from ..splat.model import PARAM_NAMES, gaussians_from_params, init_from_points
-from ..splat.trainer import Device, StepRecord, Trainer, TrainHooks, background_of
+from ..splat.choices import Device
+from ..splat.trainer import StepRecord, Trainer, TrainHooks, background_of
 from .config import BlockwiseConfig
 from .consensus import BlockDual, Consensus, shared_width
 from .partition import Block, Partition, partition

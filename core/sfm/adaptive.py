@@ -20,6 +20,7 @@
 from __future__ import annotations
 
 import dataclasses
+import enum
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -148,39 +149,62 @@ def make_clusters(db: Path, cfg: SfmConfig) -> list[list[str]]:
     return [[graph.names[i] for i in g] for g in groups]
 
 
+class ClusterStatus(str, enum.Enum):
+    """How a cluster's model stood against the guidance."""
+
+    OK = "ok"  # placed by the guidance
+    WEAK = "weak"  # too few cameras shared with the guidance (placed through overlaps, if at all)
+    REJECTED = "rejected"  # most shared cameras disagree with the guidance: a broken local model
+    FAILED = "failed"  # the cluster's mapping produced no model
+
+
+class Via(str, enum.Enum):
+    """What placed a cluster in the global frame."""
+
+    GUIDANCE = "guidance"
+    CHAIN = "chain"  # through its overlap with clusters already placed
+    REFERENCE = "reference"  # no guidance at all: the largest cluster defines the frame
+
+
 @dataclass
 class Placed:
     """A cluster's alignment to the global frame."""
 
     world_from_cluster: Sim3
-    via: str  # "guidance", "chain" (through overlaps) or "reference"; "+overlap": refined by overlaps
+    via: Via
     inliers: int
     common: int
     threshold: float
+    refined: bool = False  # re-estimated from the overlaps with its neighbours
+
+    @property
+    def label(self) -> str:
+        """For the report: ``guidance``, ``chain+overlap``, ..."""
+        return self.via.value + ("+overlap" if self.refined else "")
 
 
 MIN_COMMON = 4  # cameras shared with the guidance or with placed clusters, to trust an alignment
 
 
 def align_to_guidance(poses: dict[str, np.ndarray], guidance: Guidance,
-                      seed: int) -> tuple[Placed | None, str]:
-    """Place a cluster by the guidance: (placement, "guidance"); (None, "weak") when it shares
-    too few cameras with it; (None, "rejected") when most of them disagree (a broken cluster)."""
+                      seed: int) -> tuple[Placed | None, ClusterStatus]:
+    """Place a cluster by the guidance: (placement, OK); (None, WEAK) when it shares too few
+    cameras with it; (None, REJECTED) when most of them disagree (a broken cluster)."""
     names = sorted(n for n in poses if n in guidance.centers)
     mapped = [n for n in names if n in guidance.rotations]  # placed by the global mapper, not raw priors
     if len(mapped) >= MIN_COMMON:
         names = mapped  # a guidance subset's own cameras are far more precise than GPS priors
     if len(names) < MIN_COMMON:
-        return None, "weak"
+        return None, ClusterStatus.WEAK
     target = np.array([guidance.centers[n] for n in names])
     use_rot = all(n in guidance.rotations for n in names)
     rot_t = np.array([guidance.rotations[n] for n in names]) if use_rot else None
     rot_s = world_from_cam_rotations(poses, names) if use_rot else None
     result = _align(centers(poses, names), target, seed, rot_s, rot_t)
     if result is None or result.inliers.sum() < max(MIN_COMMON, 0.5 * len(names)):
-        return None, "rejected"
+        return None, ClusterStatus.REJECTED
     inliers = int(result.inliers.sum())
-    return Placed(result.target_from_source, "guidance", inliers, len(names), result.threshold), "ok"
+    return Placed(result.target_from_source, Via.GUIDANCE, inliers, len(names), result.threshold), ClusterStatus.OK
 
 
 def align_by_chain(poses: dict[str, np.ndarray], placed_poses: dict[str, np.ndarray],
@@ -192,7 +216,7 @@ def align_by_chain(poses: dict[str, np.ndarray], placed_poses: dict[str, np.ndar
     result = _align(centers(poses, names), centers(placed_poses, names), seed)
     if result is None or result.inliers.sum() < max(MIN_COMMON, 0.5 * len(names)):
         return None
-    return Placed(result.target_from_source, "chain", int(result.inliers.sum()), len(names), result.threshold)
+    return Placed(result.target_from_source, Via.CHAIN, int(result.inliers.sum()), len(names), result.threshold)
 
 
 def transformed_poses(poses: dict[str, np.ndarray], world_from_cluster: Sim3) -> dict[str, np.ndarray]:
@@ -207,18 +231,18 @@ def transformed_poses(poses: dict[str, np.ndarray], world_from_cluster: Sim3) ->
 
 
 def place_clusters(cluster_poses: list[dict], guidance: Guidance,
-                   seed: int) -> tuple[dict[int, Placed], dict]:
+                   seed: int) -> tuple[dict[int, Placed], dict[int, ClusterStatus]]:
     """Alignments of the clusters that can be placed: by the guidance, else (where the guidance
     is weak) chained through overlaps; and the status of every cluster."""
     placed, status = {}, {}
     for k, poses in enumerate(cluster_poses):
-        placement, status[k] = align_to_guidance(poses, guidance, seed) if poses else (None, "failed")
+        placement, status[k] = align_to_guidance(poses, guidance, seed) if poses else (None, ClusterStatus.FAILED)
         if placement is not None:
             placed[k] = placement
-    weak = [k for k, st in status.items() if st == "weak"]
+    weak = [k for k, st in status.items() if st is ClusterStatus.WEAK]
     if not placed and weak:  # no guidance at all: the largest cluster defines the frame
         k = max(weak, key=lambda i: len(cluster_poses[i]))
-        placed[k] = Placed(Sim3(1.0, np.eye(3), np.zeros(3)), "reference", len(cluster_poses[k]), 0, 0.0)
+        placed[k] = Placed(Sim3(1.0, np.eye(3), np.zeros(3)), Via.REFERENCE, len(cluster_poses[k]), 0, 0.0)
     progress = True
     while progress:
         progress = False
@@ -245,14 +269,13 @@ def refine_by_overlap(cluster_poses: list[dict], placed: dict[int, Placed], seed
     """
     if not placed:
         return placed
-    anchor = max(placed, key=lambda k: (placed[k].via != "chain", len(cluster_poses[k])))
+    anchor = max(placed, key=lambda k: (placed[k].via is not Via.CHAIN, len(cluster_poses[k])))
     refined, todo = {anchor: placed[anchor]}, set(placed) - {anchor}
     while todo:
         world = _world_poses(cluster_poses, refined)
         best = max(todo, key=lambda k: sum(n in world for n in cluster_poses[k]))
         p = align_by_chain(cluster_poses[best], world, seed)
-        via = placed[best].via + "+overlap"
-        refined[best] = placed[best] if p is None else dataclasses.replace(p, via=via)
+        refined[best] = placed[best] if p is None else dataclasses.replace(p, via=placed[best].via, refined=True)
         todo.remove(best)
     return refined
 
@@ -353,11 +376,11 @@ def per_worker_threads(threads: int, workers: int) -> int:
 def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work: Path, cfg: SfmConfig,
                  report: Report, cluster_mapper=None):
     """AdaSfM on a matched database; the merged pycolmap Reconstruction, or None.
-    ``cluster_mapper(tasks, workers)`` maps the clusters (default: a local process pool;
-    ``distributed.ClusterGroup.map`` under torchrun)."""
+    ``cluster_mapper(tasks)`` maps the clusters (default: a pool of ``cfg.workers`` local
+    processes; ``distributed.ClusterGroup.map`` under torchrun)."""
     def map_clusters_(todo, workers):
         if cluster_mapper is not None:  # torchrun's ranks: progress by stage only
-            return cluster_mapper(todo, workers)
+            return cluster_mapper(todo)
         return map_clusters(todo, workers, lambda k: report.tick("clusters", k, len(todo)))
 
     mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
@@ -373,7 +396,7 @@ def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work
         results = map_clusters_(tasks, cfg.workers)
     with report.stage("alignment"):
         recs, placed, status = _place(results, guidance, cfg.seed)
-    retry = [_retry_task(t) for t in tasks if status[t.index] in ("rejected", "failed")]
+    retry = [_retry_task(t) for t in tasks if status[t.index] in (ClusterStatus.REJECTED, ClusterStatus.FAILED)]
     if retry:  # a broken local model: map it once more with another seed
         with report.stage("clusters"):
             for r in map_clusters_(retry, cfg.workers):
@@ -429,14 +452,14 @@ def _place(results: list, guidance: Guidance, seed: int):
     return recs, placed, status
 
 
-def adaptive_stats(guidance: Guidance, groups: list, results: list, placed: dict[int, Placed], status: dict,
-                   retried: int) -> dict:
+def adaptive_stats(guidance: Guidance, groups: list, results: list, placed: dict[int, Placed],
+                   status: dict[int, ClusterStatus], retried: int) -> dict:
     """Per-cluster sizes, registrations and alignments, for report.json."""
     clusters = []
     for k, (g, r) in enumerate(zip(groups, results)):
         p = placed.get(k)
-        clusters.append({"images": len(g), "registered": r.registered, "rank": r.rank, "guidance": status[k],
-                         "aligned_by": p.via if p else None,
+        clusters.append({"images": len(g), "registered": r.registered, "rank": r.rank,
+                         "guidance": status[k].value, "aligned_by": p.label if p else None,
                          "align_inliers": p.inliers if p else 0, "align_common": p.common if p else 0,
                          "align_threshold": p.threshold if p else None})
     return {"guidance": guidance.source, "guidance_images": len(guidance.centers), "retried": retried,

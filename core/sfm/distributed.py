@@ -40,7 +40,7 @@ class ClusterGroup:
         self.dist.gather_object(mine, gathered, dst=0)
         return gathered
 
-    def map(self, tasks: list[ClusterTask], workers: int | None = None) -> list[ClusterResult]:
+    def map(self, tasks: list[ClusterTask]) -> list[ClusterResult]:
         """Rank 0: every task mapped by some rank; results in task order."""
         self.dist.broadcast_object_list([tasks], src=0)
         by_index = {r.index: r for share in self._round(tasks) for r in share}

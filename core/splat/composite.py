@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .choices import Backend
 from .tiles import TileBins
 
 ALPHA_MIN, ALPHA_MAX, T_MIN = 1.0 / 255.0, 0.99, 1e-4
@@ -227,16 +228,12 @@ def composite_dense(means2d, conics, colors, opacities, depths, bg, bins, width,
     return rgb, a_t[inside][order].reshape(height, width), d_t[inside][order].reshape(height, width)
 
 
-BACKENDS = ("numba", "torch", "dense")
-
-
 def composite(means2d, conics, colors, opacities, depths, bg, bins: TileBins, width: int, height: int,
-              backend: str = "numba"):
-    """Composite screen-space Gaussians into ``(rgb [H, W, 3], alpha [H, W], depth_sum [H, W])``."""
-    if backend == "numba":
-        return _NumbaComposite.apply(means2d, conics, colors, opacities, depths, bg, bins, width, height)
-    if backend == "torch":
-        return _TorchComposite.apply(means2d, conics, colors, opacities, depths, bg, bins, width, height)
-    if backend == "dense":
-        return composite_dense(means2d, conics, colors, opacities, depths, bg, bins, width, height)
-    raise ValueError(f"unknown compositing backend {backend!r}, expected one of {BACKENDS}")
+              backend: Backend | str = Backend.NUMBA):
+    """Composite screen-space Gaussians into ``(rgb [H, W, 3], alpha [H, W], depth_sum [H, W])``
+    with the ``numba``, ``torch`` or ``dense`` backend."""
+    impl = {Backend.NUMBA: _NumbaComposite.apply, Backend.TORCH: _TorchComposite.apply,
+            Backend.DENSE: composite_dense}.get(Backend.of(backend))
+    if impl is None:
+        raise ValueError(f"compositing has no {backend} backend (numba, torch, dense)")
+    return impl(means2d, conics, colors, opacities, depths, bg, bins, width, height)

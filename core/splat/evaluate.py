@@ -20,7 +20,8 @@ from .data import load_views, scene_extent, split_train_test
 from .loss import psnr, ssim
 from .model import params_from_gaussians, sh_of
 from .render import rasterize
-from .trainer import Background, background_of
+from .choices import Background
+from .trainer import background_of
 
 
 @dataclass

@@ -39,9 +39,9 @@ def _blur_numpy(maps, g):
 
 
 def _compiled_available(t: torch.Tensor) -> bool:
-    from .render import default_backend
+    from .choices import Backend, default_backend
 
-    return not t.is_cuda and default_backend() == "numba"
+    return not t.is_cuda and default_backend() is Backend.NUMBA
 
 
 def blur(maps: torch.Tensor, size: int = 11, sigma: float = 1.5, compiled: bool | None = None) -> torch.Tensor:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .choices import Backend, default_backend
 from .composite import composite
 from .project import project
 from .sh import sh_to_color
@@ -30,15 +31,6 @@ class RenderOutput:
     radii: Tensor  # [N, 2] int footprint half-extent in pixels, 0 where not visible
     visible: Tensor  # [N] bool
     depths: Tensor  # [N] camera-space z of the means
-
-
-def default_backend() -> str:
-    try:
-        import numba  # noqa: F401
-
-        return "numba"
-    except ImportError:
-        return "torch"
 
 
 def _check(means, quats, log_scales, opacity_logits, sh):
@@ -62,7 +54,7 @@ def _sh_count(sh) -> int:
 def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: Tensor, sh: Tensor,
               K: Tensor, cam_from_world: Tensor, width: int, height: int,
               background: Tensor | None = None, sh_degree: int | None = None,
-              backend: str | None = None, tile: int = TILE) -> RenderOutput:
+              backend: Backend | str | None = None, tile: int = TILE) -> RenderOutput:
     """Render N Gaussians (``means [N, 3]``, wxyz ``quats [N, 4]``, ``log_scales [N, 3]``,
     ``opacity_logits [N]``, ``sh [N, K, 3]`` or the pair (DC ``[N, 1, 3]``, rest
     ``[N, K − 1, 3]``) as the trainer stores them) through one camera (``K [3, 3]``,
@@ -75,10 +67,10 @@ def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: 
     if background is None:
         background = torch.zeros(3, dtype=means.dtype)
     degree = sh_degree if sh_degree is not None else int(round(_sh_count(sh) ** 0.5)) - 1
-    backend = backend or ("gsplat" if means.is_cuda else default_backend())
-    if isinstance(sh, tuple) and backend != "numba":
+    backend = Backend.of(backend) if backend else (Backend.GSPLAT if means.is_cuda else default_backend())
+    if isinstance(sh, tuple) and backend is not Backend.NUMBA:
         sh = torch.cat(sh, dim=1)
-    if backend == "gsplat":
+    if backend is Backend.GSPLAT:
         return _rasterize_gsplat(means, quats, log_scales, opacity_logits, sh, K, cam_from_world,
                                  width, height, background, degree)
     means2d, conics, colors, opacities, depths, radii = _screen_space(
@@ -86,7 +78,7 @@ def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: 
     if means2d.requires_grad:
         means2d.retain_grad()
     bins = bin_gaussians(means2d.detach(), radii, depths.detach(), width, height, tile,
-                         compiled=backend == "numba")
+                         compiled=backend is Backend.NUMBA)
     rgb, alpha, dsum = composite(means2d, conics, colors, opacities, depths, background,
                                  bins, width, height, backend)
     depth = torch.where(alpha > 0, dsum / alpha.clamp(min=1e-10), torch.zeros_like(dsum))
@@ -96,7 +88,7 @@ def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: 
 def _screen_space(means, quats, log_scales, opacity_logits, sh, K, cam_from_world, width, height,
                   degree, backend):
     """(means2d, conics, colors, opacities, depths, radii): fused numba kernel, or torch."""
-    if backend == "numba":
+    if backend is Backend.NUMBA:
         from .preprocess import Preprocess
 
         sh0, sh_rest = sh if isinstance(sh, tuple) else (sh[:, :1], sh[:, 1:])

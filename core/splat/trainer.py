@@ -8,7 +8,6 @@ curve) and ``OUT/config.json``.
 
 from __future__ import annotations
 
-import enum
 import json
 import math
 import time
@@ -26,37 +25,13 @@ from ..io.atomic import atomic_write, atomic_write_text
 from ..io.outdir import claim_output
 from ..io.ply import read_ply, write_ply
 from ..io.scene import read_scene
+from .choices import Background, Device
 from .data import View, load_views, scene_extent, split_train_test
 from .loss import photometric_loss, psnr, ssim
 from .model import gaussians_from_params, init_from_points, params_from_gaussians, random_points_in_view
 from .poses import CameraPoses, PoseConfig, blur, fit_increment
 from .render import rasterize
 from .strategy import DefaultStrategy, DensifyConfig
-
-class Background(str, enum.Enum):
-    """The colour behind the Gaussians (and under transparent photos)."""
-
-    WHITE = "white"
-    BLACK = "black"
-
-    def __str__(self) -> str:  # argparse shows choices by str()
-        return self.value
-
-    @property
-    def rgb(self) -> np.ndarray:
-        return np.full(3, 1.0 if self is Background.WHITE else 0.0, np.float32)
-
-
-class Device(str, enum.Enum):
-    """Torch device of the parameters and images."""
-
-    CPU = "cpu"
-    CUDA = "cuda"
-    MPS = "mps"
-
-    def __str__(self) -> str:
-        return self.value
-
 
 def background_of(value) -> Background:
     """``Background`` of a config value (enum or string); ``TesseraError`` if unknown."""

@@ -111,7 +111,7 @@ def test_installed_copy_sets_up_its_environment_and_runs_every_job(installed, ow
 
     # 3. the jobs, with an existing interpreter chosen (the project's) — as a user may
     p.python = sys.executable
-    from core.sfm.datasets import downscale_photos
+    from benchmarks.datasets import downscale_photos
 
     objects, collections = set(bpy.data.objects.keys()), set(bpy.data.collections.keys())
 

@@ -12,7 +12,7 @@ import bpy
 from core.cameras import cam_from_world_from_opengl, intrinsics_from_blender_lens, BlenderLens
 from core.io.transforms import read_transforms
 from core.sfm.align import rotation_angles, umeyama
-from core.sfm.datasets import downscale_photos, read_strecha_poses
+from benchmarks.datasets import downscale_photos, read_strecha_poses
 from tests.addon.helpers import addon_module, object_names
 
 

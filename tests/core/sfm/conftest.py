@@ -54,7 +54,7 @@ def synthetic(tmp_path_factory) -> MappedScene:
 
 @pytest.fixture(scope="session")
 def herz_photos(tmp_path_factory) -> tuple[Path, dict[str, np.ndarray]]:
-    from core.sfm.datasets import downscale_photos, read_strecha_poses
+    from benchmarks.datasets import downscale_photos, read_strecha_poses
 
     if not HERZ.is_dir():
         pytest.skip("reference data ../shared/data/strecha/Herz-Jesus-P8 is absent")

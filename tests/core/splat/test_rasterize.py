@@ -138,3 +138,18 @@ def test_shape_errors():
     params[1] = params[1][:, :3]
     with pytest.raises(ValueError, match=r"quats.shape=\(5, 3\), expected \(5, 4\)"):
         rasterize(*params, *camera(), 40, 32)
+
+
+def test_backend_names_and_errors():
+    """A backend by member or by name renders the same; a wrong name and a backend compositing
+    does not have fail naming the choices."""
+    from core.splat.choices import Backend
+
+    params = scene_tensors(n=8, seed=2)
+    by_name = rasterize(*params, *camera(), 24, 20, backend="torch").rgb
+    by_member = rasterize(*params, *camera(), 24, 20, backend=Backend.TORCH).rgb
+    assert torch.equal(by_name, by_member) and by_name.abs().sum() > 0
+    with pytest.raises(ValueError, match="unknown rasterizer backend 'cuda', expected one of numba, torch, dense"):
+        rasterize(*params, *camera(), 24, 20, backend="cuda")
+    with pytest.raises(ValueError, match="compositing has no gsplat backend"):
+        composite(*[None] * 7, 24, 20, Backend.GSPLAT)

@@ -1,4 +1,4 @@
-"""Ground truth of reference datasets for tests and benchmarks, and a photo downscaler.
+"""Ground truth of reference datasets for the benchmarks and tests, and a photo downscaler.
 
 Strecha et al. (2008) ``*.camera`` files: 26 numbers, K (9, row-major), distortion (3),
 R (9, row-major, camera-to-world rotation, i.e. ``world_from_cam``), C (3, centre), w h.
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import TesseraError
+from core.errors import TesseraError
 
 
 def read_strecha_camera(path: Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:

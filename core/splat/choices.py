@@ -1,0 +1,72 @@
+"""The splatting engine's choices as enums: rasterizer backend, torch device, background.
+
+numpy only (no torch), so that the add-on builds its menus from the same members."""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+
+
+class Backend(str, enum.Enum):
+    """Rasterizer backend. ``numba``: fused CPU kernels (default on CPU); ``torch``: the plain
+    torch twin; ``dense``: the naive all-tiles reference (autograd); ``gsplat``: CUDA."""
+
+    NUMBA = "numba"
+    TORCH = "torch"
+    DENSE = "dense"
+    GSPLAT = "gsplat"
+
+    def __str__(self) -> str:
+        return self.value
+
+    @classmethod
+    def of(cls, value: "Backend | str") -> "Backend":
+        """``value`` as a member; a ValueError naming the choices otherwise."""
+        try:
+            return cls(value)
+        except ValueError:
+            raise ValueError(f"unknown rasterizer backend {value!r}, expected one of "
+                             f"{', '.join(m.value for m in cls)}") from None
+
+
+def default_backend() -> Backend:
+    """``numba`` where it is installed, else the torch twin (on CPU tensors)."""
+    try:
+        import numba  # noqa: F401
+
+        return Backend.NUMBA
+    except ImportError:
+        return Backend.TORCH
+
+
+class Device(str, enum.Enum):
+    """Torch device of the parameters and images."""
+
+    CPU = "cpu"
+    CUDA = "cuda"
+    MPS = "mps"
+
+    def __str__(self) -> str:
+        return self.value
+
+    @property
+    def description(self) -> str:
+        """One line for menus (the add-on's preferences)."""
+        return {Device.CPU: "Run jobs on the CPU", Device.CUDA: "NVIDIA GPU (gsplat)",
+                Device.MPS: "Apple GPU"}[self]
+
+
+class Background(str, enum.Enum):
+    """The colour behind the Gaussians (and under transparent photos)."""
+
+    WHITE = "white"
+    BLACK = "black"
+
+    def __str__(self) -> str:  # argparse shows choices by str()
+        return self.value
+
+    @property
+    def rgb(self) -> np.ndarray:
+        return np.full(3, 1.0 if self is Background.WHITE else 0.0, np.float32)
