@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..core.errors import TesseraError
+from ..core.io.transforms import read_json
 from . import jobs, training
 from .cameras_import import create_cameras, read_camera_source
 from .training import Outcome, cancel, current_job  # noqa: F401  (the job-operator api)
@@ -46,10 +47,11 @@ def tick(context) -> Outcome:
         return Outcome(state, job.error if state is jobs.State.FAILED else "reconstruction cancelled")
     try:
         coll = import_reconstruction(context, job.request.out_dir)
+        warnings = tuple(read_json(Path(job.request.out_dir) / "report.json", "the SfM report").get("warnings", []))
     except (TesseraError, OSError) as e:
         return Outcome(jobs.State.FAILED, f"reconstruction finished but cannot be imported: {e}")
     n = sum(1 for o in coll.objects if o.type == "CAMERA")
-    return Outcome(state, f"reconstructed {n} cameras into {job.request.out_dir}")
+    return Outcome(state, f"reconstructed {n} cameras into {job.request.out_dir}", warnings=warnings)
 
 
 def import_reconstruction(context, out_dir: Path):

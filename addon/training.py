@@ -22,6 +22,7 @@ class Outcome:
     state: jobs.State
     message: str = ""
     object: bpy.types.Object | None = None
+    warnings: tuple[str, ...] = ()  # shown as warnings beside the message (e.g. photos left out)
 
 
 def key(scene) -> int:

@@ -79,6 +79,8 @@ def _sfm(args) -> int:
     report = run_sfm(dataclass_from_args(SfmConfig, args))
     for name, why in report.get("skipped", {}).items():
         print(f"warning: skipped {name}: {why}", file=sys.stderr)
+    for line in report.get("warnings", []):
+        print(f"warning: {line}", file=sys.stderr)
     print(summary_line(report, args.out))
     return 0
 

@@ -35,8 +35,8 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls, prefix: str = 
         elif isinstance(typ, type) and issubclass(typ, enum.Enum):
             parser.add_argument(opt, type=_enum_parser(typ), default=default, required=required,
                                 metavar="{" + ",".join(str(m.value) for m in typ) + "}", **kw)
-        else:
-            conv = Path if typ is Path else typ
+        else:  # a type with ``parse`` (text → value), Path, or a scalar type
+            conv = getattr(typ, "parse", None) or (Path if typ is Path else typ)
             parser.add_argument(opt, type=conv, default=default, required=required, **kw)
 
 
@@ -75,6 +75,8 @@ def to_jsonable(obj):
         return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
     if isinstance(obj, Path):
         return str(obj)
+    if hasattr(obj, "to_json"):
+        return obj.to_json()
     if isinstance(obj, enum.Enum):
         return obj.value
     return obj

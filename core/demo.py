@@ -43,13 +43,13 @@ def render_photos(out: Path) -> Path:
 
 def recover_cameras(capture: Path, out: Path) -> dict:
     """Structure from motion on the photos alone (+ EXIF GPS): the scene folder ``out``."""
-    from .sfm.config import Method, SfmConfig
+    from .sfm.config import Method, Priors, SfmConfig
     from .sfm.pipeline import run_sfm, summary_line
 
     if (out / "report.json").is_file():  # resumable: the scene folder is written atomically
         return json.loads((out / "report.json").read_text())
-    report = run_sfm(SfmConfig(images=capture / "images", out=out, method=Method.ADAPTIVE, priors="exif",
-                               workers=2, cluster_size=16))
+    report = run_sfm(SfmConfig(images=capture / "images", out=out, method=Method.ADAPTIVE,
+                               priors=Priors(exif=True), workers=2, cluster_size=16))
     print(summary_line(report, out))
     return report
 

@@ -101,6 +101,8 @@ class JobOperator:
         self._close(context)
 
     def _finish(self, outcome):
+        for line in outcome.warnings:
+            self.report({"WARNING"}, line)
         if outcome.state is State.DONE:
             self.report({"INFO"}, outcome.message)
             return {"FINISHED"}

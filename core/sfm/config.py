@@ -29,6 +29,46 @@ class Method(enum.Enum):
                 Method.ADAPTIVE: "Divide and conquer guided by global SfM (AdaSfM)"}[self]
 
 
+class Priors:
+    """What ``--priors`` names: nothing, the photos' EXIF GPS (``exif``), or a JSON file
+    ``{image_name: [x, y, z]}`` (any other text is its path)."""
+
+    __slots__ = ("exif", "file")
+
+    def __init__(self, exif: bool = False, file: Path | None = None):
+        if exif and file is not None:
+            raise ValueError("priors come from EXIF or from a file, not both")
+        self.exif, self.file = exif, None if file is None else Path(file)
+
+    @classmethod
+    def parse(cls, text: "str | Path | Priors") -> "Priors":
+        """``''`` → none, ``'exif'`` → EXIF GPS, else a file path."""
+        if isinstance(text, Priors):
+            return text
+        text = str(text)
+        return cls() if not text else cls(exif=True) if text == "exif" else cls(file=Path(text))
+
+    def __bool__(self) -> bool:
+        return self.exif or self.file is not None
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Priors) and (self.exif, self.file) == (other.exif, other.file)
+
+    def __hash__(self) -> int:
+        return hash((self.exif, self.file))
+
+    def __str__(self) -> str:  # the option's text (a file named exif is ./exif)
+        if self.exif or self.file is None:
+            return "exif" if self.exif else ""
+        return f"./{self.file}" if str(self.file) == "exif" else str(self.file)
+
+    def __repr__(self) -> str:
+        return f"Priors.parse({str(self)!r})"
+
+    def to_json(self) -> str:
+        return str(self)
+
+
 @dataclass
 class SfmConfig:
     """Structure from motion on a folder of photos, written as a scene folder."""
@@ -36,7 +76,8 @@ class SfmConfig:
     images: Path = field(help="folder of input photos (PNG/JPEG), searched recursively")
     out: Path = field(help="output scene folder (images/, sparse/0, transforms.json, report.json)")
     method: Method = field(Method.ADAPTIVE, help="mapping backend")
-    priors: str = field("", help="position priors: a JSON file {image_name: [x, y, z]} or 'exif' (GPS)")
+    priors: Priors = field(Priors(), help="position priors: a JSON file {image_name: [x, y, z]} or 'exif' "
+                           "(the photos' GPS)")
     prior_sigma: float = field(3.0, help="standard deviation of the position priors (their units, metres for GPS) "
                                "in the final bundle adjustment; 0: priors only choose pairs and the frame", ge=0)
     workers: int = field(1, help="processes mapping clusters in parallel (adaptive, hierarchical)", ge=1)
@@ -47,6 +88,8 @@ class SfmConfig:
     single_camera: bool = field(True, help="all photos share one camera (same intrinsics)")
     exhaustive_max: int = field(50, help="match every pair up to this many images; above, neighbours only", ge=0)
     knn: int = field(12, help="pairs with each image's nearest neighbours by prior position", ge=0)
+    retrieval: int = field(15, help="pairs with each image's most similar images by appearance (VLAD of its "
+                           "SIFT features; large sets, with or without priors; 0: off)", ge=0)
     sequential: int = field(4, help="pairs with this many next images in file order (large sets)", ge=0)
     max_pair_distance: float = field(0.0, help="drop pairs farther apart (prior positions, metres; 0: auto)", ge=0)
     min_inliers: int = field(15, help="verified matches for a pair to count", ge=1)
@@ -54,6 +97,11 @@ class SfmConfig:
     overlap: float = field(0.3, help="adaptive: overlap images added per cluster, fraction of its size", ge=0, le=1)
     guidance_max: int = field(60, help="adaptive: the global mapper's guidance uses at most this many images, "
                               "spread over the capture (0: all)", ge=0)
+    min_registered: float = field(0.0, help="exit with status 2 when fewer than this fraction of the photos is "
+                                  "registered (the scene is still written; a warning below 0.9 either way)",
+                                  ge=0, le=1)
+    single_max: int = field(100, help="adaptive: up to this many photos, one incremental model (clusters and "
+                            "guidance cost more than they save on small sets)", ge=0)
     covisible: int = field(0, help="adaptive: after the merge, match each image with up to this many images "
                            "its recovered view overlaps but that were not matched (0: off)", ge=0)
     undistort: bool = field(True, help="write undistorted PINHOLE images (else the photos and model as is)")
@@ -62,3 +110,6 @@ class SfmConfig:
                                 "progress bar); the summary line still ends the output")
     verbose: bool = field(False, help="show COLMAP's log on stderr as well (it is always written to OUT/logs)")
     rank_timeout_s: float = field(7200.0, help="under torchrun: how long a rank waits for the others, seconds", gt=0)
+
+    def __post_init__(self):
+        self.priors = Priors.parse(self.priors)  # callers may give the option's text

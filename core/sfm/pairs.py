@@ -1,6 +1,7 @@
 """Which image pairs to match: all of them for small sets; for large ones each image's
-nearest neighbours by prior position plus its next images in file order; pairs whose
-priors put them implausibly far apart are dropped. numpy only; pairs are index pairs
+nearest neighbours by prior position, its most similar images by appearance (``retrieval``)
+and its next images in file order; pairs whose priors put them implausibly far apart are
+dropped. numpy only; pairs are index pairs
 ``[M, 2]`` (i < j) into the list of image names."""
 
 from __future__ import annotations
@@ -61,20 +62,24 @@ def plausible(pairs: np.ndarray, positions: np.ndarray, known: np.ndarray, max_d
 
 
 def choose_pairs(n: int, positions: np.ndarray | None, exhaustive_max: int, knn: int, window: int,
-                 max_distance: float = 0.0) -> tuple[np.ndarray, dict]:
+                 max_distance: float = 0.0, similar: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """Pairs ``[M, 2]`` to match among ``n`` images, and statistics of how they were chosen.
 
-    ``positions [n, 3]`` are prior positions (NaN rows: no prior), or None.
+    ``positions [n, 3]`` are prior positions (NaN rows: no prior), or None; ``similar [K, 2]``
+    candidate pairs by appearance (image retrieval), merged in for large sets.
     """
     known = np.zeros(n, bool) if positions is None else np.isfinite(positions).all(axis=1)
     positions = np.zeros((n, 3)) if positions is None else np.where(known[:, None], positions, 0.0)
+    similar = np.zeros((0, 2), np.int64) if similar is None else similar
     if n <= exhaustive_max:
-        pairs = exhaustive_pairs(n)
+        pairs, strategy = exhaustive_pairs(n), "exhaustive"
     else:
-        pairs = unique_pairs(np.vstack([sequential_pairs(n, window), knn_pairs(positions, known, knn)]))
+        by_prior = knn_pairs(positions, known, knn)
+        pairs = unique_pairs(np.vstack([sequential_pairs(n, window), by_prior, similar]))
+        strategy = "+".join(["sequential"] + ["priors-knn"] * bool(len(by_prior)) + ["retrieval"] * bool(len(similar)))
     limit = max_distance if max_distance > 0 else auto_max_distance(positions, known, knn)
     keep = plausible(pairs, positions, known, limit) if known.any() else np.ones(len(pairs), bool)
     stats = {"candidates": int(len(pairs)), "rejected_by_priors": int((~keep).sum()),
              "max_pair_distance": None if not np.isfinite(limit) else float(limit),
-             "strategy": "exhaustive" if n <= exhaustive_max else "knn+sequential"}
+             "strategy": strategy, "exhaustive_count": n * (n - 1) // 2}
     return pairs[keep], stats

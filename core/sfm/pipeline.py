@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import validate
+from ..errors import TesseraError
 from ..io.outdir import WORK, claim_output
 from .align import AlignConfig, align_sim3
 from .config import Method, SfmConfig
@@ -15,12 +16,14 @@ from .distributed import ClusterGroup, launched
 from .inputs import Photos, find_photos
 from .logs import colmap_logs
 from .mapping import MapperConfig, map_global, map_hierarchical, map_incremental, require
-from .matching import database_stats, extract, match
+from .coverage import coverage, coverage_warnings
+from .matching import database_stats, extract, match, view_graph
 from .output import write_scene
 from .pairs import choose_pairs
 from .poses import camera_poses, centers, to_pycolmap
 from .prior_ba import prior_bundle_adjustment
 from .priors import read_priors
+from .retrieval import retrieval_pairs
 from .report import Report, json_lines, reconstruction_stats
 
 
@@ -37,8 +40,11 @@ def features_and_matches(db: Path, work: Path, photos: Photos, priors: dict, cfg
     with report.stage("extraction"):
         extract(db, photos, cfg)
     with report.stage("pairs"):
+        similar = None
+        if len(photos.names) > cfg.exhaustive_max and cfg.retrieval > 0:
+            similar = retrieval_pairs(db, photos.names, cfg.retrieval, cfg.seed)
         pairs, stats = choose_pairs(len(photos.names), prior_array(photos.names, priors), cfg.exhaustive_max,
-                                    cfg.knn, cfg.sequential, cfg.max_pair_distance)
+                                    cfg.knn, cfg.sequential, cfg.max_pair_distance, similar)
     report.stats["pairs"] = stats | {"matched": int(len(pairs))}
     with report.stage("matching"):
         match(db, photos.names, pairs, work, cfg)
@@ -50,7 +56,14 @@ def map_scene(db: Path, image_dir: Path, names: list[str], priors: dict, work: P
     """The chosen backend's reconstruction of the database's images (pycolmap Reconstruction);
     ``cluster_mapper``: how adaptive maps its clusters (see ``map_adaptive``)."""
     mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
-    if cfg.method is Method.ADAPTIVE:  # times its own stages
+    single = cfg.method is Method.ADAPTIVE and len(names) <= cfg.single_max
+    if cfg.method is Method.ADAPTIVE:
+        report.stats["adaptive_path"] = (f"one incremental model ({len(names)} photos <= --single-max "
+                                         f"{cfg.single_max})" if single else "clusters")
+    if single:
+        with report.stage("mapping"):
+            rec = map_incremental(db, image_dir, work / "incremental", mcfg)
+    elif cfg.method is Method.ADAPTIVE:  # times its own stages
         from .adaptive import map_adaptive
 
         rec = map_adaptive(db, image_dir, names, priors, work / "adaptive", cfg, report, cluster_mapper)
@@ -106,11 +119,22 @@ def _run_sfm(cfg: SfmConfig, cluster_mapper) -> dict:
         priors = read_priors(cfg.priors, photos.root, photos.names, photos.skipped)
     report.stats.update(method=cfg.method.value, photos=len(photos.names), skipped=photos.skipped,
                         priors=len(priors))
-    inputs = [cfg.images] + ([Path(cfg.priors)] if cfg.priors not in ("", "exif") else [])
+    inputs = [cfg.images] + ([cfg.priors.file] if cfg.priors.file else [])
     with claim_output(cfg.out, "sfm", inputs, inside_ok=False):
         result = _reconstruct(cfg, photos, priors, report, cluster_mapper)
     report.finished()
+    require_coverage(result, cfg)
     return result
+
+
+def require_coverage(report: dict, cfg: SfmConfig) -> None:
+    """``TesseraError`` (exit status 2) when fewer than ``--min-registered`` of the photos were
+    registered; the scene folder of those that were is written already."""
+    cov = report["coverage"]
+    if cov["registered"] < cfg.min_registered * cov["photos"]:
+        why = "; ".join(report["warnings"]) or "see report.json"
+        raise TesseraError(f"registered {cov['registered']}/{cov['photos']} photos, below --min-registered "
+                           f"{cfg.min_registered:g} ({why}); the scene of the registered ones is written", cfg.out)
 
 
 def _reconstruct(cfg: SfmConfig, photos: Photos, priors: dict, report: Report, cluster_mapper) -> dict:
@@ -131,7 +155,10 @@ def _reconstruct(cfg: SfmConfig, photos: Photos, priors: dict, report: Report, c
                         report.stats["prior_bundle_adjustment"] = prior_bundle_adjustment(rec, priors,
                                                                                           cfg.prior_sigma)
             report.stats["reconstruction"] = reconstruction_stats(rec)
-            report.stats["unregistered"] = sorted(set(photos.names) - set(camera_poses(rec)))
+            registered = set(camera_poses(rec))
+            report.stats["unregistered"] = sorted(set(photos.names) - registered)
+            report.stats["coverage"] = coverage(view_graph(db, cfg.min_inliers), photos.names, registered)
+            report.stats["warnings"] = coverage_warnings(report.stats["coverage"])
             with report.stage("output"):
                 write_scene(Path(cfg.out), work, rec, photos.root, report.as_json(), cfg.undistort)
     finally:

@@ -15,6 +15,7 @@ import numpy as np
 from ..errors import TesseraError
 from ..geo import GeoOrigin, exif_latlonalt, local_from_latlonalt
 from ..io.transforms import read_json
+from .config import Priors
 
 def priors_from_exif(root: Path, names: list[str]) -> dict[str, np.ndarray]:
     """Local ENU positions of the photos with EXIF GPS; raises if none has any."""
@@ -64,13 +65,14 @@ def _is_numeric(value) -> bool:
     return isinstance(value, list) and all(number(x) for x in value)
 
 
-def read_priors(spec: str, root: Path, names: list[str], skipped=()) -> dict[str, np.ndarray]:
-    """Priors from ``spec`` ('' none, 'exif', or a file path) for the usable photos ``names``."""
-    if not spec:
-        return {}
-    if spec == "exif":
+def read_priors(spec: Priors | str, root: Path, names: list[str], skipped=()) -> dict[str, np.ndarray]:
+    """Priors named by ``spec`` (none, EXIF GPS, or a file) for the usable photos ``names``."""
+    spec = Priors.parse(spec)
+    if spec.exif:
         return priors_from_exif(root, names)
-    path = Path(spec)
+    if spec.file is None:
+        return {}
+    path = spec.file
     if not path.is_file():
         raise TesseraError("priors file does not exist", path)
     return priors_from_file(path, names, skipped)

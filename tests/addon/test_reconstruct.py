@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image, ImageFilter
 
 import bpy
 from core.cameras import cam_from_world_from_opengl, intrinsics_from_blender_lens, BlenderLens
@@ -26,6 +27,8 @@ def test_reconstruct_herz_jesus_cameras_match_ground_truth(reconstruction, share
     herz = shared_data / "strecha" / "Herz-Jesus-P8"
     photos = tmp_path / "photos"
     downscale_photos(herz / "images", photos, 480)
+    noise = (np.random.default_rng(0).random((320, 480, 3)) * 255).astype(np.uint8)
+    Image.fromarray(noise).filter(ImageFilter.GaussianBlur(2)).save(photos / "unrelated.jpg")  # left out
     s = bpy.context.scene.tessera_sfm
     s.images_dir, s.out_dir, s.method = str(photos), str(tmp_path / "scene"), "incremental"
     # the operator's loop (execute), recording the progress the panel and status bar show
@@ -37,6 +40,7 @@ def test_reconstruct_herz_jesus_cameras_match_ground_truth(reconstruction, share
             seen.append((p.fraction, p.text))
         time.sleep(0.05)
     assert outcome.state is reconstruction.jobs.State.DONE, outcome.message
+    assert outcome.warnings and outcome.warnings[0].startswith("only 8/9 photos registered: 1 has no verified pair")
     print("progress recorded:", seen)
     fractions = [f for f, _ in seen]
     assert fractions == sorted(fractions) and fractions[-1] > 0.5, seen  # rises, never falls

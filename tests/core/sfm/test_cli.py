@@ -25,7 +25,8 @@ def _photos_with_corrupt(herz_photos, tmp_path):
 def test_cli_writes_a_scene_folder(herz_photos, tmp_path, capsys):
     photos = _photos_with_corrupt(herz_photos, tmp_path)
     out = tmp_path / "scene"
-    assert main(["sfm", "--images", str(photos), "--out", str(out), "--threads", "2", "--progress-json"]) == 0
+    argv = ["sfm", "--images", str(photos), "--out", str(out), "--threads", "2", "--progress-json", "--single-max", "0"]
+    assert main(argv) == 0
     captured = capsys.readouterr()
     assert "registered 8/8 photos, 1 skipped" in captured.out
     records = [json.loads(ln) for ln in captured.out.splitlines() if ln.startswith("{")]
@@ -187,3 +188,37 @@ def test_images_option_pointing_at_a_file(tmp_path, capsys):
     f.write_bytes(b"x")
     err = _run_error(["sfm", "--images", str(f), "--out", str(tmp_path / "o")], capsys)
     assert "must be a folder of photos, this is a file" in err and not (tmp_path / "o").exists()
+
+
+def test_shuffled_photos_without_priors_pair_by_retrieval_and_left_out_photos_are_reported(
+        herz_photos, tmp_path, capsys):
+    """No priors, names shuffled, no exhaustive or sequential pairs: retrieval alone pairs the
+    8 Herz-Jesus photos; 3 unrelated photos are left out, named with the cause, and
+    --min-registered 0.9 makes that exit status 2 with the scene of the 8 written."""
+    from PIL import Image, ImageFilter
+
+    root, truth = herz_photos
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    rng = np.random.default_rng(0)
+    names = {}
+    for k, name in zip(rng.permutation(len(truth)), sorted(truth)):
+        names[f"img_{k:02d}.jpg"] = name
+        shutil.copy2(root / name, photos / f"img_{k:02d}.jpg")
+    for k in range(3):  # textured, but nothing like the church or each other
+        noise = (np.random.default_rng(10 + k).random((213, 320, 3)) * 255).astype(np.uint8)
+        Image.fromarray(noise).filter(ImageFilter.GaussianBlur(2)).save(photos / f"other_{k}.jpg")
+    out = tmp_path / "scene"
+    argv = ["sfm", "--images", str(photos), "--out", str(out), "--threads", "2", "--exhaustive-max", "0",
+            "--sequential", "0", "--retrieval", "3", "--min-registered", "0.9"]
+    err = _run_error(argv, capsys)
+    assert "registered 8/11 photos, below --min-registered 0.9" in err
+    assert "only 8/11 photos registered: 3 have no verified pair" in err, err
+    report = json.loads((out / "report.json").read_text())
+    assert report["pairs"]["strategy"] == "sequential+retrieval" and report["pairs"]["matched"] <= 33
+    assert report["adaptive_path"].startswith("one incremental model (11 photos")
+    assert sorted(report["coverage"]["no_verified_pair"]) == ["other_0.jpg", "other_1.jpg", "other_2.jpg"]
+    scene = read_scene(out)
+    errors = compare_poses({f.name: f.camera.cam_from_world for f in scene.frames},
+                           {new: truth[old] for new, old in names.items()})
+    assert errors["registered"] == 8 and np.max(errors["rotation_deg"]) < 1.0

@@ -40,7 +40,7 @@ def test_clusters_are_mapped_on_every_rank(herz_photos, tmp_path):
     root, truth = herz_photos
     out = tmp_path / "scene"
     argv = ["sfm", "--images", str(root), "--out", str(out), "--method", "adaptive", "--cluster-size", "4",
-            "--threads", "1", "--rank-timeout-s", "300"]
+            "--single-max", "0", "--threads", "1", "--rank-timeout-s", "300"]
     procs = _launch(argv, 2)
     results = [p.communicate(timeout=600) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [r[1][-2000:] for r in results]

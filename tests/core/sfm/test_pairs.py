@@ -32,7 +32,7 @@ def test_large_sets_use_prior_neighbours_and_sequence():
     order = np.argsort(positions[:, 0])  # spatial neighbours are paired whatever the file order
     for a, b in zip(order[:-1], order[1:]):
         assert tuple(sorted((int(a), int(b)))) in got
-    assert stats["strategy"] == "knn+sequential" and stats["rejected_by_priors"] > 0
+    assert stats["strategy"] == "sequential+priors-knn" and stats["rejected_by_priors"] > 0
     assert len(pairs) < n * 4
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -108,3 +109,29 @@ def test_prior_bundle_adjustment_needs_three_priors():
     rec = _synthetic_model()
     name = next(iter(rec.images.values())).name
     assert prior_bundle_adjustment(rec, {name: np.zeros(3)}, 1.0) == {"images_with_priors": 1, "applied": False}
+
+
+def test_priors_option_is_parsed_into_its_kind(tmp_path):
+    """``--priors``: '' → none, 'exif' → the photos' GPS, anything else → a file (a file named
+    exif is ./exif); the text round-trips through the saved config."""
+    import argparse
+
+    from core.config import add_dataclass_arguments, dataclass_from_args, to_jsonable
+    from core.sfm.config import Priors, SfmConfig
+
+    parser = argparse.ArgumentParser()
+    add_dataclass_arguments(parser, SfmConfig)
+
+    def parsed(*extra):
+        return dataclass_from_args(SfmConfig, parser.parse_args(["--images", "a", "--out", "b", *extra])).priors
+
+    assert not parsed() and parsed() == Priors()
+    assert parsed("--priors", "exif") == Priors(exif=True) and parsed("--priors", "exif").file is None
+    assert parsed("--priors", str(tmp_path / "p.json")) == Priors(file=tmp_path / "p.json")
+    named_exif = parsed("--priors", "./exif")
+    assert named_exif.file == Path("exif") and not named_exif.exif and str(named_exif) == "./exif"
+    for text in ["", "exif", "./exif", str(tmp_path / "p.json")]:
+        cfg = SfmConfig(images=Path("a"), out=Path("b"), priors=text)  # callers may pass the text
+        assert Priors.parse(to_jsonable(cfg)["priors"]) == cfg.priors == Priors.parse(text)
+    with pytest.raises(ValueError, match="not both"):
+        Priors(exif=True, file=tmp_path)

@@ -1,0 +1,115 @@
+"""Image retrieval for pair selection without position priors: a VLAD descriptor per photo
+built from the SIFT features SfM has already extracted, and each photo's most similar photos
+as candidate pairs.
+
+VLAD (Jégou et al., CVPR 2010) with the usual refinements: RootSIFT input (Arandjelović &
+Zisserman, 2012), residuals summed per visual word, intra-normalised per word (Arandjelović
+& Zisserman, 2013), signed square root, L2. The vocabulary is k-means on a sample of the
+photos' own descriptors (seeded), so nothing is shipped or fetched. numpy only; the
+database is read through pycolmap.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+WORDS = 64  # visual words: VLAD dimension 64 x 128
+SAMPLE_PER_IMAGE = 200  # descriptors per photo for the vocabulary
+SAMPLE_MAX = 40_000  # descriptors in all for the vocabulary
+KMEANS_ITERATIONS = 12
+
+
+def root_sift(desc: np.ndarray) -> np.ndarray:
+    """RootSIFT ``[K, 128]`` float32 of SIFT descriptors ``[K, 128]`` (uint8 or float):
+    L1-normalised, then the square root (Hellinger kernel as a dot product)."""
+    d = np.asarray(desc, np.float32)
+    return np.sqrt(d / np.maximum(d.sum(1, keepdims=True), 1e-12))
+
+
+def nearest_word(desc: np.ndarray, words: np.ndarray, chunk: int = 8192) -> np.ndarray:
+    """Index ``[K]`` of the nearest of ``words [W, D]`` for each of ``desc [K, D]``."""
+    out = np.empty(len(desc), np.int64)
+    w2 = (words ** 2).sum(1)
+    for s in range(0, len(desc), chunk):
+        out[s:s + chunk] = np.argmin(w2[None] - 2.0 * desc[s:s + chunk] @ words.T, axis=1)
+    return out
+
+
+def kmeans(x: np.ndarray, k: int, iterations: int, seed: int) -> np.ndarray:
+    """``k`` centres ``[k, D]`` of ``x [N, D]``: k-means++ seeding, then Lloyd iterations
+    (an emptied centre is moved to a random point)."""
+    rng = np.random.default_rng(seed)
+    k = min(k, len(x))
+    centres = [x[rng.integers(len(x))]]
+    d2 = ((x - centres[0]) ** 2).sum(1)
+    for _ in range(1, k):
+        centres.append(x[rng.choice(len(x), p=d2 / d2.sum())] if d2.sum() > 0 else x[rng.integers(len(x))])
+        d2 = np.minimum(d2, ((x - centres[-1]) ** 2).sum(1))
+    c = np.array(centres)
+    for _ in range(iterations):
+        label = nearest_word(x, c)
+        counts = np.bincount(label, minlength=k)
+        sums = np.zeros_like(c)
+        np.add.at(sums, label, x)
+        empty = counts == 0
+        c = np.where(empty[:, None], x[rng.integers(len(x), size=k)], sums / np.maximum(counts, 1)[:, None])
+    return c
+
+
+def vocabulary(descriptors: list[np.ndarray], seed: int = 0, words: int = WORDS) -> np.ndarray:
+    """Visual words ``[W, 128]`` from a seeded sample of every photo's RootSIFT descriptors."""
+    rng = np.random.default_rng(seed)
+    per = max(1, min(SAMPLE_PER_IMAGE, SAMPLE_MAX // max(1, len(descriptors))))
+    sample = [d[rng.choice(len(d), size=min(per, len(d)), replace=False)] for d in descriptors if len(d)]
+    return kmeans(np.concatenate(sample), words, KMEANS_ITERATIONS, seed)
+
+
+def vlad(desc: np.ndarray, words: np.ndarray) -> np.ndarray:
+    """VLAD vector ``[W * D]`` (unit length; zero for a photo without features) of one photo's
+    RootSIFT ``desc [K, D]``."""
+    v = np.zeros_like(words)
+    if len(desc):
+        label = nearest_word(desc, words)
+        np.add.at(v, label, desc - words[label])
+    v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)  # intra-normalisation
+    v = np.sign(v) * np.sqrt(np.abs(v))
+    v = v.ravel()
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+def most_similar(vectors: np.ndarray, k: int) -> np.ndarray:
+    """Pairs ``[N * k', 2]``: each row of ``vectors [N, D]`` (unit length) with its ``k'`` =
+    min(k, N - 1) most similar others by dot product."""
+    n = len(vectors)
+    k = min(k, n - 1)
+    if k <= 0:
+        return np.zeros((0, 2), np.int64)
+    sim = vectors @ vectors.T
+    np.fill_diagonal(sim, -np.inf)
+    nn = np.argpartition(-sim, k - 1, axis=1)[:, :k]
+    return np.stack([np.repeat(np.arange(n), k), nn.ravel()], axis=1).astype(np.int64)
+
+
+def read_descriptors(db_path: Path, names: list[str]) -> list[np.ndarray]:
+    """RootSIFT descriptors ``[K_i, 128]`` of each photo of ``names``, from the database."""
+    import pycolmap
+
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        out = []
+        for name in names:
+            image = db.read_image_with_name(name)
+            out.append(root_sift(np.asarray(db.read_descriptors(image.image_id).data)))
+        return out
+    finally:
+        db.close()
+
+
+def retrieval_pairs(db_path: Path, names: list[str], k: int, seed: int = 0) -> np.ndarray:
+    """Each photo of ``names`` with its ``k`` most similar by VLAD: pairs ``[M, 2]`` of indices
+    into ``names`` (not deduplicated)."""
+    descriptors = read_descriptors(db_path, names)
+    words = vocabulary(descriptors, seed)
+    return most_similar(np.array([vlad(d, words) for d in descriptors]), k)
