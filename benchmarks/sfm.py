@@ -6,6 +6,8 @@
 Datasets:
 - ``herz``: Strecha's Herz-Jesus-P8 (8 photos, 3072x2048, ../shared/data/strecha), downscaled
   to ``--herz-size`` pixels; truth from ``gt_dense_cameras``.
+- ``aerial-shuffled``: the same photos under shuffled names and without priors (#15: pairs
+  from retrieval, no GPS).
 - ``aerial``: a datagen town seen from the air (``--aerial-images`` >= 200 photos at
   ``--aerial-resolution``, noisy GPS priors with ``--gps-sigma`` m), rendered into
   ``--out``/aerial_N_RESpx_gpsSIGMA if absent (about 1-2 s per 256-pixel photo on 2 cores; slow).
@@ -70,6 +72,22 @@ def aerial(out: Path, n: int, resolution: int, gps_sigma: float) -> Dataset:
     return Dataset("aerial", folder / "images", truth, Priors(file=folder / "priors.json"))
 
 
+def shuffled(ds: Dataset, out: Path, seed: int = 0) -> Dataset:
+    """``ds`` as a careless capture: file names shuffled, no priors (JPEG EXIF GPS is not
+    read without ``--priors exif``), the photos linked, not copied."""
+    names = sorted(p.name for p in ds.images.iterdir())
+    order = np.random.default_rng(seed).permutation(len(names))
+    images = out / f"{ds.name}_shuffled" / "images"
+    images.mkdir(parents=True, exist_ok=True)
+    truth = {}
+    for k, name in zip(order, names):
+        new = f"photo_{k:04d}{Path(name).suffix}"
+        if not (images / new).exists():
+            (images / new).symlink_to((ds.images / name).resolve())
+        truth[new] = ds.truth[name]
+    return Dataset(f"{ds.name}-shuffled-nogps", images, truth, Priors())
+
+
 def prepare(ds: Dataset, work: Path, args, exhaustive: bool = False):
     """Features and verified matches of a dataset: (database, config, photos, priors, seconds).
     ``exhaustive``: every pair, whatever the priors say."""
@@ -91,7 +109,8 @@ def prepare(ds: Dataset, work: Path, args, exhaustive: bool = False):
         db.unlink()
     report = Report()
     features_and_matches(db, work, photos, priors, cfg, report)
-    return db, cfg, photos, priors, report.timings["extraction"] + report.timings["matching"]
+    seconds = report.timings["extraction"] + report.timings["pairs"] + report.timings["matching"]
+    return db, cfg, photos, priors, seconds, report.stats["pairs"]
 
 
 def map_method(method: str, db: Path, cfg, photos, priors, work: Path):
@@ -129,24 +148,33 @@ def run(ds: Dataset, methods: list[str], out: Path, args) -> list[dict]:
 
     pycolmap.logging.minloglevel = 2
     work = out / f"work_{ds.name}"
-    db, cfg, photos, priors, prep_s = prepare(ds, work, args)
-    rows = [_run_method(ds, method, db, cfg, photos, priors, prep_s, work / method) for method in methods]
+    db, cfg, photos, priors, prep_s, pairs = prepare(ds, work, args)
+    print(f"{ds.name}: {pairs['matched']} pairs matched ({pairs['strategy']}), "
+          f"{pairs['matched'] / max(1, pairs['exhaustive_count']):.1%} of all {pairs['exhaustive_count']}", flush=True)
+    rows = [_run_method(ds, method, db, cfg, photos, priors, (prep_s, pairs), work / method) for method in methods]
     n = len(photos.names)
     if n > cfg.exhaustive_max and "incremental" in methods:
         work_x = out / f"work_{ds.name}_exhaustive"
-        db_x, cfg_x, _, _, prep_x = prepare(ds, work_x, args, exhaustive=True)
-        base = _run_method(ds, "incremental", db_x, cfg_x, photos, priors, prep_x, work_x / "incremental")
-        base["method"] = "incremental-exhaustive"
+        db_x, cfg_x, _, _, prep_x, pairs_x = prepare(ds, work_x, args, exhaustive=True)
+        base = _run_method(ds, "incremental", db_x, cfg_x, photos, priors, (prep_x, pairs_x), work_x / "incremental",
+                           label="incremental-exhaustive")
         rows.append(base)
-        for r in rows:
-            if r["method"].startswith("adaptive") and r["registered"]:
+        for r in rows[:-1]:
+            if r["registered"]:
                 print(f"{ds.name}: {r['method']} end to end {base['total_s'] / r['total_s']:.2f}x faster than "
-                      f"incremental with exhaustive matching ({r['total_s']:.1f} s vs {base['total_s']:.1f} s)",
-                      flush=True)
+                      f"incremental with exhaustive matching ({r['total_s']:.1f} s vs {base['total_s']:.1f} s), "
+                      f"{r['pairs']} pairs vs {base['pairs']} ({r['pairs'] / base['pairs']:.1%}), median rotation "
+                      f"error {_deg(r)} vs {_deg(base)}", flush=True)
     return rows
 
 
-def _run_method(ds, method, db, cfg, photos, priors, prep_s, work: Path) -> dict:
+def _deg(row: dict) -> str:
+    return "-" if row["rotation_deg"] is None else f"{row['rotation_deg']:.3f} deg"
+
+
+def _run_method(ds, method, db, cfg, photos, priors, prepared: tuple[float, dict], work: Path,
+                label: str | None = None) -> dict:
+    prep_s, pairs = prepared
     start = time.perf_counter()
     try:
         rec = map_method(method, db, cfg, photos, priors, work)
@@ -154,8 +182,9 @@ def _run_method(ds, method, db, cfg, photos, priors, prep_s, work: Path) -> dict
     except Exception as e:  # a backend failing is a result, not a crash of the benchmark
         rec, error = None, str(e)
     mapping_s = time.perf_counter() - start
-    row = {"dataset": ds.name, "method": method, "photos": len(photos.names),
+    row = {"dataset": ds.name, "method": label or method, "photos": len(photos.names),
            "features_matching_s": prep_s, "mapping_s": mapping_s, "total_s": prep_s + mapping_s,
+           "pairs": pairs["matched"],
            **evaluate(rec, ds.truth), "error": error}
     print(_format(row), flush=True)
     return row
@@ -166,13 +195,15 @@ def _format(r: dict) -> str:
     ctr = "-" if r["center"] is None else f"{r['center']:.4f}"
     return (f"{r['dataset']:7s} {r['method']:22s} total {r['total_s']:7.1f} s (features+matching "
             f"{r['features_matching_s']:.1f} s, mapping {r['mapping_s']:.1f} s)  registered "
-            f"{r['registered']}/{r['photos']}  median rotation error {rot} deg  median centre error {ctr}"
+            f"{r['registered']}/{r['photos']} (largest model)  {r['pairs']} pairs  median rotation error {rot} deg  "
+            f"median centre error {ctr}"
             + (f"  [{r['error']}]" if r["error"] else ""))
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--datasets", default="herz,aerial", help="comma-separated: herz, aerial")
+    p.add_argument("--datasets", default="herz,aerial",
+                   help="comma-separated: herz, aerial, aerial-shuffled (names shuffled, no GPS)")
     p.add_argument("--methods", default=",".join(METHODS),
                    help="comma-separated: " + ", ".join(METHODS) + ", adaptive+covisibleK")
     p.add_argument("--out", type=Path, default=ROOT / "out" / "bench_sfm")
@@ -189,6 +220,8 @@ def main() -> None:
     for name in args.datasets.split(","):
         ds = herz(args.out, args.herz_size) if name == "herz" else aerial(
             args.out, args.aerial_images, args.aerial_resolution, args.gps_sigma)
+        if name == "aerial-shuffled":
+            ds = shuffled(ds, args.out)
         rows += run(ds, methods, args.out, args)
     (args.out / "results.json").write_text(json.dumps(rows, indent=2))
 

@@ -58,10 +58,12 @@ def kmeans(x: np.ndarray, k: int, iterations: int, seed: int) -> np.ndarray:
     return c
 
 
-def vocabulary(descriptors: list[np.ndarray], seed: int = 0, words: int = WORDS) -> np.ndarray:
-    """Visual words ``[W, 128]`` from a seeded sample of every photo's RootSIFT descriptors."""
+def vocabulary(descriptors, seed: int = 0, words: int = WORDS, count: int | None = None) -> np.ndarray:
+    """Visual words ``[W, 128]`` from a seeded sample of every photo's RootSIFT descriptors
+    (``descriptors``: a list, or an iterable of ``count`` arrays read one at a time)."""
     rng = np.random.default_rng(seed)
-    per = max(1, min(SAMPLE_PER_IMAGE, SAMPLE_MAX // max(1, len(descriptors))))
+    n = len(descriptors) if count is None else count
+    per = max(1, min(SAMPLE_PER_IMAGE, SAMPLE_MAX // max(1, n)))
     sample = [d[rng.choice(len(d), size=min(per, len(d)), replace=False)] for d in descriptors if len(d)]
     return kmeans(np.concatenate(sample), words, KMEANS_ITERATIONS, seed)
 
@@ -92,24 +94,23 @@ def most_similar(vectors: np.ndarray, k: int) -> np.ndarray:
     return np.stack([np.repeat(np.arange(n), k), nn.ravel()], axis=1).astype(np.int64)
 
 
-def read_descriptors(db_path: Path, names: list[str]) -> list[np.ndarray]:
-    """RootSIFT descriptors ``[K_i, 128]`` of each photo of ``names``, from the database."""
+def read_descriptors(db_path: Path, names: list[str]):
+    """RootSIFT descriptors ``[K_i, 128]`` of each photo of ``names``, read from the database
+    one photo at a time (a generator: all of them would not fit in memory for large sets)."""
     import pycolmap
 
     db = pycolmap.Database.open(str(db_path))
     try:
-        out = []
         for name in names:
             image = db.read_image_with_name(name)
-            out.append(root_sift(np.asarray(db.read_descriptors(image.image_id).data)))
-        return out
+            yield root_sift(np.asarray(db.read_descriptors(image.image_id).data))
     finally:
         db.close()
 
 
 def retrieval_pairs(db_path: Path, names: list[str], k: int, seed: int = 0) -> np.ndarray:
     """Each photo of ``names`` with its ``k`` most similar by VLAD: pairs ``[M, 2]`` of indices
-    into ``names`` (not deduplicated)."""
-    descriptors = read_descriptors(db_path, names)
-    words = vocabulary(descriptors, seed)
-    return most_similar(np.array([vlad(d, words) for d in descriptors]), k)
+    into ``names`` (not deduplicated). Two passes over the database: the vocabulary from a
+    sample, then one VLAD vector per photo."""
+    words = vocabulary(read_descriptors(db_path, names), seed, count=len(names))
+    return most_similar(np.array([vlad(d, words) for d in read_descriptors(db_path, names)]), k)

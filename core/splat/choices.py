@@ -9,7 +9,14 @@ import enum
 import numpy as np
 
 
-class Backend(str, enum.Enum):
+class Choice(str, enum.Enum):
+    """A command-line choice: its value is what the user types, and what ``str`` shows."""
+
+    def __str__(self) -> str:  # argparse shows choices by str()
+        return self.value
+
+
+class Backend(Choice):
     """Rasterizer backend. ``numba``: fused CPU kernels (default on CPU); ``torch``: the plain
     torch twin; ``dense``: the naive all-tiles reference (autograd); ``gsplat``: CUDA."""
 
@@ -17,9 +24,6 @@ class Backend(str, enum.Enum):
     TORCH = "torch"
     DENSE = "dense"
     GSPLAT = "gsplat"
-
-    def __str__(self) -> str:
-        return self.value
 
     @classmethod
     def of(cls, value: "Backend | str") -> "Backend":
@@ -41,15 +45,12 @@ def default_backend() -> Backend:
         return Backend.TORCH
 
 
-class Device(str, enum.Enum):
+class Device(Choice):
     """Torch device of the parameters and images."""
 
     CPU = "cpu"
     CUDA = "cuda"
     MPS = "mps"
-
-    def __str__(self) -> str:
-        return self.value
 
     @property
     def description(self) -> str:
@@ -58,14 +59,11 @@ class Device(str, enum.Enum):
                 Device.MPS: "Apple GPU"}[self]
 
 
-class Background(str, enum.Enum):
+class Background(Choice):
     """The colour behind the Gaussians (and under transparent photos)."""
 
     WHITE = "white"
     BLACK = "black"
-
-    def __str__(self) -> str:  # argparse shows choices by str()
-        return self.value
 
     @property
     def rgb(self) -> np.ndarray:

@@ -4,41 +4,24 @@ merged model equals the one-launcher run (``--nnodes 1 --nproc-per-node 2``)."""
 
 from __future__ import annotations
 
-import socket
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
 from core.io.ply import read_ply
-from tests.conftest import ROOT
+from tests.helpers.launch import free_port, torchrun
 from tests.helpers.splat_scene import make_scene
 
 TRAIN = ["train", "--steps", "60", "--blocks", "2", "--sh-degree", "1", "--checkpoint-every", "30",
          "--densify-refine-stop", "40", "--consensus-interval", "10", "--timeout-s", "120"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def torchrun(nnodes: int, nproc: int, port: int, args: list[str]) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", str(nnodes), "--nproc-per-node", str(nproc),
-           "--rdzv-backend", "c10d", "--rdzv-endpoint", f"127.0.0.1:{port}", "--max-restarts", "0",
-           "-m", "core", *args]
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
 @pytest.mark.slow
 def test_two_launchers_equal_one(tmp_path):
     scene = make_scene(tmp_path / "scene", n_views=12, size=32, points=True, layout="strip")
-    one = torchrun(1, 2, _free_port(), TRAIN + ["--scene", str(scene), "--out", str(tmp_path / "one")])
+    one = torchrun(1, 2, free_port(), TRAIN + ["--scene", str(scene), "--out", str(tmp_path / "one")])
     out, err = one.communicate(timeout=600)
     assert one.returncode == 0, err[-3000:]
-    port = _free_port()
+    port = free_port()
     launchers = [torchrun(2, 1, port, TRAIN + ["--scene", str(scene), "--out", str(tmp_path / "two")])
                  for _ in range(2)]
     results = [p.communicate(timeout=600) for p in launchers]
