@@ -32,7 +32,8 @@ class ConsensusConfig:
     over_relaxation: float = field(1.5, "α of the over-relaxed global step (1: none)", gt=0, le=2)
     balance_mu: float = field(10.0, "residual ratio that triggers a change of ρ", gt=1)
     balance_tau: float = field(2.0, "factor by which ρ changes", gt=1)
-    lr_decay: float = field(0.3, "once consensus starts, every lr shrinks to this fraction by the end", gt=0, le=1)
+    lr_decay: float = field(1.0, "once consensus starts, every lr shrinks to this fraction by the end (1: kept; "
+                            "a shrink to 0.3 cost 1.1 dB held out on benchmarks.blocks' strip)", gt=0, le=1)
 
 
 def shared_width(params: dict[str, torch.Tensor]) -> int:

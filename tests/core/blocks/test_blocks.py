@@ -33,12 +33,12 @@ def scene(tmp_path_factory):
     return make_scene(tmp_path_factory.mktemp("bscene"), n_views=15, size=32, points=True, layout="strip")
 
 
-def config(scene, out, blocks=1, workers=1, **kw):
+def config(scene, out, blocks=1, workers=1, lr_decay=1.0, **kw):
     base = dict(scene=scene, out=out, steps=120, sh_degree=1, sh_every=40, checkpoint_every=40,
                 densify=DensifyConfig(refine_start=10, refine_every=10, refine_stop=60, reset_every=10**6))
     base.update(kw)
     return BlockwiseConfig(TrainConfig(**base), blocks=blocks, workers=workers,
-                           consensus=ConsensusConfig(interval=10, rho=0.05))
+                           consensus=ConsensusConfig(interval=10, rho=0.05, lr_decay=lr_decay))
 
 
 def test_partition_balances_points_and_overlaps():
@@ -71,7 +71,9 @@ def held_out_psnr(scene, ply):
 
 
 def test_two_workers_gloo_consensus_matches_one_process(scene, tmp_path):
-    cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2)
+    # shrinking local steps (ADMM's convergence condition; off by default, it costs PSNR): the
+    # two workers' copies of the shared Gaussians are pulled together over gloo
+    cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2, lr_decay=0.3)
     train_blocks(cfg)
     hist = torch.load(tmp_path / "two" / "blocks" / "consensus_rank0.pt", weights_only=False)["consensus"]["history"]
     primal = [h["primal"] for h in hist]
