@@ -120,6 +120,7 @@ def map_method(method: str, db: Path, cfg, photos, priors, work: Path):
     import shutil
 
     from core.sfm.config import Method
+    from core.sfm.logs import colmap_logs
     from core.sfm.pipeline import map_scene
     from core.sfm.report import Report
 
@@ -128,7 +129,8 @@ def map_method(method: str, db: Path, cfg, photos, priors, work: Path):
     work.mkdir(parents=True, exist_ok=True)
     shutil.copy(db, work / "database.db")
     db = work / "database.db"
-    return map_scene(db, photos.root, photos.names, priors, work, cfg, Report())
+    with colmap_logs(work / "logs"):  # cluster workers log too: into the method's folder
+        return map_scene(db, photos.root, photos.names, priors, work, cfg, Report())
 
 
 def evaluate(rec, truth: dict) -> dict:

@@ -1,7 +1,6 @@
 """Blockwise training: partition, one block = single trainer, 2 gloo processes with ADMM
 consensus against one process, and a killed worker resumed."""
 
-import json
 import os
 import signal
 import subprocess
@@ -18,7 +17,6 @@ from core.blocks.consensus import ConsensusConfig
 from core.blocks.partition import partition
 from core.blocks.train import train_blocks
 from core.io.ply import read_ply
-from core.io.scene import read_scene
 from core.splat.evaluate import EvalConfig, evaluate_file
 from core.splat.strategy import DensifyConfig
 from core.splat.trainer import TrainConfig, train
