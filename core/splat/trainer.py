@@ -172,8 +172,9 @@ class Trainer:
         return {n: torch.optim.Adam([p], lr=lrs[n], eps=1e-15, fused=fused) for n, p in self.params.items()}
 
     def _set_lrs(self, step: int) -> None:
-        """Position lr on its schedule; with ``hooks.decay_from`` (ADMM consensus needs shrinking
-        local steps to converge) every lr also decays exponentially to ``decay_to`` by the end."""
+        """Position lr on its schedule; with ``hooks.decay_from`` every lr also decays
+        exponentially to ``decay_to`` by the end (shrinking local steps make ADMM consensus
+        converge; blockwise training keeps them by default, the shrink cost PSNR)."""
         scale, h = 1.0, self.hooks
         if h.decay_from is not None and step >= h.decay_from:
             t = (step - h.decay_from) / max(self.cfg.steps - h.decay_from, 1)
