@@ -1,5 +1,6 @@
 """Blockwise training: 1 process × 2 threads against 2 processes × 1 thread (4 blocks),
-seam quality with and without consensus, and a projection to several machines.
+seam quality with and without consensus, the single trainer on the whole scene (DOGS's
+baseline: the same steps, and the blocks' total steps), and a projection to several machines.
 
     .venv/bin/python -m benchmarks.blocks [--scene DIR] [--steps N]
 
@@ -32,7 +33,7 @@ from core.splat.data import split_train_test
 from core.splat.evaluate import EvalConfig, evaluate_file
 from core.splat.render import rasterize
 from core.splat.strategy import DensifyConfig
-from core.splat.trainer import TrainConfig
+from core.splat.trainer import TrainConfig, train
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -87,11 +88,18 @@ def straddling(cfg: BlockwiseConfig, scene) -> set[str]:
     return names
 
 
-def run(cfg: BlockwiseConfig) -> dict:
+def run(cfg: BlockwiseConfig | TrainConfig) -> dict:
+    """Wall time and held-out PSNR (mean and per view) of one blockwise run, or of the single
+    trainer on the whole scene (DOGS's baseline)."""
     t0 = time.perf_counter()
-    ply = train_blocks(cfg)
+    if isinstance(cfg, TrainConfig):
+        train(cfg)
+        ply = Path(cfg.out) / "gaussians.ply"
+    else:
+        ply = train_blocks(cfg)
     wall = time.perf_counter() - t0
-    rep = evaluate_file(EvalConfig(scene=cfg.train.scene, gaussians=ply, background=cfg.train.background))
+    tc = cfg if isinstance(cfg, TrainConfig) else cfg.train
+    rep = evaluate_file(EvalConfig(scene=tc.scene, gaussians=ply, background=tc.background))
     return dict(wall=wall, psnr=rep["psnr"], views={v["view"]: v["psnr"] for v in rep["views"]})
 
 
@@ -121,6 +129,9 @@ def main():
                 densify=DensifyConfig(refine_start=100, refine_every=50, refine_stop=args.steps // 2,
                                       reset_every=10**6))
 
+    base4 = dict(base, steps=4 * args.steps)  # the blocks' total steps, in one trainer
+    base4["densify"] = DensifyConfig(refine_start=100, refine_every=50, refine_stop=2 * args.steps, reset_every=10**6)
+
     def blockwise(out_dir, workers, threads, consensus=ConsensusConfig(interval=20)):
         return BlockwiseConfig(TrainConfig(out=out_dir, threads=threads, **base), blocks=4, workers=workers,
                                consensus=consensus)
@@ -129,6 +140,8 @@ def main():
         "1 process x 2 threads": blockwise(out / "p1t2", 1, 2),
         "2 processes x 1 thread": blockwise(out / "p2t1", 2, 1),
         "2 processes, no consensus": blockwise(out / "nocons", 2, 1, ConsensusConfig(start=10**9)),
+        f"single trainer, {args.steps} steps": TrainConfig(out=out / "single", threads=2, **base),
+        f"single trainer, {4 * args.steps} steps": TrainConfig(out=out / "single4", threads=2, **base4),
     }
     results = {name: run(cfg) for name, cfg in configs.items()}
     scene = read_scene(scene_dir)
