@@ -56,24 +56,23 @@ def map_scene(db: Path, image_dir: Path, names: list[str], priors: dict, work: P
     """The chosen backend's reconstruction of the database's images (pycolmap Reconstruction);
     ``cluster_mapper``: how adaptive maps its clusters (see ``map_adaptive``)."""
     mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
-    single = cfg.method is Method.ADAPTIVE and len(names) <= cfg.single_max
-    if cfg.method is Method.ADAPTIVE:
-        report.stats["adaptive_path"] = (f"one incremental model ({len(names)} photos <= --single-max "
-                                         f"{cfg.single_max})" if single else "clusters")
-    if single:
-        with report.stage("mapping"):
-            rec = map_incremental(db, image_dir, work / "incremental", mcfg)
-    elif cfg.method is Method.ADAPTIVE:  # times its own stages
+    method = cfg.method
+    if method is Method.ADAPTIVE and len(names) <= cfg.single_max:  # clusters cannot pay off
+        method = Method.INCREMENTAL
+        report.stats["adaptive_path"] = f"one incremental model ({len(names)} photos <= --single-max {cfg.single_max})"
+    elif method is Method.ADAPTIVE:
+        report.stats["adaptive_path"] = "clusters"
+    if method is Method.ADAPTIVE:  # times its own stages
         from .adaptive import map_adaptive
 
         rec = map_adaptive(db, image_dir, names, priors, work / "adaptive", cfg, report, cluster_mapper)
-    elif cfg.method is Method.HIERARCHICAL:
+    elif method is Method.HIERARCHICAL:
         with report.stage("mapping"):
-            rec = map_hierarchical(db, image_dir, work / cfg.method.value, mcfg, cfg.workers, cfg.cluster_size)
+            rec = map_hierarchical(db, image_dir, work / method.value, mcfg, cfg.workers, cfg.cluster_size)
     else:
-        mapper = map_incremental if cfg.method is Method.INCREMENTAL else map_global
+        mapper = map_incremental if method is Method.INCREMENTAL else map_global
         with report.stage("mapping"):
-            rec = mapper(db, image_dir, work / cfg.method.value, mcfg)
+            rec = mapper(db, image_dir, work / method.value, mcfg)
     return require(rec, cfg.method.value, len(names))
 
 
