@@ -3,7 +3,8 @@ scored against the truth and against training on the true poses (same process, s
 
     .venv/bin/python -m benchmarks.poses [--steps 3000] [--downscale 4] [--tiers a,b]
 
-Tiers: ``a`` every training camera rotated by 3° and moved by 3 % of the extent (SfM-like);
+Tiers: ``a`` every training camera rotated by 3° and moved by 3 % of the extent (SfM-like;
+``a6``, ``a10``: 6° / 6 % and 10° / 10 %, the basin between a and b);
 ``b`` BARF's protocol (se(3) noise, σ 0.15 per rotation component, 0.15 × extent per
 translation component: about 15° RMS). Every 8th view is held out; held-out PSNR is given
 with the test poses as they are and after test-time pose fitting (BARF's protocol).
@@ -30,8 +31,13 @@ from core.splat.trainer import TrainConfig, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 TIERS = {"a": dict(rotation_deg=3.0, translation=0.03, protocol="fixed"),
+         "a6": dict(rotation_deg=6.0, translation=0.06, protocol="fixed"),  # the basin, between a and b
+         "a10": dict(rotation_deg=10.0, translation=0.10, protocol="fixed"),
          "zero": dict(rotation_deg=0.0, translation=0.0, protocol="fixed"),
          "b": dict(rotation_deg=0.15, translation=0.15, protocol="barf")}
+
+
+POSE_ARGS = ("solver", "start", "relax", "direct_blur", "opacity_reset", "sh_hold", "blur_steps", "sweeps")
 
 
 def noisy_scene(data: Path, out: Path, tier: str, seed: int = 0) -> tuple[Path, dict, dict]:
@@ -50,10 +56,11 @@ def noisy_scene(data: Path, out: Path, tier: str, seed: int = 0) -> tuple[Path, 
 
 
 def run(scene: Path, out: Path, args, refine: bool) -> tuple[Trainer, float]:
-    cfg = TrainConfig(scene=scene, out=out, steps=args.steps, downscale=args.downscale, background="white",
+    pose = {k: getattr(args, k) for k in POSE_ARGS if getattr(args, k) is not None}
+    extra = {} if getattr(args, "lr_means_final", None) is None else dict(lr_means_final=args.lr_means_final)
+    cfg = TrainConfig(scene=scene, out=out, steps=args.steps, downscale=args.downscale, background="white", **extra,
                       init_points=args.init_points, refine_poses=refine, checkpoint_every=10 ** 9,
-                      pose=PoseConfig(sweeps=args.sweeps, sweep_steps=args.sweep_steps, blur_steps=args.blur_steps),
-                      densify=DensifyConfig(refine_stop=int(0.6 * args.steps), reset_every=3000))
+                      pose=PoseConfig(**pose), densify=DensifyConfig(refine_stop=int(0.6 * args.steps)))
     trainer = Trainer(cfg)
     t0 = time.perf_counter()
     while trainer.step_count < cfg.steps:
@@ -80,10 +87,11 @@ def main():
     ap.add_argument("--downscale", type=float, default=4)
     ap.add_argument("--tiers", default="a,b")
     ap.add_argument("--init-points", type=int, default=20_000)
-    ap.add_argument("--sweeps", type=int, default=2)
-    ap.add_argument("--sweep-steps", type=int, default=40)
-    ap.add_argument("--blur-steps", type=int, default=0)
-    ap.add_argument("--test-pose-steps", type=int, default=100)
+    for name in POSE_ARGS:  # PoseConfig's defaults unless given
+        typ = type(getattr(PoseConfig(), name))
+        ap.add_argument("--" + name.replace("_", "-"), type=str if typ.__module__ != "builtins" else typ)
+    ap.add_argument("--lr-means-final", type=float, help="final position lr of the training (× extent)")
+    ap.add_argument("--test-pose-iters", type=int, default=4)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_poses")
     args = ap.parse_args()
@@ -108,7 +116,7 @@ def main():
 
 def score(trainer: Trainer, args) -> dict:
     plain = trainer.evaluate()
-    fitted = trainer.evaluate(test_pose_steps=args.test_pose_steps)
+    fitted = trainer.evaluate(test_pose_iters=args.test_pose_iters)
     return dict(psnr=plain["psnr"], psnr_test_pose=fitted["psnr"])
 
 

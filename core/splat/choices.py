@@ -1,4 +1,5 @@
-"""The splatting engine's choices as enums: rasterizer backend, torch device, background.
+"""The splatting engine's choices as enums: rasterizer backend, torch device, background,
+pose solver.
 
 numpy only (no torch), so that the add-on builds its menus from the same members."""
 
@@ -68,3 +69,12 @@ class Background(Choice):
     @property
     def rgb(self) -> np.ndarray:
         return np.full(3, 1.0 if self is Background.WHITE else 0.0, np.float32)
+
+
+class PoseSolver(Choice):
+    """How ``--refine-poses`` moves a camera at each visit. ``direct``: a Gauss–Newton step of
+    photometric direct alignment from the render's image gradient and depth; ``adam``: the
+    rasterizer's pose gradient in Adam (BARF's recipe)."""
+
+    DIRECT = "direct"
+    ADAM = "adam"

@@ -36,7 +36,8 @@ class EvalConfig:
     out: Path | None = field(None, "report folder (default: beside the PLY, eval/)")
     refine_test_poses: bool = field(False, "also score each held-out view after fitting its pose with the "
                                     "Gaussians frozen (BARF's protocol); the report gives both")
-    test_pose_steps: int = field(100, "Adam steps per held-out view with --refine-test-poses", ge=1)
+    test_pose_iters: int = field(4, "Gauss-Newton iterations per blur level and held-out view with "
+                                 "--refine-test-poses", ge=1)
 
 
 def save_png(path: Path, image: np.ndarray) -> None:
@@ -83,7 +84,7 @@ def evaluate_file(cfg: EvalConfig) -> dict:
         return _evaluate(cfg, views, g, bg, out_dir)
 
 
-def test_time_cameras(render, views, steps: int, extent: float) -> list[torch.Tensor]:
+def test_time_cameras(render, views, iters: int, extent: float) -> list[torch.Tensor]:
     """Each held-out view's ``cam_from_world`` fitted with the scene frozen (``poses.fit_pose``);
     ``render(K, cam_from_world, width, height) -> rgb``."""
     from .poses import fit_pose
@@ -91,8 +92,7 @@ def test_time_cameras(render, views, steps: int, extent: float) -> list[torch.Te
     out = []
     for v in views:
         w, h = v.camera.width, v.camera.height
-        with torch.enable_grad():
-            out.append(fit_pose(lambda K, V: render(K, V, w, h), v.K, v.cam_from_world, v.image, steps, extent))
+        out.append(fit_pose(lambda K, V: render(K, V, w, h), v.K, v.cam_from_world, v.image, extent, iters))
     return out
 
 
@@ -106,7 +106,7 @@ def _evaluate(cfg: EvalConfig, views, g, bg, out_dir: Path) -> dict:
     fitted = None
     if cfg.refine_test_poses:
         extent = scene_extent([v.camera for v in views])
-        fitted = test_time_cameras(render, views, cfg.test_pose_steps, extent)
+        fitted = test_time_cameras(render, views, cfg.test_pose_iters, extent)
     per_view = []
     for i, v in enumerate(views):
         rgb = render(v.K, v.cam_from_world, v.camera.width, v.camera.height)
@@ -122,7 +122,7 @@ def _evaluate(cfg: EvalConfig, views, g, bg, out_dir: Path) -> dict:
     if fitted is not None:
         report.update(psnr_test_pose=float(np.mean([r["psnr_test_pose"] for r in per_view])),
                       ssim_test_pose=float(np.mean([r["ssim_test_pose"] for r in per_view])),
-                      test_pose_steps=cfg.test_pose_steps)
+                      test_pose_iters=cfg.test_pose_iters)
     log_path = Path(cfg.gaussians).parent / "log.json"
     if log_path.is_file():
         plot_curve(json.loads(log_path.read_text()), out_dir / "training_curve.png")

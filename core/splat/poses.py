@@ -2,11 +2,23 @@
 
 Each training camera ``c`` carries a zero-initialised increment δ_c = (ω, ν) ∈ se(3) in
 its own camera frame: ``cam_from_world_c ← exp(δ_c) · cam_from_world_c⁰`` with ω the
-rotation vector (radians) and ν the translation in units of the scene extent. Rotation
-and translation have their own Adam groups and learning rates, each with a linear
-warm-up and an exponential decay; an optional shared focal-length correction scales
-fx, fy by exp(φ). Each camera's parameters are separate tensors, so a step updates only
-the camera rendered in it (Adam skips parameters without a gradient).
+rotation vector (radians) and ν the translation in units of the scene extent.
+
+Two solvers move δ_c when camera c is rendered in a training step:
+- ``direct`` (default): one damped Gauss–Newton step of photometric direct alignment
+  (``direct_step``), from the render already made for the Gaussians' step: the image
+  gradient times each pixel's motion at the rendered depth gives the 6 Jacobian columns,
+  so the step costs no extra render and no pose gradient. A second-order step follows the
+  narrow valley where a small rotation and a sideways move change the image alike; an Adam
+  step (per-parameter scaling) does not, and each camera is visited only steps / C times.
+  Early steps blur render and photo (coarse to fine).
+- ``adam``: the rasterizer's d loss / d cam_from_world in Adam, rotation and translation in
+  their own groups with warm-up and exponential decay; an optional shared focal-length
+  correction scales fx, fy by exp(φ). Each camera's parameters are separate tensors, so a
+  step updates only the camera rendered in it (Adam skips parameters without a gradient).
+
+``align_camera`` fits one camera to a frozen scene by Levenberg–Marquardt with a
+finite-difference Jacobian (pose sweeps, test-time poses).
 
 Gauge: the photometric loss is blind to a similarity applied to every camera and the
 Gaussians together. Tessera keeps **the initial cameras' frame**: ``gauge_to_initial``
@@ -25,24 +37,37 @@ import torch
 from torch import Tensor
 
 from ..config import field
+from .choices import PoseSolver
 
 
 @dataclass
 class PoseConfig:
     """Camera-pose refinement during training (``--refine-poses``)."""
 
-    lr_rot: float = field(1e-2, "initial rotation lr (radians per step, Adam)", ge=0)
-    lr_trans: float = field(1e-2, "initial translation lr (× scene extent)", ge=0)
-    lr_final: float = field(0.01, "lrs decay exponentially to this fraction by the last step", gt=0, le=1)
-    warmup: int = field(100, "steps of linear lr warm-up from 0", ge=0)
-    focal: bool = field(False, "also refine one focal-length scale shared by all cameras")
+    solver: PoseSolver = field(PoseSolver.DIRECT, "direct: a Gauss-Newton step per visit from the render's "
+                               "image gradient and depth (photometric SLAM's direct alignment); adam: the "
+                               "rasterizer's pose gradient in Adam")
+    start: int = field(200, "direct: steps before the first pose update (the scene takes shape)", ge=0)
+    direct_blur: float = field(2.0, "direct: blur of render and photo at the start, pixels; decays "
+                               "linearly to 0 at half the steps", ge=0)
+    relax: float = field(1.5, "direct: each step × this (over-relaxation against the Gaussians' "
+                         "co-adaptation to a wrong pose)", gt=0)
+    max_step: float = field(0.02, "direct: the largest change per visit (radians; × extent)", gt=0)
+    opacity_reset: int = field(500, "opacity resets at least this often while densifying: Gaussians that only "
+                               "one wrong view needs are dropped, and the poses converge faster", ge=1)
+    lr_rot: float = field(1e-2, "adam: initial rotation lr (radians per step, Adam)", ge=0)
+    lr_trans: float = field(1e-2, "adam: initial translation lr (× scene extent)", ge=0)
+    lr_final: float = field(0.01, "adam: lrs decay exponentially to this fraction by the last step", gt=0, le=1)
+    warmup: int = field(100, "adam: steps of linear lr warm-up from 0", ge=0)
+    focal: bool = field(False, "also refine one focal-length scale shared by all cameras (adam solver)")
     lr_focal: float = field(1e-3, "lr of the log focal-length scale", ge=0)
     blur_steps: int = field(0, "coarse to fine: render and photo blurred over the first steps (0: off)", ge=0)
     blur_sigma: float = field(4.0, "coarse to fine: initial blur, pixels (decays linearly to 0)", ge=0)
     sh_hold: int = field(0, "SH degree held at 0 for the first steps while the poses settle", ge=0)
     sweeps: int = field(0, "pose sweeps: this many times, evenly spread before densification stops, "
                         "every training camera is fitted alone with the Gaussians frozen", ge=0)
-    sweep_steps: int = field(50, "Adam steps per camera in a sweep", ge=1)
+    sweep_iters: int = field(4, "Gauss-Newton iterations per camera and blur level in a sweep", ge=1)
+    sweep_blur: str = field("2,0", "blur levels of a sweep, coarse to fine (pixels, comma-separated)")
 
 
 def hat(w: Tensor) -> Tensor:
@@ -113,6 +138,19 @@ class CameraPoses:
         warm = min(1.0, (step + 1) / self.cfg.warmup) if self.cfg.warmup > 0 else 1.0
         t = min(step / self.total, 1.0)
         return warm * math.exp(t * math.log(self.cfg.lr_final))
+
+    def direct_update(self, i: int, out, target: Tensor, K: Tensor, step: int) -> None:
+        """Camera ``i`` moved by one damped Gauss–Newton step of direct alignment from its
+        render ``out`` (rgb, depth, alpha) against ``target`` (``direct_step``)."""
+        c = self.cfg
+        if step < c.start:
+            return
+        sigma = c.direct_blur * max(0.0, 1 - step / (0.5 * self.total))
+        eps = c.relax * direct_step(out.rgb, out.depth, out.alpha, target, K, self.extent, sigma=sigma).float()
+        eps = eps * torch.clamp(c.max_step / eps.abs().max().clamp(min=1e-12), max=1.0)
+        with torch.no_grad():
+            self.rot[i] += eps[:3].to(self.rot[i].device)
+            self.trans[i] += eps[3:].to(self.trans[i].device)
 
     def step(self, step: int) -> None:
         scale = self.lr_scale(step)
@@ -207,40 +245,90 @@ def perturb(cam_from_world: np.ndarray, rotation_deg: float, translation: float,
     return out
 
 
-def fit_increment(rot: Tensor, trans: Tensor, camera, render, target: Tensor, steps: int,
-                  lr_rot: float = 3e-3, lr_trans: float = 3e-3, loss=None) -> float:
-    """Optimise one camera's increment (``rot [3]``, ``trans [3]`` leaves, changed in place)
-    with the scene frozen; ``camera() -> (K, cam_from_world)`` builds the corrected camera from
-    them, ``render(K, cam_from_world) -> rgb [H, W, 3]``. Keeps the best iterate; returns its loss."""
-    from .loss import photometric_loss
-
-    loss = loss or (lambda a, b: photometric_loss(a, b, 0.2))
-    opt = torch.optim.Adam([dict(params=[rot], lr=lr_rot), dict(params=[trans], lr=lr_trans)], eps=1e-15)
-    best, best_x = math.inf, (rot.detach().clone(), trans.detach().clone())
-    for k in range(steps + 1):
-        value = loss(render(*camera()), target)
-        if value.item() < best:
-            best, best_x = value.item(), (rot.detach().clone(), trans.detach().clone())
-        if k == steps:
-            break
-        opt.zero_grad()
-        value.backward()
-        for g, lr in zip(opt.param_groups, (lr_rot, lr_trans)):
-            g["lr"] = lr * (0.1 ** (k / steps))
-        opt.step()
-    with torch.no_grad():
-        rot.copy_(best_x[0])
-        trans.copy_(best_x[1])
-    return best
+def image_jacobian(rgb: Tensor, depth: Tensor, alpha: Tensor, K: Tensor, extent: float) -> Tensor:
+    """``J [H, W, 3, 6]``: d rendered colour / d x for the increment x = (ω, ν / extent) of
+    ``exp(ω, ν) · cam_from_world``, the direct-alignment Jacobian of photometric SLAM: the
+    image gradient of ``rgb [H, W, 3]`` times the pixel's motion ∂u/∂x, from the point
+    X_c = Z K⁻¹ (u, v, 1) at the rendered ``depth [H, W]`` (pixels with ``alpha`` < 0.5, i.e.
+    background and silhouettes, take the median depth of the object's pixels). A scene
+    point moves by dX_c = ω × X_c + ν, so its pixel by (du/dX_c) [−[X_c]× | I], and the
+    image seen there by −∇I · that."""
+    H, W = depth.shape
+    solid = alpha > 0.5
+    far = depth[solid].median() if bool(solid.any()) else depth.new_tensor(1.0)
+    Z = torch.where(solid, depth, far).clamp(min=1e-6)
+    v, u = torch.meshgrid(torch.arange(H, dtype=Z.dtype, device=Z.device) + 0.5,
+                          torch.arange(W, dtype=Z.dtype, device=Z.device) + 0.5, indexing="ij")
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    x, y = (u - cx) / fx, (v - cy) / fy  # normalised coordinates; X_c = Z (x, y, 1)
+    zero = torch.zeros_like(x)
+    du = torch.stack([-x * y, 1 + x * x, -y, extent / Z, zero, -extent * x / Z], -1) * fx  # [H, W, 6]
+    dv = torch.stack([-(1 + y * y), x * y, x, zero, extent / Z, -extent * y / Z], -1) * fy
+    gy, gx = torch.gradient(rgb, dim=(0, 1))  # [H, W, 3] each, per pixel
+    return -(gx[..., None] * du[:, :, None] + gy[..., None] * dv[:, :, None])
 
 
-def fit_pose(render, K: Tensor, cam_from_world: Tensor, target: Tensor, steps: int, extent: float,
-             lr_rot: float = 3e-3, lr_trans: float = 3e-3) -> Tensor:
-    """Test-time pose (BARF's protocol): the scene frozen, one camera's increment optimised
-    from ``cam_from_world``; returns the fitted ``cam_from_world [4, 4]``."""
-    rot = torch.zeros(3, dtype=cam_from_world.dtype, requires_grad=True)
-    trans = torch.zeros(3, dtype=cam_from_world.dtype, requires_grad=True)
-    camera = lambda: (K, se3_exp(torch.cat([rot, trans * extent])) @ cam_from_world)  # noqa: E731
-    fit_increment(rot, trans, camera, render, target, steps, lr_rot, lr_trans)
-    with torch.no_grad():
-        return camera()[1]
+def direct_step(rgb: Tensor, depth: Tensor, alpha: Tensor, target: Tensor, K: Tensor, extent: float,
+                damping: float = 1e-2, huber: float = 0.1, sigma: float = 0.0) -> Tensor:
+    """The Gauss–Newton increment ``ε [6]`` (ω, ν / extent) that best explains ``target`` from
+    one render (``rgb``, ``depth``, ``alpha`` at the current camera): min Σ ρ(r + J ε) with
+    r = rgb − target, Huber weights (IRLS, threshold ``huber``) and Levenberg damping of
+    the diagonal; both images blurred by ``sigma`` pixels first (coarse to fine)."""
+    rgb, target = blur(rgb.detach(), sigma), blur(target, sigma)
+    J = image_jacobian(rgb, depth.detach(), alpha.detach(), K.detach(), extent).reshape(-1, 6).double()
+    r = (rgb - target).reshape(-1).double()
+    w = torch.clamp(huber / r.abs().clamp(min=1e-12), max=1.0)
+    A = J.T @ (w[:, None] * J)
+    return -torch.linalg.solve(A + damping * torch.diag(torch.diag(A) + 1e-12), J.T @ (w * r))
+
+
+def gauss_newton(residual, x: Tensor, iters: int, h: float = 1e-3, damping: float = 1e-3) -> Tensor:
+    """Levenberg–Marquardt on ``residual(x [P]) -> r [N]`` (least squares, float64) from ``x``,
+    the Jacobian by central differences of step ``h`` (2P evaluations per iteration). A step
+    is taken only when it lowers |r|²; the damping grows until one does (at most 5 tries)."""
+    x = x.detach().double().clone()
+    r = residual(x)
+    cost, eye = float(r @ r), torch.eye(len(x), dtype=torch.float64)
+    for _ in range(iters):
+        J = torch.stack([(residual(x + h * e) - residual(x - h * e)) / (2 * h) for e in eye], 1)  # [N, P]
+        A, g = J.T @ J, J.T @ r
+        for _ in range(5):
+            step = torch.linalg.solve(A + damping * torch.diag(torch.diag(A) + 1e-12), -g)
+            r_new = residual(x + step)
+            if float(r_new @ r_new) < cost:
+                x, r, cost, damping = x + step, r_new, float(r_new @ r_new), damping / 3
+                break
+            damping *= 5
+    return x
+
+
+@torch.no_grad()
+def align_camera(render, K: Tensor, cam_from_world: Tensor, target: Tensor, x: Tensor, extent: float,
+                 iters: int = 4, blur_levels=(2.0, 0.0)) -> Tensor:
+    """Direct image alignment of one camera against a frozen scene: the increment
+    ``x [6]`` = (ω, ν / extent) of ``exp(ω, ν) · cam_from_world`` that minimises the squared
+    difference of ``render(K, cam_from_world) -> rgb [H, W, 3]`` and ``target [H, W, 3]``,
+    both blurred, level by level, coarse to fine (Lucas–Kanade on the rendered scene). A
+    second-order step: one Adam step per visit cannot follow the narrow valley where a small
+    rotation and a translation move the image alike."""
+    scale = torch.tensor([1.0, 1.0, 1.0, extent, extent, extent], dtype=torch.float64)
+    V0 = cam_from_world.detach().double()
+    for sigma in blur_levels:
+        tgt = blur(target, sigma)
+
+        def residual(y, sigma=sigma, tgt=tgt):
+            V = (se3_exp(y * scale) @ V0).to(cam_from_world.dtype)
+            return (blur(render(K, V), sigma) - tgt).reshape(-1).double()
+
+        x = gauss_newton(residual, x, iters)
+    return x
+
+
+def fit_pose(render, K: Tensor, cam_from_world: Tensor, target: Tensor, extent: float, iters: int = 4,
+             blur_levels=(2.0, 0.0)) -> Tensor:
+    """Test-time pose (BARF's protocol): the scene frozen, one camera aligned to its photo from
+    ``cam_from_world`` (``align_camera``); returns the fitted ``cam_from_world [4, 4]``."""
+    x = align_camera(render, K, cam_from_world, target, torch.zeros(6, dtype=torch.float64), extent, iters,
+                     blur_levels)
+    scale = torch.tensor([1.0, 1.0, 1.0, extent, extent, extent], dtype=torch.float64)
+    return (se3_exp(x * scale) @ cam_from_world.double()).to(cam_from_world.dtype)

@@ -25,11 +25,11 @@ from ..io.atomic import atomic_write, atomic_write_text
 from ..io.outdir import claim_output
 from ..io.ply import read_ply, write_ply
 from ..io.scene import read_scene
-from .choices import Background, Device
+from .choices import Background, Device, PoseSolver
 from .data import View, load_views, scene_extent, split_train_test
 from .loss import photometric_loss, psnr, ssim
 from .model import gaussians_from_params, init_from_points, params_from_gaussians, random_points_in_view
-from .poses import CameraPoses, PoseConfig, blur, fit_increment
+from .poses import CameraPoses, PoseConfig, align_camera, blur
 from .render import rasterize
 from .strategy import DefaultStrategy, DensifyConfig
 
@@ -145,7 +145,10 @@ class Trainer:
         self.params = {n: torch.nn.Parameter(p.data.to(self.device))
                        for n, p in params_from_gaussians(g, cfg.sh_degree).items()}
         self.optimizers = self._optimizers()
-        self.strategy = DefaultStrategy(cfg.densify, self.extent, len(g), tags, self.device)
+        densify = cfg.densify
+        if cfg.refine_poses:
+            densify = replace(densify, reset_every=min(densify.reset_every, cfg.pose.opacity_reset))
+        self.strategy = DefaultStrategy(densify, self.extent, len(g), tags, self.device)
         self.step_count = 0
         self.log: list[StepRecord] = []
         self.hooks = hooks or TrainHooks()
@@ -154,6 +157,8 @@ class Trainer:
             if len(self.train_views) < 2:
                 raise TesseraError(f"--refine-poses needs at least 2 training views, the scene has "
                                    f"{len(self.train_views)}", cfg.scene)
+            if cfg.pose.focal and PoseSolver(cfg.pose.solver) is not PoseSolver.ADAM:
+                raise TesseraError("--pose-focal needs --pose-solver adam (the direct solver moves poses only)")
             self.poses = CameraPoses(len(self.train_views), cfg.pose, self.extent, cfg.steps, self.device)
 
     def _initial_gaussians(self, scene):
@@ -202,7 +207,8 @@ class Trainer:
         """``K [3, 3]``, ``cam_from_world [4, 4]`` of a view; training view ``index`` refined."""
         K, V = view.K.to(self.device), view.cam_from_world.to(self.device)
         if self.poses is not None and index is not None:
-            return self.poses.camera(index, K, V)
+            with torch.set_grad_enabled(PoseSolver(self.cfg.pose.solver) is PoseSolver.ADAM):  # direct: no pose grad
+                return self.poses.camera(index, K, V)
         return K, V
 
     def render(self, view: View, sh_degree: int | None = None, index: int | None = None):
@@ -246,7 +252,7 @@ class Trainer:
         for opt in self.optimizers.values():
             opt.step()
         if self.poses is not None:
-            self.poses.step(s)
+            self._pose_update(index, view, out, s)
         self.step_count = s + 1
         if self.poses is not None and self.step_count in self.sweep_steps():
             self.pose_sweep()
@@ -256,6 +262,13 @@ class Trainer:
                          len(self.params["means"]), **refined)
         self.log.append(rec)
         return rec
+
+    def _pose_update(self, index: int, view: View, out, step: int) -> None:
+        if PoseSolver(self.cfg.pose.solver) is PoseSolver.DIRECT:
+            K = self.camera(view, index)[0].detach()
+            self.poses.direct_update(index, out, view.image, K, step)
+        else:
+            self.poses.step(step)
 
     def sweep_steps(self) -> set[int]:
         """Steps after which a pose sweep runs: ``pose.sweeps`` of them spread over densification."""
@@ -292,30 +305,34 @@ class Trainer:
     def pose_sweep(self) -> None:
         """Every training camera fitted alone (Gaussians frozen), from its current correction."""
         render = self.frozen_render(self.sh_degree_at(self.step_count))
-        pc = self.cfg.pose
+        pc, P = self.cfg.pose, self.poses
+        levels = [float(s) for s in pc.sweep_blur.split(",")]
         for i, view in enumerate(self.train_views):
             w, h = view.camera.width, view.camera.height
-            fit_increment(self.poses.rot[i], self.poses.trans[i], lambda: self.camera(view, i),
-                          lambda K, V: render(K, V, w, h), view.image, pc.sweep_steps, pc.lr_rot, pc.lr_trans,
-                          loss=lambda a, b: self.image_loss(a, b, self.step_count))
+            K = P.camera(i, view.K.to(self.device), view.cam_from_world.to(self.device))[0]
+            x = align_camera(lambda K, V: render(K, V, w, h), K, view.cam_from_world.to(self.device), view.image,
+                             torch.cat([P.rot[i], P.trans[i]]), self.extent, pc.sweep_iters, levels)
+            with torch.no_grad():
+                P.rot[i].copy_(x[:3])
+                P.trans[i].copy_(x[3:])
 
     def _all_optimizers(self) -> list[torch.optim.Optimizer]:
         return list(self.optimizers.values()) + ([self.poses.optimizer] if self.poses is not None else [])
 
     @torch.no_grad()
-    def evaluate(self, views: list[View] | None = None, test_pose_steps: int = 0) -> dict:
+    def evaluate(self, views: list[View] | None = None, test_pose_iters: int = 0) -> dict:
         """Mean PSNR and SSIM over ``views`` (default: the held-out ones); with
-        ``test_pose_steps``, after fitting each view's pose with the Gaussians frozen."""
+        ``test_pose_iters``, after fitting each view's pose with the Gaussians frozen."""
         views = self.test_views if views is None else views
         if not views:
             return {}
         views = self.in_training_frame(views)
         render = self.frozen_render()
         cams = [v.cam_from_world.to(self.device) for v in views]
-        if test_pose_steps > 0:
+        if test_pose_iters > 0:
             from .evaluate import test_time_cameras
 
-            cams = test_time_cameras(render, views, test_pose_steps, self.extent)
+            cams = test_time_cameras(render, views, test_pose_iters, self.extent)
         scores = []
         for v, V in zip(views, cams):
             rgb = render(v.K.to(self.device), V, v.camera.width, v.camera.height)

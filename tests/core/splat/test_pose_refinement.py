@@ -60,7 +60,7 @@ def noisy(tmp_path_factory):
 
 def config(scene, out, **kw):
     base = dict(scene=scene, out=out, steps=600, init_points=1500, sh_degree=0, checkpoint_every=300,
-                refine_poses=True, pose=PoseConfig(sweeps=1, sweep_steps=40), progress_json=True,
+                refine_poses=True, pose=PoseConfig(start=50), progress_json=True,
                 progress_every=10 ** 6, densify=DensifyConfig(refine_start=100, refine_every=100,
                                                               reset_every=10 ** 6, refine_stop=300))
     base.update(kw)
@@ -74,7 +74,7 @@ def test_refinement_reduces_pose_error_and_writes_the_cameras(noisy, tmp_path):
 
     scene, truth = noisy
     before = compare_poses({f.name: f.camera.cam_from_world for f in read_scene(scene).split("train")}, truth)
-    cfg = config(scene, tmp_path / "out", steps=300, pose=PoseConfig(sweeps=1, sweep_steps=40, warmup=20))
+    cfg = config(scene, tmp_path / "out", steps=300, pose=PoseConfig(start=0, direct_blur=1.0))
     t = Trainer(cfg, init=ground_truth())
     while t.step_count < cfg.steps:
         t.step()
@@ -82,7 +82,7 @@ def test_refinement_reduces_pose_error_and_writes_the_cameras(noisy, tmp_path):
     refined = read_scene(tmp_path / "out" / "cameras")
     assert len(refined.frames) == 24 and len(refined.split("test")) == 5
     after = compare_poses({f.name: f.camera.cam_from_world for f in refined.split("train")}, truth)
-    assert np.median(after["rotation_deg"]) < 0.7 * np.median(before["rotation_deg"])
+    assert np.median(after["rotation_deg"]) < 0.55 * np.median(before["rotation_deg"])
     assert np.median(after["center"]) < 0.7 * np.median(before["center"])
     report = json.loads((tmp_path / "out" / "poses.json").read_text())
     assert len(report["cameras"]) == 19 and report["median_rotation_deg"] > 1.0
@@ -95,7 +95,7 @@ def test_refinement_reduces_pose_error_and_writes_the_cameras(noisy, tmp_path):
 
 def test_resume_with_poses_is_exact(noisy, tmp_path):
     scene, _ = noisy
-    short = dict(steps=120, checkpoint_every=60, pose=PoseConfig(sweeps=0))
+    short = dict(steps=120, checkpoint_every=60, pose=PoseConfig(start=30))
     straight = train(config(scene, tmp_path / "a", **short))
     t = Trainer(config(scene, tmp_path / "b", **short))
     while t.step_count < 60:
@@ -136,7 +136,7 @@ def test_test_time_poses_recover_a_moved_held_out_camera(tmp_path):
     v = load_views(scene, 1.0, np.ones(3, np.float32), scene.frames[:1])[0]
     off = perturb(v.camera.cam_from_world[None], 2.0, 0.03, seed=4)[0]
     moved = dataclasses.replace(v, camera=dataclasses.replace(v.camera, cam_from_world=off))
-    (fitted,) = test_time_cameras(render, [moved], 150, 2.4)
+    (fitted,) = test_time_cameras(render, [moved], 4, 2.4)
     err = lambda V: np.abs(np.asarray(V, np.float64) - v.camera.cam_from_world).max()  # noqa: E731
     assert err(fitted.numpy()) < 0.2 * err(off)
 
@@ -173,3 +173,12 @@ def test_trainer_scores_held_out_views_in_its_own_frame(noisy, tmp_path):
     moved = params_from_gaussians(gaussians_from_params(t.params).transformed(T), t.cfg.sh_degree)
     t.params = {n: torch.nn.Parameter(p.data) for n, p in moved.items()}
     assert abs(t.evaluate()["psnr"] - plain.evaluate()["psnr"]) < 0.1
+
+
+def test_focal_with_the_direct_solver_is_a_clean_error(tmp_path, capsys):
+    make_scene(tmp_path / "s", n_views=4, size=16)
+    args = ["train", "--scene", str(tmp_path / "s"), "--out", str(tmp_path / "o"), "--refine-poses", "--pose-focal"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "--pose-solver adam" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()

@@ -1,0 +1,89 @@
+"""Direct alignment of a camera to a frozen scene: the analytic image Jacobian against
+finite differences of the render, Levenberg–Marquardt against scipy, and both aligners
+against the true pose of a perturbed camera."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from core.io.scene import read_scene
+from core.splat.data import load_views
+from core.splat.poses import align_camera, direct_step, gauss_newton, image_jacobian, perturb, se3_exp
+from core.splat.render import rasterize
+from tests.helpers.splat_scene import ground_truth, make_scene
+
+EXTENT = 2.4
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """(render(K, cam_from_world) -> RenderOutput, a 64 px view of the true scene)."""
+    g = ground_truth()
+    t = [torch.tensor(getattr(g, k)) for k in ("means", "quats", "log_scales", "opacity_logits", "sh")]
+    s = read_scene(make_scene(tmp_path_factory.mktemp("align"), n_views=5, size=64))
+    view = load_views(s, 1.0, np.ones(3, np.float32), s.frames[:1])[0]
+    w, h = view.camera.width, view.camera.height
+    return (lambda K, V: rasterize(*t, K, V.float(), w, h, background=torch.ones(3))), view
+
+
+def rotation_error_deg(A, B) -> float:
+    rel = np.asarray(A, np.float64)[:3, :3] @ np.asarray(B, np.float64)[:3, :3].T
+    return float(np.degrees(np.arccos(np.clip((np.trace(rel) - 1) / 2, -1, 1))))
+
+
+def test_image_jacobian_matches_finite_differences_of_the_render(scene):
+    """Each of the six columns points where a small camera motion changes the render
+    (cosine ≥ 0.8 with central differences; the image gradient is a local approximation)."""
+    render, v = scene
+    V = v.cam_from_world.double()
+    out = render(v.K, V)
+    J = image_jacobian(out.rgb, out.depth, out.alpha, v.K, EXTENT)
+    scale = torch.tensor([1, 1, 1, EXTENT, EXTENT, EXTENT], dtype=torch.float64)
+    h = 1e-3
+    for k in range(6):
+        e = torch.zeros(6, dtype=torch.float64)
+        e[k] = h
+        fd = (render(v.K, se3_exp(e * scale) @ V).rgb - render(v.K, se3_exp(-e * scale) @ V).rgb) / (2 * h)
+        a, b = J[..., k].reshape(-1), fd.reshape(-1).float()
+        assert float(a @ b / (a.norm() * b.norm())) > 0.8, k
+        assert 0.5 < float(a.norm() / b.norm()) < 1.5, k
+
+
+def test_levenberg_marquardt_matches_scipy_on_a_curve_fit():
+    from scipy.optimize import least_squares
+
+    t = torch.linspace(0, 3, 40, dtype=torch.float64)
+    y = 2.0 * torch.exp(-1.3 * t) + 0.05 * torch.sin(7 * t)  # not exactly the model: a real residual
+    residual = lambda x: x[0] * torch.exp(-x[1] * t) - y  # noqa: E731
+    ours = gauss_newton(residual, torch.tensor([1.0, 0.5]), iters=30)
+    ref = least_squares(lambda x: residual(torch.tensor(x)).numpy(), [1.0, 0.5], method="lm").x
+    np.testing.assert_allclose(ours.numpy(), ref, atol=1e-6)
+
+
+def test_direct_steps_recover_a_perturbed_camera(scene):
+    """Steps from one render each (as in training) bring a camera 3° / 3 % off to the truth."""
+    render, v = scene
+    true = v.camera.cam_from_world
+    off = torch.from_numpy(perturb(true[None], 3.0, 0.03 * EXTENT, seed=2)[0])
+    scale = torch.tensor([1, 1, 1, EXTENT, EXTENT, EXTENT], dtype=torch.float64)
+    x = torch.zeros(6, dtype=torch.float64)
+    for k in range(12):
+        V = se3_exp(x * scale) @ off
+        out = render(v.K, V)
+        x = x + direct_step(out.rgb, out.depth, out.alpha, v.image, v.K, EXTENT, sigma=2.0 if k < 6 else 0.0)
+    assert rotation_error_deg(off, true) > 2.9
+    assert rotation_error_deg(se3_exp(x * scale) @ off, true) < 0.3
+
+
+def test_align_camera_is_precise_on_a_frozen_scene(scene):
+    render, v = scene
+    true = v.camera.cam_from_world
+    off = torch.from_numpy(perturb(true[None], 3.0, 0.03 * EXTENT, seed=3)[0])
+    x = align_camera(lambda K, V: render(K, V).rgb, v.K, off, v.image, torch.zeros(6, dtype=torch.float64),
+                     EXTENT, iters=4)
+    fitted = se3_exp(x * torch.tensor([1, 1, 1, EXTENT, EXTENT, EXTENT], dtype=torch.float64)) @ off
+    assert rotation_error_deg(fitted, true) < 0.05
+    centre = lambda V: np.linalg.inv(np.asarray(V, np.float64))[:3, 3]  # noqa: E731
+    assert np.linalg.norm(centre(fitted) - centre(true)) < 0.002 * EXTENT
