@@ -1,8 +1,9 @@
 """The outputs of pose refinement: the refined cameras as a scene folder and a report.
 
-``OUT/cameras/`` holds ``transforms.json`` and ``sparse/0`` (COLMAP text) with every frame of
-the scene at full resolution: training frames at their refined poses (and focal scale),
-held-out frames as they were; image paths point at the original photos. ``OUT/poses.json``
+``OUT/cameras/`` holds ``transforms.json`` and ``sparse/0`` (COLMAP text, with the scene's
+sparse points if it had any) with every frame of the scene at full resolution: training
+frames at their refined poses (and focal scale), held-out frames as they were; image paths
+point at the original photos. ``OUT/poses.json``
 lists each training camera's correction. Everything is in the initial cameras' frame
 (``poses.gauge_to_initial``); the Gaussians are moved into it too.
 """
@@ -35,15 +36,17 @@ def refined_frames(views, poses: CameraPoses) -> tuple[list[Frame], np.ndarray, 
 
 
 def write_refined(out: Path, train_views, test_views, poses: CameraPoses, g: Gaussians,
-                  extent: float) -> Gaussians:
-    """Write ``OUT/cameras`` and ``OUT/poses.json``; returns ``g`` in the initial cameras' frame."""
+                  extent: float, points=None) -> Gaussians:
+    """Write ``OUT/cameras`` and ``OUT/poses.json``; returns ``g`` in the initial cameras' frame.
+    ``points``: the scene's sparse (xyz [P, 3], rgb [P, 3] uint8), in that frame too, written
+    with the cameras so that training on them starts as the first training did."""
     frames, initial, gauge = refined_frames(train_views, poses)
     held_out = [v.frame for v in test_views if v.frame is not None]
     folder = out / "cameras"
     write_transforms(folder / "transforms.json", frames + held_out)
     images = Path(frames[0].image_path).parent
-    write_colmap_text(folder / "sparse" / "0", frames + held_out, np.zeros((0, 3)), np.zeros((0, 3), np.uint8),
-                      images)  # cameras only: the Gaussians are the scene
+    xyz, rgb = points if points is not None else (np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
+    write_colmap_text(folder / "sparse" / "0", frames + held_out, xyz, rgb, images)
     corr = pose_corrections(np.stack([f.camera.cam_from_world for f in frames]), initial, extent)
     report = dict(frame="initial cameras (Sim3 gauge: refined centres aligned onto the initial ones)",
                   gauge_initial_from_refined=gauge.tolist(), focal_scale=poses.focal_scale(),

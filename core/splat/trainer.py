@@ -392,7 +392,9 @@ class Trainer:
         if self.poses is not None:
             from .refined import write_refined
 
-            g = write_refined(out, self.train_views, self.test_views, self.poses, g, self.extent)
+            scene = read_scene(self.cfg.scene)
+            points = None if scene.points is None else (scene.points, scene.colors)
+            g = write_refined(out, self.train_views, self.test_views, self.poses, g, self.extent, points)
         write_ply(out / "gaussians.ply", g)
         atomic_write_text(out / "log.json", json.dumps([asdict(r) for r in self.log]))
         atomic_write_text(out / "config.json", json.dumps(to_jsonable(self.cfg), indent=2))

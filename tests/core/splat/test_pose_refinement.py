@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -55,6 +56,7 @@ def noisy(tmp_path_factory):
     frames = [dataclasses.replace(f, camera=dataclasses.replace(f.camera, cam_from_world=v))
               for f, v in zip(train_f, V)] + src.split("test")
     write_transforms(root / "noisy" / "transforms.json", frames)
+    shutil.copytree(root / "true" / "sparse", root / "noisy" / "sparse")  # the points (its cameras are unused)
     return root / "noisy", {f.name: f.camera.cam_from_world for f in train_f}
 
 
@@ -81,6 +83,7 @@ def test_refinement_reduces_pose_error_and_writes_the_cameras(noisy, tmp_path):
     t.save_outputs()
     refined = read_scene(tmp_path / "out" / "cameras")
     assert len(refined.frames) == 24 and len(refined.split("test")) == 5
+    np.testing.assert_allclose(refined.points, read_scene(scene).points, atol=1e-5)  # a retrain starts alike
     after = compare_poses({f.name: f.camera.cam_from_world for f in refined.split("train")}, truth)
     assert np.median(after["rotation_deg"]) < 0.55 * np.median(before["rotation_deg"])
     assert np.median(after["center"]) < 0.7 * np.median(before["center"])
