@@ -211,6 +211,7 @@ class TrainRequest:
     blocks: int = 1  # K blocks for blockwise training; passed as --blocks only when > 1
     workers: int = 1  # N worker processes of blockwise training; passed as --workers only when > 1
     extra: tuple[str, ...] = ()  # further ``python -m core train`` options, e.g. ("--init-points", "5000")
+    refine_poses: bool = False  # --refine-poses: the cameras optimised too (OUT/cameras)
 
     def argv(self, python: Path | str) -> list[str]:
         cmd = [str(python), "-m", "core", "train", "--scene", str(self.scene_dir), "--out", str(self.out_dir),
@@ -219,6 +220,8 @@ class TrainRequest:
             cmd += ["--blocks", str(self.blocks)]
         if self.workers > 1:
             cmd += ["--workers", str(self.workers)]
+        if self.refine_poses:
+            cmd += ["--refine-poses"]
         return cmd + list(self.extra)
 
     @property

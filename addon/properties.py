@@ -37,6 +37,10 @@ class TESSERA_PG_train(bpy.types.PropertyGroup):
         description="Blockwise training: split the scene into K blocks (1: the whole scene at once)")
     workers: bpy.props.IntProperty(
         name="Workers", default=1, min=1, description="Blockwise training: worker processes on this machine")
+    refine_cameras: bpy.props.BoolProperty(
+        name="Refine Cameras", default=False,
+        description="Optimise the camera poses with the Gaussians; when training ends, the scene's cameras "
+                    "of the training photos move to the refined poses (the originals kept on the camera)")
     extra_args: bpy.props.StringProperty(
         name="Options", description="More options for 'python -m core train', e.g. --init-points 5000")
 
@@ -52,7 +56,7 @@ class TESSERA_PG_train(bpy.types.PropertyGroup):
             extra = tuple(shlex.split(self.extra_args))
         except ValueError as e:
             raise TesseraError(f"cannot read the training options {self.extra_args!r}: {e}") from None
-        return TrainRequest(scene, out, self.steps, self.blocks, self.workers, extra)
+        return TrainRequest(scene, out, self.steps, self.blocks, self.workers, extra, self.refine_cameras)
 
 
 # core's SfM methods for the menu, the default first

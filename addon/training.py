@@ -14,6 +14,7 @@ import bpy
 from ..core.errors import TesseraError
 from . import environment, jobs
 from .gaussians_object import import_gaussians
+from .refined_cameras import move_cameras, refined_frames
 from .preferences import ADDON_PACKAGE
 
 
@@ -119,7 +120,12 @@ def tick(context) -> Outcome:
     if state is jobs.State.CANCELLED:
         return Outcome(state, f"training cancelled; {job.request.out_dir} keeps its checkpoint to resume")
     try:
+        frames = refined_frames(job.request.out_dir) if job.request.refine_poses else None
         obj = import_gaussians(context, str(job.request.result))
     except (TesseraError, OSError) as e:
         return Outcome(jobs.State.FAILED, f"training finished but its result cannot be imported: {e}")
-    return Outcome(state, f"trained {len(obj.data.vertices)} Gaussians into {job.request.out_dir}", obj)
+    text = f"trained {len(obj.data.vertices)} Gaussians into {job.request.out_dir}"
+    if frames is not None:
+        moved = move_cameras(context.scene, frames)
+        text += f"; {len(moved)} cameras moved to their refined poses"
+    return Outcome(state, text, obj)

@@ -13,4 +13,5 @@ class TESSERA_OT_train_gaussians(JobOperator, bpy.types.Operator):
 
     bl_idname = "tessera.train_gaussians"
     bl_label = "Train Gaussians"
+    bl_options = {"REGISTER", "UNDO"}  # the import and the refined cameras' moves undo in one step
     api = training

@@ -140,3 +140,35 @@ def test_command_line_has_the_preferred_device(training, tmp_path, extension_rep
         assert argv[-4:] == OPTIONS.split()  # the scene's own options last: they may override it
     finally:
         prefs.device = "cpu"
+
+
+@pytest.mark.slow
+def test_refine_cameras_moves_the_scene_cameras_and_keeps_the_originals(tessera, scene_dir, tmp_path):
+    """Cameras imported from the scene, trained with Refine Cameras: each one sits at the pose
+    core wrote to OUT/cameras, and its original pose is kept on the camera."""
+    import numpy as np
+    from pathlib import Path
+
+    from core.cameras import opengl_from_cam_from_world
+    from core.io.transforms import read_transforms
+    from tests.addon.helpers import remove_objects
+
+    before_names = object_names()
+    assert bpy.ops.tessera.import_cameras(filepath=str(scene_dir)) == {"FINISHED"}
+    cams = {o.name: o for o in bpy.context.scene.objects if o.type == "CAMERA" and o.name not in before_names}
+    before = {n: np.array(o.matrix_world) for n, o in cams.items()}
+    configure(scene_dir, tmp_path / "out", steps=40, refine_cameras=True)
+    bpy.context.scene.tessera_train.extra_args = OPTIONS + " --pose-start 0"
+    try:
+        assert bpy.ops.tessera.train_gaussians() == {"FINISHED"}
+        frames = read_transforms(tmp_path / "out" / "cameras" / "transforms.json")
+        assert {Path(f.image_path).stem for f in frames} == set(cams)
+        for f in frames:
+            obj = cams[Path(f.image_path).stem]
+            np.testing.assert_allclose(np.array(obj.matrix_world), opengl_from_cam_from_world(f.camera.cam_from_world),
+                                       atol=1e-5)
+            np.testing.assert_allclose(np.reshape(obj["tessera_original_matrix"], (4, 4)), before[obj.name], atol=1e-6)
+        assert max(np.abs(np.array(o.matrix_world) - before[n]).max() for n, o in cams.items()) > 1e-4
+    finally:
+        bpy.context.scene.tessera_train.refine_cameras = False
+        remove_objects(object_names() - before_names)
