@@ -37,6 +37,7 @@ import torch
 from torch import Tensor
 
 from ..config import field
+from ..errors import TesseraError
 from .choices import PoseSolver
 
 
@@ -68,6 +69,16 @@ class PoseConfig:
                         "every training camera is fitted alone with the Gaussians frozen", ge=0)
     sweep_iters: int = field(4, "Gauss-Newton iterations per camera and blur level in a sweep", ge=1)
     sweep_blur: str = field("2,0", "blur levels of a sweep, coarse to fine (pixels, comma-separated)")
+
+    def sweep_levels(self) -> list[float]:
+        """``sweep_blur`` as numbers; ``TesseraError`` naming the option if it is not."""
+        try:
+            levels = [float(v) for v in self.sweep_blur.split(",")]
+        except ValueError:
+            levels = []
+        if not levels or any(not math.isfinite(v) or v < 0 for v in levels):
+            raise TesseraError(f"--pose-sweep-blur {self.sweep_blur!r}: expected blur levels in pixels, e.g. 2,0")
+        return levels
 
 
 def hat(w: Tensor) -> Tensor:

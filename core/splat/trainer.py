@@ -157,6 +157,7 @@ class Trainer:
             if len(self.train_views) < 2:
                 raise TesseraError(f"--refine-poses needs at least 2 training views, the scene has "
                                    f"{len(self.train_views)}", cfg.scene)
+            cfg.pose.sweep_levels()  # a bad --pose-sweep-blur fails now, not after hours
             if cfg.pose.focal and PoseSolver(cfg.pose.solver) is not PoseSolver.ADAM:
                 raise TesseraError("--pose-focal needs --pose-solver adam (the direct solver moves poses only)")
             self.poses = CameraPoses(len(self.train_views), cfg.pose, self.extent, cfg.steps, self.device)
@@ -306,7 +307,7 @@ class Trainer:
         """Every training camera fitted alone (Gaussians frozen), from its current correction."""
         render = self.frozen_render(self.sh_degree_at(self.step_count))
         pc, P = self.cfg.pose, self.poses
-        levels = [float(s) for s in pc.sweep_blur.split(",")]
+        levels = pc.sweep_levels()
         for i, view in enumerate(self.train_views):
             w, h = view.camera.width, view.camera.height
             K = P.camera(i, view.K.to(self.device), view.cam_from_world.to(self.device))[0]

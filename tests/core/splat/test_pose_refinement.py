@@ -178,10 +178,12 @@ def test_trainer_scores_held_out_views_in_its_own_frame(noisy, tmp_path):
     assert abs(t.evaluate()["psnr"] - plain.evaluate()["psnr"]) < 0.1
 
 
-def test_focal_with_the_direct_solver_is_a_clean_error(tmp_path, capsys):
+@pytest.mark.parametrize("option, message", [(["--pose-focal"], "--pose-solver adam"),
+                                             (["--pose-sweep-blur", "2,x"], "--pose-sweep-blur '2,x'")])
+def test_bad_pose_options_are_a_clean_error(tmp_path, capsys, option, message):
     make_scene(tmp_path / "s", n_views=4, size=16)
-    args = ["train", "--scene", str(tmp_path / "s"), "--out", str(tmp_path / "o"), "--refine-poses", "--pose-focal"]
+    args = ["train", "--scene", str(tmp_path / "s"), "--out", str(tmp_path / "o"), "--refine-poses"] + option
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert "--pose-solver adam" in err and err.count("\n") == 1
+    assert message in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
