@@ -145,7 +145,9 @@ class Trainer:
         self.params = {n: torch.nn.Parameter(p.data.to(self.device))
                        for n, p in params_from_gaussians(g, cfg.sh_degree).items()}
         self.optimizers = self._optimizers()
-        densify = cfg.densify
+        # nothing densifies or resets at the last step: a reset there (--steps 3000 hits
+        # reset_every) would write a model of near-transparent Gaussians, new ones untrained
+        densify = replace(cfg.densify, refine_stop=min(cfg.densify.refine_stop, cfg.steps - 1))
         if cfg.refine_poses:
             densify = replace(densify, reset_every=min(densify.reset_every, cfg.pose.opacity_reset))
         self.strategy = DefaultStrategy(densify, self.extent, len(g), tags, self.device)

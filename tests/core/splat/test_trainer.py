@@ -168,3 +168,13 @@ def test_init_starts_from_a_trained_field_and_is_an_input(scene, tmp_path, capsy
     assert main(["train", "--scene", str(scene), "--out", str(tmp_path / "a"), "--init", str(ply),
                  "--steps", "5"]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_a_run_that_ends_on_a_reset_step_writes_the_trained_opacities(scene, tmp_path):
+    """--steps equal to reset_every (3000 by default): the written model is the trained one,
+    not one whose opacities were just reset to near transparency (which rendered at 5 dB)."""
+    dens = DensifyConfig(refine_start=10, refine_every=10, reset_every=40, refine_stop=10 ** 6)
+    train(config(scene, tmp_path / "out", steps=40, densify=dens))
+    g = read_ply(tmp_path / "out" / "gaussians.ply")
+    reset_value = 2 * dens.prune_opacity
+    assert (1 / (1 + np.exp(-np.asarray(g.opacity_logits)))).max() > 2 * reset_value
