@@ -31,7 +31,8 @@ def refined_frames(views, poses: CameraPoses) -> tuple[list[Frame], np.ndarray, 
     for v, V in zip(views, cams):
         c = v.frame.camera
         K = focal @ np.asarray(c.K, np.float64)
-        frames.append(dataclasses.replace(v.frame, camera=dataclasses.replace(c, K=K, cam_from_world=V)))
+        frames.append(dataclasses.replace(v.frame, camera=dataclasses.replace(c, K=K, cam_from_world=V),
+                                          split="train"))
     return frames, initial, gauge
 
 
@@ -41,7 +42,9 @@ def write_refined(out: Path, train_views, test_views, poses: CameraPoses, g: Gau
     ``points``: the scene's sparse (xyz [P, 3], rgb [P, 3] uint8), in that frame too, written
     with the cameras so that training on them starts as the first training did."""
     frames, initial, gauge = refined_frames(train_views, poses)
-    held_out = [v.frame for v in test_views if v.frame is not None]
+    # the split written out: a scene split by "every n-th frame" would split the reordered
+    # frames otherwise, and a retrain on OUT/cameras would train on the held-out views
+    held_out = [dataclasses.replace(v.frame, split="test") for v in test_views if v.frame is not None]
     folder = out / "cameras"
     write_transforms(folder / "transforms.json", frames + held_out)
     images = Path(frames[0].image_path).parent

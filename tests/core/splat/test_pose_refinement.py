@@ -14,6 +14,7 @@ from core.cli import main
 from core.io.scene import read_scene
 from core.io.transforms import write_transforms
 from core.sfm.poses import compare_poses
+from core.splat.data import split_train_test
 from core.splat.poses import PoseConfig, gauge_to_initial, perturb, se3_exp
 from core.splat.strategy import DensifyConfig
 from core.splat.trainer import TrainConfig, Trainer, train
@@ -187,3 +188,17 @@ def test_bad_pose_options_are_a_clean_error(tmp_path, capsys, option, message):
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_refined_cameras_keep_an_every_nth_split(tmp_path):
+    """A scene without a test split (every 8th frame held out, as SfM writes it): the refined
+    scene holds out the same views, so a retrain on OUT/cameras never trains on them."""
+    src = read_scene(make_scene(tmp_path / "s", n_views=10, size=16))
+    plain = tmp_path / "plain"
+    write_transforms(plain / "transforms.json", [dataclasses.replace(f, split="train") for f in src.frames])
+    t = Trainer(config(plain, tmp_path / "out", steps=5, init_points=200))
+    while t.step_count < 5:
+        t.step()
+    t.save_outputs()
+    held_out = [f.name for f in split_train_test(read_scene(plain), 8)[1]]
+    assert held_out and [f.name for f in split_train_test(read_scene(tmp_path / "out" / "cameras"), 8)[1]] == held_out
