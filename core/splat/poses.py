@@ -293,6 +293,11 @@ def direct_step(rgb: Tensor, depth: Tensor, alpha: Tensor, target: Tensor, K: Te
     return -torch.linalg.solve(A + damping * torch.diag(torch.diag(A) + 1e-12), J.T @ (w * r))
 
 
+def twist_scale(extent: float) -> Tensor:
+    """``[6]`` (1, 1, 1, extent × 3): the increment x = (ω, ν / extent) to the twist (ω, ν)."""
+    return torch.tensor([1.0, 1.0, 1.0, extent, extent, extent], dtype=torch.float64)
+
+
 def gauss_newton(residual, x: Tensor, iters: int, h: float = 1e-3, damping: float = 1e-3) -> Tensor:
     """Levenberg–Marquardt on ``residual(x [P]) -> r [N]`` (least squares, float64) from ``x``,
     the Jacobian by central differences of step ``h`` (2P evaluations per iteration). A step
@@ -322,7 +327,7 @@ def align_camera(render, K: Tensor, cam_from_world: Tensor, target: Tensor, x: T
     both blurred, level by level, coarse to fine (Lucas–Kanade on the rendered scene). A
     second-order step: one Adam step per visit cannot follow the narrow valley where a small
     rotation and a translation move the image alike."""
-    scale = torch.tensor([1.0, 1.0, 1.0, extent, extent, extent], dtype=torch.float64)
+    scale = twist_scale(extent)
     V0 = cam_from_world.detach().double()
     for sigma in blur_levels:
         tgt = blur(target, sigma)
@@ -341,5 +346,4 @@ def fit_pose(render, K: Tensor, cam_from_world: Tensor, target: Tensor, extent: 
     ``cam_from_world`` (``align_camera``); returns the fitted ``cam_from_world [4, 4]``."""
     x = align_camera(render, K, cam_from_world, target, torch.zeros(6, dtype=torch.float64), extent, iters,
                      blur_levels)
-    scale = torch.tensor([1.0, 1.0, 1.0, extent, extent, extent], dtype=torch.float64)
-    return (se3_exp(x * scale) @ cam_from_world.double()).to(cam_from_world.dtype)
+    return (se3_exp(x * twist_scale(extent)) @ cam_from_world.double()).to(cam_from_world.dtype)

@@ -138,6 +138,7 @@ class Trainer:
         self.train_views = [_view_on(v, self.device) for v in train_views]
         self.test_views = [_view_on(v, self.device) for v in test_views or []]
         self.extent = scene_extent([v.camera for v in train_views])
+        self.scene_points = None if scene is None or scene.points is None else (scene.points, scene.colors)
         if init is not None:
             g = init
         else:
@@ -155,12 +156,13 @@ class Trainer:
         self.log: list[StepRecord] = []
         self.hooks = hooks or TrainHooks()
         self.poses = None
+        self.pose_solver = PoseSolver(cfg.pose.solver)
         if cfg.refine_poses:
             if len(self.train_views) < 2:
                 raise TesseraError(f"--refine-poses needs at least 2 training views, the scene has "
                                    f"{len(self.train_views)}", cfg.scene)
             cfg.pose.sweep_levels()  # a bad --pose-sweep-blur fails now, not after hours
-            if cfg.pose.focal and PoseSolver(cfg.pose.solver) is not PoseSolver.ADAM:
+            if cfg.pose.focal and self.pose_solver is not PoseSolver.ADAM:
                 raise TesseraError("--pose-focal needs --pose-solver adam (the direct solver moves poses only)")
             self.poses = CameraPoses(len(self.train_views), cfg.pose, self.extent, cfg.steps, self.device)
 
@@ -210,7 +212,7 @@ class Trainer:
         """``K [3, 3]``, ``cam_from_world [4, 4]`` of a view; training view ``index`` refined."""
         K, V = view.K.to(self.device), view.cam_from_world.to(self.device)
         if self.poses is not None and index is not None:
-            with torch.set_grad_enabled(PoseSolver(self.cfg.pose.solver) is PoseSolver.ADAM):  # direct: no pose grad
+            with torch.set_grad_enabled(self.pose_solver is PoseSolver.ADAM):  # direct: no pose gradient
                 return self.poses.camera(index, K, V)
         return K, V
 
@@ -267,7 +269,7 @@ class Trainer:
         return rec
 
     def _pose_update(self, index: int, view: View, out, step: int) -> None:
-        if PoseSolver(self.cfg.pose.solver) is PoseSolver.DIRECT:
+        if self.pose_solver is PoseSolver.DIRECT:
             K = self.camera(view, index)[0].detach()
             self.poses.direct_update(index, out, view.image, K, step)
         else:
@@ -395,9 +397,8 @@ class Trainer:
         if self.poses is not None:
             from .refined import write_refined
 
-            scene = read_scene(self.cfg.scene)
-            points = None if scene.points is None else (scene.points, scene.colors)
-            g = write_refined(out, self.train_views, self.test_views, self.poses, g, self.extent, points)
+            g = write_refined(out, self.train_views, self.test_views, self.poses, g, self.extent,
+                              self.scene_points)
         write_ply(out / "gaussians.ply", g)
         atomic_write_text(out / "log.json", json.dumps([asdict(r) for r in self.log]))
         atomic_write_text(out / "config.json", json.dumps(to_jsonable(self.cfg), indent=2))
