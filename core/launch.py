@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import re
+
+from .errors import TesseraError
 
 
 def torchrun() -> tuple[int, int] | None:
@@ -16,3 +20,34 @@ def rank() -> int:
     """This process's torchrun rank (0 when not under torchrun)."""
     launch = torchrun()
     return 0 if launch is None else launch[0]
+
+
+def lost_peer(e: BaseException) -> bool:
+    """Whether ``e`` is torch.distributed's communication failing (a peer process or machine
+    gone, or silent past the timeout) rather than a bug in this rank."""
+    import torch.distributed as dist
+
+    return isinstance(e, dist.DistError) or (isinstance(e, RuntimeError) and "gloo" in str(e))
+
+
+@contextlib.contextmanager
+def peers_reported(what: str, then, path=None):
+    """A lost peer inside the block ends this rank with one line (``TesseraError``, exit 2)
+    naming the rank, what it was doing, the transport's reason and ``then()`` (what the user
+    does next), in place of gloo's traceback."""
+    try:
+        yield
+    except RuntimeError as e:
+        if not lost_peer(e):
+            raise
+        r, world = torchrun() or (0, 1)
+        raise TesseraError(f"rank {r} of {world} lost contact with the other ranks during {what} "
+                           f"({_reason(e)}); {then()}", path) from None
+
+
+def _reason(e: BaseException) -> str:
+    """gloo's message without its source location and advice: 'Read error [127.0.0.1]:42409:
+    Connection reset by peer'."""
+    text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    text = re.sub(r"^\[[^\]]*\.(cc|cpp|h):\d+\]\s*", "", text)
+    return text.split(". ")[0].rstrip(".")

@@ -27,7 +27,7 @@ import torch.distributed as dist
 from ..config import validate
 from ..errors import Interrupted, TesseraError
 from ..interrupt import stop_requests
-from ..launch import torchrun
+from ..launch import peers_reported, torchrun
 from ..gaussians import Gaussians
 from ..io.atomic import atomic_write
 from ..io.outdir import claim_output
@@ -100,11 +100,22 @@ def worker(rank: int, world: int, cfg: BlockwiseConfig, init_method: str | None,
     """Train this rank's blocks (b ≡ rank mod world) with consensus; rank 0 merges.
     ``claim``: rank 0 claims the output folder (``claim_output``) before any rank writes."""
     distributed = world > 1
-    if distributed:
-        dist.init_process_group("gloo", rank=rank, world_size=world, init_method=init_method,
-                                timeout=timedelta(seconds=cfg.timeout_s))
-    with _claimed(cfg, rank, distributed, claim):
-        _work(rank, world, cfg, distributed)
+    with peers_reported("blockwise training", lambda: _resume_hint(cfg, rank), cfg.train.out):
+        if distributed:
+            dist.init_process_group("gloo", rank=rank, world_size=world, init_method=init_method,
+                                    timeout=timedelta(seconds=cfg.timeout_s))
+        with _claimed(cfg, rank, distributed, claim):
+            _work(rank, world, cfg, distributed)
+
+
+def _resume_hint(cfg: BlockwiseConfig, rank: int) -> str:
+    """What a rank that lost its peers tells the user: the step its checkpoints hold."""
+    state_path = Path(cfg.train.out) / "blocks" / f"consensus_rank{rank}.pt"
+    if not state_path.is_file():
+        return "no checkpoint was written yet: start every launcher again with the same command"
+    step = torch.load(state_path, weights_only=False).get("step", "?")
+    return (f"the checkpoints of step {step}/{cfg.train.steps} are kept: start every launcher again "
+            "with the same command and --resume")
 
 
 @contextlib.contextmanager
@@ -222,7 +233,7 @@ def _checkpoint(trainers, duals, consensus, state_path: Path):
         dist.barrier()
     for t in trainers.values():
         t.checkpoint(Path(t.cfg.out) / "checkpoint.pt")
-    state = dict(consensus=consensus.state_dict(),
+    state = dict(consensus=consensus.state_dict(), step=min(t.step_count for t in trainers.values()),
                  duals={b: dict(z=d.z, u=d.u) for b, d in duals.items()})
     with atomic_write(state_path) as f:
         torch.save(state, f)

@@ -10,6 +10,7 @@ import numpy as np
 from ..config import validate
 from ..errors import TesseraError
 from ..io.outdir import WORK, claim_output
+from ..launch import peers_reported
 from .align import AlignConfig, align_sim3
 from .config import Method, SfmConfig
 from .distributed import ClusterGroup, launched
@@ -102,13 +103,14 @@ def run_sfm(cfg: SfmConfig) -> dict:
     launch = launched()
     if launch is None:
         return _run_sfm(cfg, None)
-    group = ClusterGroup(*launch, cfg.workers, cfg.rank_timeout_s)
-    if group.rank != 0:
-        return {"rank": group.rank, "clusters_mapped": group.serve()}
-    try:
-        return _run_sfm(cfg, group.map)
-    finally:
-        group.close()
+    with peers_reported("SfM", lambda: "start every launcher again with the same command", cfg.out):
+        group = ClusterGroup(*launch, cfg.workers, cfg.rank_timeout_s)
+        if group.rank != 0:
+            return {"rank": group.rank, "clusters_mapped": group.serve()}
+        try:
+            return _run_sfm(cfg, group.map)
+        finally:
+            group.close()
 
 
 def _run_sfm(cfg: SfmConfig, cluster_mapper) -> dict:

@@ -16,12 +16,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def torchrun(nnodes: int, nproc: int, port: int, args: list[str]) -> subprocess.Popen:
-    """One real ``torchrun`` launcher (c10d rendezvous on 127.0.0.1:``port``, no restarts)."""
+def torchrun(nnodes: int, nproc: int, port: int, args: list[str], new_session: bool = False) -> subprocess.Popen:
+    """One real ``torchrun`` launcher (c10d rendezvous on 127.0.0.1:``port``, no restarts);
+    ``new_session``: in its own process group (a test may kill it alone)."""
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", str(nnodes), "--nproc-per-node", str(nproc),
            "--rdzv-backend", "c10d", "--rdzv-endpoint", f"127.0.0.1:{port}", "--max-restarts", "0",
            "-m", "core", *args]
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=new_session)
 
 
 def ranks(args: list[str], world: int) -> list[subprocess.Popen]:
