@@ -22,8 +22,9 @@ finite-difference Jacobian (pose sweeps, test-time poses).
 
 Gauge: the photometric loss is blind to a similarity applied to every camera and the
 Gaussians together. Tessera keeps **the initial cameras' frame**: ``gauge_to_initial``
-finds the Sim3 (Umeyama on camera centres) that takes the refined centres back onto the
-initial ones and applies it to the refined cameras and the Gaussians. When the initial
+finds the Sim3 (rotation from the cameras' orientations, scale and translation from their
+centres) that takes the refined cameras back onto the initial ones and applies it to the
+refined cameras and the Gaussians. When the initial
 cameras are position priors (GPS), that is the priors' frame.
 """
 
@@ -110,6 +111,26 @@ def se3_exp(delta: Tensor) -> Tensor:
     return out
 
 
+def se3_log(T: np.ndarray) -> np.ndarray:
+    """Twists ``[..., 6]`` = (ω, ν) of rigid transforms ``T [..., 4, 4]`` (float64), the
+    inverse of ``se3_exp`` for rotations below π: ω from the rotation, ν = V(ω)⁻¹ t."""
+    from scipy.spatial.transform import Rotation
+
+    T = np.asarray(T, np.float64)
+    lead = T.shape[:-2]
+    T = T.reshape(-1, 4, 4)
+    w = Rotation.from_matrix(T[:, :3, :3]).as_rotvec()
+    W = hat(torch.from_numpy(w)).numpy()
+    th2 = (w * w).sum(1)[:, None, None]
+    small = th2 < 1e-8
+    th = np.sqrt(np.where(small, 1.0, th2))
+    b = np.where(small, 0.5 - th2 / 24, (1 - np.cos(th)) / th ** 2)
+    c = np.where(small, 1.0 / 6 - th2 / 120, (th - np.sin(th)) / th ** 3)
+    V = np.eye(3) + b * W + c * (W @ W)
+    v = np.linalg.solve(V, T[:, :3, 3:])[..., 0]
+    return np.concatenate([w, v], 1).reshape(lead + (6,))
+
+
 class CameraPoses:
     """Per-camera se(3) corrections (and an optional focal scale) with their own Adam."""
 
@@ -127,6 +148,7 @@ class CameraPoses:
             groups.append(dict(params=[self.log_focal], lr=cfg.lr_focal, name="focal"))
         self.optimizer = torch.optim.Adam(groups, eps=1e-15, foreach=False)
         self.base_lrs = [g["lr"] for g in groups]
+        self.min_alpha = 0.0  # direct: pixels rendered this transparent or more do not move a pose
 
     def __len__(self) -> int:
         return len(self.rot)
@@ -157,7 +179,8 @@ class CameraPoses:
         if step < c.start:
             return
         sigma = c.direct_blur * max(0.0, 1 - step / (0.5 * self.total))
-        eps = c.relax * direct_step(out.rgb, out.depth, out.alpha, target, K, self.extent, sigma=sigma).float()
+        eps = c.relax * direct_step(out.rgb, out.depth, out.alpha, target, K, self.extent, sigma=sigma,
+                                    min_alpha=self.min_alpha).float()
         eps = eps * torch.clamp(c.max_step / eps.abs().max().clamp(min=1e-12), max=1.0)
         with torch.no_grad():
             self.rot[i] += eps[:3].to(self.rot[i].device)
@@ -208,16 +231,26 @@ def blur(image: Tensor, sigma: float) -> Tensor:
 
 def gauge_to_initial(refined: np.ndarray, initial: np.ndarray):
     """``(cams [C, 4, 4], initial_from_refined [4, 4])``: the refined ``cam_from_world``
-    expressed in the initial cameras' frame, by the Sim3 (Umeyama on centres) that best takes
-    the refined centres onto the initial ones. Apply the same matrix to the Gaussians."""
-    from ..sfm.align import umeyama
+    expressed in the initial cameras' frame, by the Sim3 that best takes the refined cameras
+    onto the initial ones. Apply the same matrix to the Gaussians.
 
+    The rotation is the chordal mean of the per-camera rotations R_initᵀ R_ref (a similarity of
+    the world turns every camera alike); scale and translation then fit the centres by least
+    squares. Centres alone (Umeyama) leave the roll about a line of cameras free: an aerial
+    strip or a street capture would be turned arbitrarily about its axis."""
+    R_ref, R_init = refined[:, :3, :3], initial[:, :3, :3]
+    U, _, Vt = np.linalg.svd((np.swapaxes(R_init, 1, 2) @ R_ref).sum(0))
+    Q = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt  # world rotation initial_from_refined
     c_ref = np.linalg.inv(refined)[:, :3, 3]
     c_init = np.linalg.inv(initial)[:, :3, 3]
-    sim = umeyama(c_ref, c_init, with_scale=True)
-    S = sim.matrix()
+    a = (c_ref - c_ref.mean(0)) @ Q.T
+    b = c_init - c_init.mean(0)
+    scale = float((a * b).sum() / max((a * a).sum(), 1e-300))
+    S = np.eye(4)
+    S[:3, :3] = scale * Q
+    S[:3, 3] = c_init.mean(0) - scale * Q @ c_ref.mean(0)
     cams = refined @ np.linalg.inv(S)
-    cams[:, :3, :] *= sim.scale  # back to a rigid cam_from_world
+    cams[:, :3, :] *= scale  # back to a rigid cam_from_world
     return cams, S
 
 
@@ -280,15 +313,18 @@ def image_jacobian(rgb: Tensor, depth: Tensor, alpha: Tensor, K: Tensor, extent:
 
 
 def direct_step(rgb: Tensor, depth: Tensor, alpha: Tensor, target: Tensor, K: Tensor, extent: float,
-                damping: float = 1e-2, huber: float = 0.1, sigma: float = 0.0) -> Tensor:
+                damping: float = 1e-2, huber: float = 0.1, sigma: float = 0.0, min_alpha: float = 0.0) -> Tensor:
     """The Gauss–Newton increment ``ε [6]`` (ω, ν / extent) that best explains ``target`` from
     one render (``rgb``, ``depth``, ``alpha`` at the current camera): min Σ ρ(r + J ε) with
     r = rgb − target, Huber weights (IRLS, threshold ``huber``) and Levenberg damping of
-    the diagonal; both images blurred by ``sigma`` pixels first (coarse to fine)."""
+    the diagonal; both images blurred by ``sigma`` pixels first (coarse to fine). Pixels
+    whose rendered alpha is at or below ``min_alpha`` are left out."""
     rgb, target = blur(rgb.detach(), sigma), blur(target, sigma)
     J = image_jacobian(rgb, depth.detach(), alpha.detach(), K.detach(), extent).reshape(-1, 6).double()
     r = (rgb - target).reshape(-1).double()
     w = torch.clamp(huber / r.abs().clamp(min=1e-12), max=1.0)
+    if min_alpha > 0:  # only where the render has content
+        w = w * (alpha.detach() > min_alpha).double()[..., None].expand(-1, -1, 3).reshape(-1)
     A = J.T @ (w[:, None] * J)
     return -torch.linalg.solve(A + damping * torch.diag(torch.diag(A) + 1e-12), J.T @ (w * r))
 

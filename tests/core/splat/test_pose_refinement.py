@@ -15,7 +15,7 @@ from core.io.scene import read_scene
 from core.io.transforms import write_transforms
 from core.sfm.poses import compare_poses
 from core.splat.data import split_train_test
-from core.splat.poses import PoseConfig, gauge_to_initial, perturb, se3_exp
+from core.splat.poses import PoseConfig, gauge_to_initial, perturb, se3_exp, se3_log
 from core.splat.strategy import DensifyConfig
 from core.splat.trainer import TrainConfig, Trainer, train
 from tests.helpers.splat_scene import make_scene
@@ -45,6 +45,28 @@ def test_gauge_undoes_a_similarity_of_all_cameras():
     cams, initial_from_moved = gauge_to_initial(moved, initial)
     np.testing.assert_allclose(cams, initial, atol=1e-9)
     np.testing.assert_allclose(initial_from_moved @ S, np.eye(4), atol=1e-9)
+
+
+def test_se3_log_inverts_se3_exp():
+    x = np.random.default_rng(2).normal(scale=0.6, size=(30, 6))
+    x[0], x[1, :3] = 0.0, 1e-7
+    np.testing.assert_allclose(se3_log(se3_exp(torch.from_numpy(x)).numpy()), x, atol=1e-12)
+
+
+def test_gauge_of_cameras_on_a_line_keeps_their_roll():
+    """Cameras along one line (an aerial strip, a street): their centres say nothing about a
+    turn about that line, so the gauge must come from their orientations too. The whole set
+    turned 10° about the line (and each camera jittered by 0.2°) is turned back to < 0.3°."""
+    n = 12
+    initial = np.tile(np.eye(4), (n, 1, 1))
+    initial[:, :3, 3] = -np.stack([np.linspace(-5, 5, n), np.zeros(n), np.full(n, 3.0)], 1)  # centres on x
+    S = np.eye(4)
+    S[:3, :3] = se3_exp(torch.tensor([np.deg2rad(10.0), 0, 0, 0, 0, 0], dtype=torch.float64)).numpy()[:3, :3]
+    moved = perturb(initial @ np.linalg.inv(S), 0.2, 0.0, seed=5)
+    cams, _ = gauge_to_initial(moved, initial)
+    turned = np.rad2deg(np.arccos(np.clip((np.trace(cams[:, :3, :3] @ np.swapaxes(initial[:, :3, :3], 1, 2),
+                                                     axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert np.median(turned) < 0.3, turned
 
 
 @pytest.fixture(scope="module")
