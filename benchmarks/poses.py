@@ -77,7 +77,8 @@ def errors(cams: dict, truth: dict, extent: float) -> dict:
 def refined_cams(trainer: Trainer) -> dict:
     from core.splat.refined import refined_frames
 
-    frames, _, _ = refined_frames(trainer.train_views, trainer.poses)
+    frames, _, _ = refined_frames([v.frame for v in trainer.train_views], trainer.refined_cameras(),
+                                  trainer.poses.focal_scale())
     return {f.name: f.camera.cam_from_world for f in frames}
 
 

@@ -40,6 +40,7 @@ from ..splat.trainer import StepRecord, Trainer, TrainHooks, background_of
 from .config import BlockwiseConfig
 from .consensus import BlockDual, Consensus, shared_width
 from .partition import Block, Partition, partition
+from .poses import PoseAgreement
 
 
 @dataclass
@@ -78,7 +79,15 @@ def block_trainer(cfg: BlockwiseConfig, scene, train_frames, plan: Plan, b: int,
     g = init_from_points(scene.points[blk.points], scene.colors[blk.points])
     tags = torch.from_numpy(plan.shared_of_point[blk.points]).long()
     bcfg = dataclasses.replace(cfg.train, out=Path(cfg.train.out) / "blocks" / f"block_{b}")
-    return Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags, hooks=hooks)
+    t = Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags, hooks=hooks)
+    if t.poses is not None:  # a block's render ends where its box does, an edge the photo lacks
+        t.poses.min_alpha = BLOCK_POSE_MIN_ALPHA
+    return t
+
+
+# direct pose steps in a block use only the pixels its Gaussians cover (alpha above this):
+# strip, 2 blocks, 30 views at 48 px, 2° / 5 % off: 1.97° -> 1.25° (1.96° with all pixels)
+BLOCK_POSE_MIN_ALPHA = 0.9
 
 
 def _dual(trainer: Trainer, dual: BlockDual | None) -> BlockDual:
@@ -163,11 +172,14 @@ def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> Non
     duals.update({b: _dual(t, None) for b, t in trainers.items()})
     width = shared_width(next(iter(trainers.values())).params)
     consensus = Consensus(cfg.consensus, plan.n_shared, width, distributed)
+    agreement = (PoseAgreement([blk.cameras for blk in plan.blocks], trainers, len(train_frames), distributed)
+                 if cfg.train.refine_poses else None)
     state_path = Path(cfg.train.out) / "blocks" / f"consensus_rank{rank}.pt"
     if cfg.train.resume:
         _restore(trainers, duals, consensus, state_path)
-    _train_loop(cfg, trainers, duals, consensus, state_path, rank)
-    _write_block_parts(cfg, plan, trainers, consensus, rank)
+    _train_loop(cfg, trainers, duals, consensus, state_path, rank, agreement)
+    gauge = None if agreement is None else _refined_cameras(cfg, scene, train_frames, agreement, rank)
+    _write_block_parts(cfg, plan, trainers, consensus, rank, gauge)
     if distributed:
         dist.barrier()
     if rank == 0:
@@ -176,7 +188,24 @@ def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> Non
         dist.destroy_process_group()
 
 
-def _train_loop(cfg, trainers, duals, consensus, state_path, rank):
+def _refined_cameras(cfg, scene, train_frames, agreement: PoseAgreement, rank: int) -> np.ndarray:
+    """Every rank: the gauge (initial_from_trained [4, 4]) of the agreed refined cameras;
+    rank 0 also writes them (``OUT/cameras``, ``OUT/poses.json``), as the single trainer does."""
+    from ..splat.data import scene_extent
+    from ..splat.poses import gauge_to_initial
+    from ..splat.refined import write_refined
+
+    initial = np.stack([f.camera.cam_from_world for f in train_frames]).astype(np.float64)
+    refined = agreement.refined(initial)
+    if rank != 0:
+        return gauge_to_initial(refined, initial)[1]
+    _, test_frames = split_train_test(scene, cfg.train.test_every)
+    points = None if scene.points is None else (scene.points, scene.colors)
+    return write_refined(Path(cfg.train.out), train_frames, test_frames, refined, agreement.focal_scale(),
+                         scene_extent([f.camera for f in train_frames]), points)
+
+
+def _train_loop(cfg, trainers, duals, consensus, state_path, rank, agreement=None):
     start = consensus_start(cfg)
     step = min(t.step_count for t in trainers.values())
     with stop_requests() as stopped:
@@ -185,6 +214,9 @@ def _train_loop(cfg, trainers, duals, consensus, state_path, rank):
                 _dual(t, duals[b])
                 t.step()
             step += 1
+            if agreement is not None and step >= cfg.train.pose.start and (
+                    step % cfg.consensus.interval == 0 or step == cfg.train.steps):
+                agreement.agree()  # cameras shared by blocks: one pose
             _after_step(cfg, trainers, duals, consensus, state_path, rank, step, start)
             if step < cfg.train.steps and _any_rank(stopped(), consensus.distributed):
                 _checkpoint(trainers, duals, consensus, state_path)  # every rank, at the same step
@@ -261,12 +293,14 @@ def _restore(trainers, duals, consensus, state_path: Path):
                            state_path.parent)
 
 
-def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: int):
+def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: int, gauge: np.ndarray | None):
     """Each block cropped to its original box (shared rows too when no consensus ran);
-    rank 0 also writes the shared Gaussians from z."""
+    rank 0 also writes the shared Gaussians from z. ``gauge``: with pose refinement, the
+    Sim3 (initial_from_trained) that takes the Gaussians into the initial cameras' frame."""
     used_z = consensus.z_prev is not None
+    moved = (lambda g: g) if gauge is None else (lambda g: g.transformed(gauge))  # noqa: E731
     for b, t in trainers.items():
-        g = gaussians_from_params(t.params)
+        g = moved(gaussians_from_params(t.params))
         keep = np.ones(len(g), bool)
         if plan.part is not None:
             keep = plan.part.inside(g.means.astype(np.float64), b, enlarged=False)
@@ -275,7 +309,7 @@ def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: in
         write_ply(Path(t.cfg.out) / "part.ply", g.subset(keep))
     if rank == 0 and used_z:
         t = next(iter(trainers.values()))
-        write_ply(Path(cfg.train.out) / "blocks" / "shared.ply", _unflatten(consensus.z_prev.float(), t.params))
+        write_ply(Path(cfg.train.out) / "blocks" / "shared.ply", moved(_unflatten(consensus.z_prev.float(), t.params)))
 
 
 def _unflatten(z: torch.Tensor, like: dict) -> Gaussians:

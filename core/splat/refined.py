@@ -16,35 +16,37 @@ from pathlib import Path
 
 import numpy as np
 
-from ..gaussians import Gaussians
 from ..io.atomic import atomic_write_text
 from ..io.colmap_text import write_colmap_text
 from ..io.transforms import Frame, write_transforms
-from .poses import CameraPoses, gauge_to_initial, pose_corrections
+from .poses import gauge_to_initial, pose_corrections
 
 
-def refined_frames(views, poses: CameraPoses) -> tuple[list[Frame], np.ndarray, np.ndarray]:
-    """(frames at full resolution with refined cameras, initial [C, 4, 4], gauge [4, 4])."""
-    initial = np.stack([v.frame.camera.cam_from_world for v in views]).astype(np.float64)
-    cams, gauge = gauge_to_initial(poses.refined(initial), initial)
-    frames, focal = [], np.diag([poses.focal_scale(), poses.focal_scale(), 1.0])
-    for v, V in zip(views, cams):
-        c = v.frame.camera
+def refined_frames(frames: list[Frame], refined: np.ndarray, focal_scale: float = 1.0
+                   ) -> tuple[list[Frame], np.ndarray, np.ndarray]:
+    """(``frames`` (full resolution) at the ``refined`` cam_from_world ``[C, 4, 4]`` expressed in
+    the initial cameras' frame, initial [C, 4, 4], gauge initial_from_refined [4, 4])."""
+    initial = np.stack([f.camera.cam_from_world for f in frames]).astype(np.float64)
+    cams, gauge = gauge_to_initial(refined, initial)
+    out, focal = [], np.diag([focal_scale, focal_scale, 1.0])
+    for f, V in zip(frames, cams):
+        c = f.camera
         K = focal @ np.asarray(c.K, np.float64)
-        frames.append(dataclasses.replace(v.frame, camera=dataclasses.replace(c, K=K, cam_from_world=V),
-                                          split="train"))
-    return frames, initial, gauge
+        out.append(dataclasses.replace(f, camera=dataclasses.replace(c, K=K, cam_from_world=V), split="train"))
+    return out, initial, gauge
 
 
-def write_refined(out: Path, train_views, test_views, poses: CameraPoses, g: Gaussians,
-                  extent: float, points=None) -> Gaussians:
-    """Write ``OUT/cameras`` and ``OUT/poses.json``; returns ``g`` in the initial cameras' frame.
-    ``points``: the scene's sparse (xyz [P, 3], rgb [P, 3] uint8), in that frame too, written
-    with the cameras so that training on them starts as the first training did."""
-    frames, initial, gauge = refined_frames(train_views, poses)
+def write_refined(out: Path, train_frames: list[Frame], test_frames: list[Frame], refined: np.ndarray,
+                  focal_scale: float, extent: float, points=None) -> np.ndarray:
+    """Write ``OUT/cameras`` and ``OUT/poses.json`` from the ``refined`` cam_from_world of
+    ``train_frames``; returns the gauge (initial_from_refined [4, 4]) that takes the trained
+    Gaussians into the initial cameras' frame. ``points``: the scene's sparse (xyz [P, 3],
+    rgb [P, 3] uint8), in that frame too, written with the cameras so that training on them
+    starts as the first training did."""
+    frames, initial, gauge = refined_frames(train_frames, refined, focal_scale)
     # the split written out: a scene split by "every n-th frame" would split the reordered
     # frames otherwise, and a retrain on OUT/cameras would train on the held-out views
-    held_out = [dataclasses.replace(v.frame, split="test") for v in test_views if v.frame is not None]
+    held_out = [dataclasses.replace(f, split="test") for f in test_frames if f is not None]
     folder = out / "cameras"
     write_transforms(folder / "transforms.json", frames + held_out)
     images = Path(frames[0].image_path).parent
@@ -52,11 +54,11 @@ def write_refined(out: Path, train_views, test_views, poses: CameraPoses, g: Gau
     write_colmap_text(folder / "sparse" / "0", frames + held_out, xyz, rgb, images)
     corr = pose_corrections(np.stack([f.camera.cam_from_world for f in frames]), initial, extent)
     report = dict(frame="initial cameras (Sim3 gauge: refined centres aligned onto the initial ones)",
-                  gauge_initial_from_refined=gauge.tolist(), focal_scale=poses.focal_scale(),
+                  gauge_initial_from_refined=gauge.tolist(), focal_scale=focal_scale,
                   extent=extent, cameras=[dict(name=f.name, rotation_deg=r, center=c, center_pct_extent=p)
                                           for f, r, c, p in zip(frames, corr["rotation_deg"], corr["center"],
                                                                 corr["center_pct_extent"])],
                   median_rotation_deg=float(np.median(corr["rotation_deg"])),
                   median_center_pct_extent=float(np.median(corr["center_pct_extent"])))
     atomic_write_text(out / "poses.json", json.dumps(report, indent=2))
-    return g.transformed(gauge)
+    return gauge

@@ -280,6 +280,14 @@ class Trainer:
         k, stop = self.cfg.pose.sweeps, min(self.cfg.densify.refine_stop, self.cfg.steps)
         return {round(stop * (j + 1) / (k + 1)) for j in range(k)} if k > 0 else set()
 
+    def initial_cameras(self) -> np.ndarray:
+        """The training cameras' initial cam_from_world ``[C, 4, 4]`` (float64)."""
+        return np.stack([v.camera.cam_from_world for v in self.train_views]).astype(np.float64)
+
+    def refined_cameras(self) -> np.ndarray:
+        """The training cameras' cam_from_world ``[C, 4, 4]`` now, in the trained frame."""
+        return self.poses.refined(self.initial_cameras())
+
     def in_training_frame(self, views: list[View]) -> list[View]:
         """``views`` (cameras in the initial frame) seen in the frame the Gaussians are trained
         in: with pose refinement that frame drifts by a similarity, the gauge that
@@ -288,8 +296,7 @@ class Trainer:
             return views
         from .poses import gauge_to_initial
 
-        initial = np.stack([v.camera.cam_from_world for v in self.train_views]).astype(np.float64)
-        _, S = gauge_to_initial(self.poses.refined(initial), initial)  # initial_from_trained
+        _, S = gauge_to_initial(self.refined_cameras(), self.initial_cameras())  # initial_from_trained
         scale = np.cbrt(np.linalg.det(S[:3, :3]))
         out = []
         for v in views:
@@ -397,8 +404,9 @@ class Trainer:
         if self.poses is not None:
             from .refined import write_refined
 
-            g = write_refined(out, self.train_views, self.test_views, self.poses, g, self.extent,
-                              self.scene_points)
+            gauge = write_refined(out, [v.frame for v in self.train_views], [v.frame for v in self.test_views],
+                                  self.refined_cameras(), self.poses.focal_scale(), self.extent, self.scene_points)
+            g = g.transformed(gauge)
         write_ply(out / "gaussians.ply", g)
         atomic_write_text(out / "log.json", json.dumps([asdict(r) for r in self.log]))
         atomic_write_text(out / "config.json", json.dumps(to_jsonable(self.cfg), indent=2))
