@@ -8,7 +8,10 @@ Prints, for 200×200 and 400×400 images with 10k and 100k Gaussians:
   on the same inputs, and the speed-up; the dense path is skipped where its estimated
   memory would not fit;
 - the full training step (render, loss, backward, Adam: ``Trainer.step``) at 200×200 with
-  100k Gaussians, median seconds and peak memory (target ≤ 0.12 s and ≤ 500 MB).
+  100k Gaussians, median seconds and peak memory (target ≤ 0.12 s and ≤ 500 MB), and the
+  same step with pose refinement: ``adam`` (the rasterizer's pose gradient, target ≤ +15 %)
+  and ``direct`` (a Gauss–Newton step from the render, no pose gradient), each with its ratio
+  to the plain step measured in the same run.
 Each case runs in a fresh subprocess so that its peak resident memory is its own.
 
 Two scenes: ``surface`` (Gaussians on the surfaces of a sphere and a box, opaque as after
@@ -108,10 +111,14 @@ def dense_memory_estimate_mb(kind, n, size) -> float:
     return bins.num_tiles * longest * 256 * 4 * 40 / 2**20
 
 
-def time_train_step(kind, n, size, reps):
+def time_train_step(kind, n, size, reps, poses: str | None = None):
+    """Median seconds of ``Trainer.step`` and peak MB; ``poses``: a pose solver to refine the
+    cameras with (updates from the first step), None for frozen cameras."""
     from core.cameras import Camera
     from core.gaussians import Gaussians
+    from core.splat.choices import PoseSolver
     from core.splat.data import View
+    from core.splat.poses import PoseConfig
     from core.splat.strategy import DensifyConfig
     from core.splat.trainer import TrainConfig, Trainer
 
@@ -121,8 +128,9 @@ def time_train_step(kind, n, size, reps):
     gen = torch.Generator().manual_seed(0)
     views = [View(f"v{i}", Camera(size, size, K.numpy(), V.numpy()), torch.rand(size, size, 3, generator=gen), None)
              for i in range(4)]
-    cfg = TrainConfig(scene=Path("."), out=Path("."), steps=10**6, sh_every=1,
-                      densify=DensifyConfig(refine_start=10**6, reset_every=10**6))
+    pose = PoseConfig(solver=PoseSolver(poses or "direct"), start=0, warmup=0)
+    cfg = TrainConfig(scene=Path("."), out=Path("."), steps=10**6, sh_every=1, refine_poses=poses is not None,
+                      pose=pose, densify=DensifyConfig(refine_start=10**6, reset_every=10**6))
     before = peak_mb()
     trainer = Trainer(cfg, train_views=views, test_views=[], init=g)
     times = []
@@ -139,7 +147,7 @@ def child(case: dict) -> dict:
         before = peak_mb()
         t = time_raster(case["kind"], case["n"], case["size"], case["backend"], case["reps"])
         return dict(case, seconds=t, peak_mb=peak_mb() - before)
-    t, mem = time_train_step(case["kind"], case["n"], case["size"], case["reps"])
+    t, mem = time_train_step(case["kind"], case["n"], case["size"], case["reps"], case.get("poses"))
     return dict(case, seconds=t, peak_mb=mem)
 
 
@@ -185,6 +193,12 @@ def main():
         verdict = "meets" if r["seconds"] <= 0.12 and r["peak_mb"] <= 500 else "misses"
         print(f"  {kind:8} median {r['seconds']:.3f} s, peak {r['peak_mb']:.0f} MB "
               f"({verdict} the 0.12 s / 500 MB target)", flush=True)
+        for solver in ("adam", "direct"):
+            p = run_case(dict(what="train", kind=kind, n=100_000, size=200, reps=reps * 3, poses=solver))
+            ratio = p["seconds"] / r["seconds"]
+            target = f" ({'meets' if ratio <= 1.15 else 'misses'} the +15 % target)" if solver == "adam" else ""
+            print(f"  {kind:8} + pose refinement ({solver:6}) median {p['seconds']:.3f} s, "
+                  f"{100 * (ratio - 1):+.0f} % against the plain step{target}", flush=True)
 
 
 if __name__ == "__main__":
