@@ -22,8 +22,8 @@ finite-difference Jacobian (pose sweeps, test-time poses).
 
 Gauge: the photometric loss is blind to a similarity applied to every camera and the
 Gaussians together. Tessera keeps **the initial cameras' frame**: ``gauge_to_initial``
-finds the Sim3 (rotation from the cameras' orientations, scale and translation from their
-centres) that takes the refined cameras back onto the initial ones and applies it to the
+finds the Sim3 (from the camera centres, with the orientations deciding what the centres
+leave free) that takes the refined cameras back onto the initial ones and applies it to the
 refined cameras and the Gaussians. When the initial
 cameras are position priors (GPS), that is the priors' frame.
 """
@@ -229,22 +229,36 @@ def blur(image: Tensor, sigma: float) -> Tensor:
     return img[:, 0].permute(1, 2, 0)
 
 
+# weight of the cameras' orientations against their centres in the gauge's rotation: the
+# centres decide it where they spread in 2D or 3D (a ring, a sphere, a grid), the
+# orientations only nudge it (lego tier a at 100 px: held-out 26.08 dB against 25.58 dB
+# with the centres alone). Cameras along a line (the second spread of their centres below
+# ``GAUGE_LINE`` × the first: a strip, a street) leave the roll about it to the orientations.
+GAUGE_ORIENTATION_WEIGHT = 0.05
+GAUGE_LINE = 0.1
+
+
 def gauge_to_initial(refined: np.ndarray, initial: np.ndarray):
     """``(cams [C, 4, 4], initial_from_refined [4, 4])``: the refined ``cam_from_world``
     expressed in the initial cameras' frame, by the Sim3 that best takes the refined cameras
     onto the initial ones. Apply the same matrix to the Gaussians.
 
-    The rotation is the chordal mean of the per-camera rotations R_initᵀ R_ref (a similarity of
-    the world turns every camera alike); scale and translation then fit the centres by least
-    squares. Centres alone (Umeyama) leave the roll about a line of cameras free: an aerial
-    strip or a street capture would be turned arbitrarily about its axis."""
+    The rotation maximises Umeyama's centre term plus ``GAUGE_ORIENTATION_WEIGHT`` × the
+    mean agreement of the per-camera rotations R_initᵀ R_ref (a similarity of the world
+    turns every camera alike); for cameras on a line, the orientations alone (the centres
+    cannot see a turn about the line, and their noise would decide it). Scale and
+    translation then fit the centres by least squares."""
     R_ref, R_init = refined[:, :3, :3], initial[:, :3, :3]
-    U, _, Vt = np.linalg.svd((np.swapaxes(R_init, 1, 2) @ R_ref).sum(0))
-    Q = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt  # world rotation initial_from_refined
     c_ref = np.linalg.inv(refined)[:, :3, 3]
     c_init = np.linalg.inv(initial)[:, :3, 3]
-    a = (c_ref - c_ref.mean(0)) @ Q.T
-    b = c_init - c_init.mean(0)
+    a, b = c_ref - c_ref.mean(0), c_init - c_init.mean(0)
+    M = (np.swapaxes(R_init, 1, 2) @ R_ref).mean(0)
+    spread = np.linalg.svd(b, compute_uv=False)
+    if len(spread) > 1 and spread[1] >= GAUGE_LINE * spread[0]:
+        M = b.T @ a / max((a * a).sum(), 1e-300) + GAUGE_ORIENTATION_WEIGHT * M
+    U, _, Vt = np.linalg.svd(M)
+    Q = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt  # world rotation initial_from_refined
+    a = a @ Q.T
     scale = float((a * b).sum() / max((a * a).sum(), 1e-300))
     S = np.eye(4)
     S[:3, :3] = scale * Q
