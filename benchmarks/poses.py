@@ -9,6 +9,12 @@ Tiers: ``a`` every training camera rotated by 3° and moved by 3 % of the extent
 translation component: about 15° RMS). Every 8th view is held out; held-out PSNR is given
 with the test poses as they are and after test-time pose fitting (BARF's protocol).
 Needs ../shared/data/lego beside the checkout.
+
+``--town DIR`` adds the aerial tier: a datagen town (``python -m datagen scene --layout
+aerial --rotation-sigma-deg 3``) whose training cameras are taken from its priors alone
+(GPS-like positions, σ 3 m by default, and noisy rotations; no SfM, so no sparse points:
+the Gaussians start at random points in view), refined in training, against training on
+the town's true cameras; every 8th view is held out at its true pose.
 """
 
 from __future__ import annotations
@@ -55,6 +61,29 @@ def noisy_scene(data: Path, out: Path, tier: str, seed: int = 0) -> tuple[Path, 
     return out, {f.name: f.camera.cam_from_world for f in train}, {f.name: v for f, v in zip(train, Vn)}
 
 
+def town_scene(town: Path, out: Path) -> tuple[Path, dict, dict]:
+    """The datagen town with its training cameras at the priors (``priors.json``: position
+    and rotation), held-out ones true; returns (folder, true and prior cam_from_world of the
+    training frames by name)."""
+    scene = read_scene(town, load_points=False)
+    pri = json.loads((town / "priors.json").read_text())
+    by_file = {(town / e["file_path"]).resolve(): e for e in pri["frames"]}
+    if any("rotation_cam_from_world" not in e for e in pri["frames"]):
+        raise SystemExit(f"{town}: its priors have no rotations; render it with --rotation-sigma-deg 3")
+    train, test = split_train_test(scene, 8)
+    frames, noisy = [], {}
+    for f in train:
+        e = by_file[Path(f.image_path).resolve()]
+        V = np.eye(4)
+        V[:3, :3] = np.array(e["rotation_cam_from_world"])
+        V[:3, 3] = -V[:3, :3] @ np.array(e["position"])
+        frames.append(dataclasses.replace(f, camera=dataclasses.replace(f.camera, cam_from_world=V), split="train"))
+        noisy[f.name] = V
+    frames += [dataclasses.replace(f, split="test") for f in test]
+    write_transforms(out / "transforms.json", frames)
+    return out, {f.name: f.camera.cam_from_world for f in train}, noisy
+
+
 def run(scene: Path, out: Path, args, refine: bool) -> tuple[Trainer, float]:
     pose = {k: getattr(args, k) for k in POSE_ARGS if getattr(args, k) is not None}
     extra = {} if getattr(args, "lr_means_final", None) is None else dict(lr_means_final=args.lr_means_final)
@@ -95,24 +124,51 @@ def main():
     ap.add_argument("--test-pose-iters", type=int, default=4)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_poses")
+    ap.add_argument("--town", type=Path, help="a datagen aerial town with rotation priors: the aerial tier")
     args = ap.parse_args()
+    tiers = [t for t in args.tiers.split(",") if t]  # --tiers "" with --town: the aerial tier only
+    rows = lego_rows(args, tiers) if tiers else []
+    if args.town is not None:
+        rows += town_rows(args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "bench.json").write_text(json.dumps(rows, indent=2))
+
+
+def lego_rows(args, tiers: list[str]) -> list[dict]:
     if not args.data.is_dir():
         raise SystemExit(f"{args.data} is absent: this benchmark needs the reference data")
     rows = []
     gt, secs = run(args.data, args.out / "true", args, refine=False)
     rows.append(dict(run="true poses", time_s=secs, **score(gt, args)))
     print_row(rows[-1])
-    for tier in args.tiers.split(","):
+    for tier in tiers:
         folder = args.out / f"noisy_{tier}"
         folder.mkdir(parents=True, exist_ok=True)
         scene, truth, noisy = noisy_scene(args.data, folder, tier)
-        extent = gt.extent
-        before = errors(noisy, truth, extent)
+        before = errors(noisy, truth, gt.extent)
         trainer, secs = run(scene, args.out / f"refined_{tier}", args, refine=True)
-        after = errors(refined_cams(trainer), truth, extent)
+        after = errors(refined_cams(trainer), truth, gt.extent)
         rows.append(dict(run=f"tier {tier}", time_s=secs, before=before, after=after, **score(trainer, args)))
         print_row(rows[-1])
-    (args.out / "bench.json").write_text(json.dumps(rows, indent=2))
+    return rows
+
+
+def town_rows(args) -> list[dict]:
+    """The aerial tier: true cameras against the priors refined (same steps, no downscale)."""
+    targs = argparse.Namespace(**{**vars(args), "downscale": 1.0})
+    rows = []
+    gt, secs = run(args.town, args.out / "town_true", targs, refine=False)
+    rows.append(dict(run="town true", time_s=secs, **score(gt, targs)))
+    print_row(rows[-1])
+    folder = args.out / "town_priors"
+    folder.mkdir(parents=True, exist_ok=True)
+    scene, truth, noisy = town_scene(args.town, folder)
+    before = errors(noisy, truth, gt.extent)
+    trainer, secs = run(scene, args.out / "town_refined", targs, refine=True)
+    after = errors(refined_cams(trainer), truth, gt.extent)
+    rows.append(dict(run="town priors", time_s=secs, before=before, after=after, **score(trainer, targs)))
+    print_row(rows[-1])
+    return rows
 
 
 def score(trainer: Trainer, args) -> dict:
