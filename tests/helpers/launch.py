@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
+import time
 
 from tests.conftest import ROOT
 
@@ -36,3 +38,20 @@ def ranks(args: list[str], world: int) -> list[subprocess.Popen]:
         procs.append(subprocess.Popen([sys.executable, "-m", "core", *args], cwd=ROOT, env=env,
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     return procs
+
+
+def two_launchers(args: list[str], stagger_s: float = 0.0) -> list[subprocess.Popen]:
+    """Two real launchers of one run (``--nnodes 2``, one process each), each in its own
+    process group; the first hosts the c10d store when ``stagger_s`` lets it start first."""
+    port, procs = free_port(), []
+    for _ in range(2):
+        procs.append(torchrun(2, 1, port, args, new_session=True))
+        time.sleep(stagger_s)
+    return procs
+
+
+def kill_tree(pid: int) -> None:
+    """SIGKILL a launcher and the workers it started (as when its machine is lost)."""
+    kids = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout.split()
+    for k in [int(k) for k in kids] + [pid]:
+        os.kill(k, signal.SIGKILL)

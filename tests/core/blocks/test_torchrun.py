@@ -6,16 +6,13 @@ launchers completes the run as if nothing had happened."""
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
 import time
 
 import numpy as np
 import pytest
 
 from core.io.ply import read_ply
-from tests.helpers.launch import free_port, torchrun
+from tests.helpers.launch import free_port, kill_tree, torchrun, two_launchers
 from tests.helpers.splat_scene import make_scene
 
 TRAIN = ["train", "--steps", "60", "--blocks", "2", "--sh-degree", "1", "--checkpoint-every", "30",
@@ -35,33 +32,17 @@ def _same_model(a_dir, b_dir):
         np.testing.assert_allclose(getattr(b, field), getattr(a, field), atol=1e-5, err_msg=field)
 
 
-def _two_launchers(args: list[str], stagger_s: float = 0.0) -> list[subprocess.Popen]:
-    """Two launchers of one run; the first hosts the c10d store (it starts first)."""
-    port, procs = free_port(), []
-    for _ in range(2):
-        procs.append(torchrun(2, 1, port, args, new_session=True))
-        time.sleep(stagger_s)
-    return procs
-
-
 @pytest.mark.slow
 def test_two_launchers_equal_one(scene, tmp_path):
     one = torchrun(1, 2, free_port(), TRAIN + ["--scene", str(scene), "--out", str(tmp_path / "one")])
     out, err = one.communicate(timeout=600)
     assert one.returncode == 0, err[-3000:]
-    launchers = _two_launchers(TRAIN + ["--scene", str(scene), "--out", str(tmp_path / "two")])
+    launchers = two_launchers(TRAIN + ["--scene", str(scene), "--out", str(tmp_path / "two")])
     results = [p.communicate(timeout=600) for p in launchers]
     assert [p.returncode for p in launchers] == [0, 0], [r[1][-3000:] for r in results]
     assert sum("held-out PSNR" in r[0] for r in results) == 1  # rank 0 merges and evaluates, once
     assert any("blocks trained; rank 0 writes" in r[1] for r in results)
     _same_model(tmp_path / "one", tmp_path / "two")
-
-
-def _kill_tree(pid: int) -> None:
-    """SIGKILL a launcher and the workers it started (as when its machine is lost)."""
-    kids = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout.split()
-    for k in [int(k) for k in kids] + [pid]:
-        os.kill(k, signal.SIGKILL)
 
 
 @pytest.mark.slow
@@ -73,13 +54,13 @@ def test_a_killed_launcher_is_reported_and_resume_on_two_launchers_completes(sce
     _, err = straight.communicate(timeout=600)
     assert straight.returncode == 0, err[-3000:]
     out = tmp_path / "cut"
-    host, other = _two_launchers(args(out), stagger_s=2.0)
+    host, other = two_launchers(args(out), stagger_s=2.0)
     ckpt = out / "blocks" / "block_1" / "checkpoint.pt"
     deadline = time.time() + 300
     while not ckpt.exists() and time.time() < deadline and host.poll() is None:
         time.sleep(0.2)
     assert ckpt.exists(), host.communicate()[1][-3000:]
-    _kill_tree(other.pid)
+    kill_tree(other.pid)
     other.wait()
     t0 = time.time()
     _, err = host.communicate(timeout=300)
@@ -89,7 +70,7 @@ def test_a_killed_launcher_is_reported_and_resume_on_two_launchers_completes(sce
     assert "[rank0]: Traceback" not in err, err[-3000:]
     print(ours[0])  # the worker's line, not gloo's traceback
     assert not (out / "gaussians.ply").exists()
-    resumed = _two_launchers(args(out) + ["--resume"])
+    resumed = two_launchers(args(out) + ["--resume"])
     results = [p.communicate(timeout=600) for p in resumed]
     assert [p.returncode for p in resumed] == [0, 0], [r[1][-3000:] for r in results]
     _same_model(tmp_path / "straight", out)

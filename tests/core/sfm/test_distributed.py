@@ -5,13 +5,14 @@ rank 0 writes the scene."""
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
 
 from core.io.scene import read_scene
 from core.sfm.poses import compare_poses
-from tests.helpers.launch import free_port, ranks, torchrun
+from tests.helpers.launch import free_port, kill_tree, ranks, torchrun, two_launchers
 
 
 def _sfm(root, out):
@@ -60,3 +61,25 @@ def test_a_failing_rank_0_releases_the_others(tmp_path):
     results = [p.communicate(timeout=300) for p in procs]
     assert procs[0].returncode == 2 and results[0][1].startswith("error: ")
     assert procs[1].returncode == 0 and "rank 1: mapped 0 clusters" in results[1][0]
+
+
+@pytest.mark.slow
+def test_a_killed_launcher_leaves_rank_0_with_one_line_and_no_scene(herz_photos, tmp_path):
+    """#19: the second launcher (and its rank) killed once the ranks have met: rank 0 stops at
+    its first cluster round with one line naming the lost peer and what to do, and leaves no
+    half-written scene."""
+    root, _ = herz_photos
+    out = tmp_path / "scene"
+    host, other = two_launchers(_sfm(root, out), stagger_s=2.0)
+    deadline = time.time() + 120
+    while not out.exists() and time.time() < deadline and host.poll() is None:
+        time.sleep(0.2)  # rank 0 claims the output after the ranks have met
+    assert out.exists(), host.communicate()[1][-3000:]
+    kill_tree(other.pid)
+    other.wait()
+    _, err = host.communicate(timeout=300)
+    ours = [ln for ln in err.splitlines() if "lost contact" in ln]
+    assert host.returncode != 0 and len(ours) == 1, err[-3000:]
+    assert "rank 0 of 2" in ours[0] and "during SfM" in ours[0] and "start every launcher again" in ours[0]
+    assert "[rank0]: Traceback" not in err, err[-3000:]
+    assert not (out / "transforms.json").exists()
