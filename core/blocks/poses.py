@@ -35,6 +35,7 @@ class PoseAgreement:
         count = np.zeros(n_cameras, int)
         for c in block_cameras:
             count[np.asarray(c, int)] += 1
+        self.holders = torch.from_numpy(count).double()  # [C] blocks holding each camera
         self.shared = count >= 2  # [C] cameras held by two or more blocks
         self.n_blocks = len(block_cameras)
 
@@ -48,13 +49,17 @@ class PoseAgreement:
         """``[C, 6]`` float64: each camera's correction (translation in world units), the mean
         over the blocks that hold it (every rank gets the same)."""
         total = torch.zeros(self.n, 6, dtype=torch.float64)
-        count = torch.zeros(self.n, dtype=torch.float64)
         for b, t in self.trainers.items():
             for i, c in enumerate(self.cams[b]):
                 total[c] += t.poses.delta(i).double().cpu()
-                count[c] += 1
-        total, count = self._sum(total), self._sum(count)
-        return total / count.clamp(min=1)[:, None]
+        return self._sum(total) / self.holders.clamp(min=1)[:, None]
+
+    @staticmethod
+    def _set(P, i: int, delta) -> None:
+        """Camera ``i``'s correction in ``P`` set to ``delta [6]`` (translation in world units)."""
+        d = torch.as_tensor(delta, dtype=torch.float64)
+        P.rot[i].copy_(d[:3].to(P.rot[i]))
+        P.trans[i].copy_((d[3:] / P.extent).to(P.trans[i]))
 
     @torch.no_grad()
     def recentre(self) -> None:
@@ -66,11 +71,8 @@ class PoseAgreement:
         for b, t in self.trainers.items():
             initial = t.initial_cameras()
             cams, _ = gauge_to_initial(t.refined_cameras(), initial)
-            d = se3_log(cams @ np.linalg.inv(initial))
-            P = t.poses
-            for i in range(len(P)):
-                P.rot[i].copy_(torch.from_numpy(d[i, :3]).to(P.rot[i]))
-                P.trans[i].copy_(torch.from_numpy(d[i, 3:] / P.extent).to(P.trans[i]))
+            for i, d in enumerate(se3_log(cams @ np.linalg.inv(initial))):
+                self._set(t.poses, i, d)
 
     @torch.no_grad()
     def agree(self) -> None:
@@ -84,8 +86,7 @@ class PoseAgreement:
             P = t.poses
             for i, c in enumerate(self.cams[b]):
                 if self.shared[c]:
-                    P.rot[i].copy_(mean[c, :3].to(P.rot[i]))
-                    P.trans[i].copy_((mean[c, 3:] / P.extent).to(P.trans[i]))
+                    self._set(P, i, mean[c])
             P.log_focal.copy_(focal[0].to(P.log_focal))
 
     def refined(self, initial: np.ndarray) -> np.ndarray:

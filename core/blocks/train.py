@@ -157,7 +157,7 @@ def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> Non
 
     set_threads(threads)
     scene = read_scene(cfg.train.scene)
-    train_frames, _ = split_train_test(scene, cfg.train.test_every)
+    train_frames, test_frames = split_train_test(scene, cfg.train.test_every)
     plan = make_plan(cfg, scene, train_frames)
     mine = [b for b in range(len(plan.blocks)) if b % world == rank]
     duals: dict[int, BlockDual] = {}
@@ -178,7 +178,7 @@ def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> Non
     if cfg.train.resume:
         _restore(trainers, duals, consensus, state_path)
     _train_loop(cfg, trainers, duals, consensus, state_path, rank, agreement)
-    gauge = None if agreement is None else _refined_cameras(cfg, scene, train_frames, agreement, rank)
+    gauge = None if agreement is None else _refined_cameras(cfg, scene, train_frames, test_frames, agreement, rank)
     _write_block_parts(cfg, plan, trainers, consensus, rank, gauge)
     if distributed:
         dist.barrier()
@@ -188,7 +188,7 @@ def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> Non
         dist.destroy_process_group()
 
 
-def _refined_cameras(cfg, scene, train_frames, agreement: PoseAgreement, rank: int) -> np.ndarray:
+def _refined_cameras(cfg, scene, train_frames, test_frames, agreement: PoseAgreement, rank: int) -> np.ndarray:
     """Every rank: the gauge (initial_from_trained [4, 4]) of the agreed refined cameras;
     rank 0 also writes them (``OUT/cameras``, ``OUT/poses.json``), as the single trainer does."""
     from ..splat.data import scene_extent
@@ -199,7 +199,6 @@ def _refined_cameras(cfg, scene, train_frames, agreement: PoseAgreement, rank: i
     refined = agreement.refined(initial)
     if rank != 0:
         return gauge_to_initial(refined, initial)[1]
-    _, test_frames = split_train_test(scene, cfg.train.test_every)
     points = None if scene.points is None else (scene.points, scene.colors)
     return write_refined(Path(cfg.train.out), train_frames, test_frames, refined, agreement.focal_scale(),
                          scene_extent([f.camera for f in train_frames]), points)

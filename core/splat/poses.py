@@ -113,22 +113,18 @@ def se3_exp(delta: Tensor) -> Tensor:
 
 def se3_log(T: np.ndarray) -> np.ndarray:
     """Twists ``[..., 6]`` = (ω, ν) of rigid transforms ``T [..., 4, 4]`` (float64), the
-    inverse of ``se3_exp`` for rotations below π: ω from the rotation, ν = V(ω)⁻¹ t."""
+    inverse of ``se3_exp`` for rotations below π: ω from the rotation, ν = V(ω)⁻¹ t, with
+    V(ω)'s columns the translations ``se3_exp`` gives to (ω, e_k)."""
     from scipy.spatial.transform import Rotation
 
     T = np.asarray(T, np.float64)
     lead = T.shape[:-2]
     T = T.reshape(-1, 4, 4)
-    w = Rotation.from_matrix(T[:, :3, :3]).as_rotvec()
-    W = hat(torch.from_numpy(w)).numpy()
-    th2 = (w * w).sum(1)[:, None, None]
-    small = th2 < 1e-8
-    th = np.sqrt(np.where(small, 1.0, th2))
-    b = np.where(small, 0.5 - th2 / 24, (1 - np.cos(th)) / th ** 2)
-    c = np.where(small, 1.0 / 6 - th2 / 120, (th - np.sin(th)) / th ** 3)
-    V = np.eye(3) + b * W + c * (W @ W)
+    w = torch.from_numpy(Rotation.from_matrix(T[:, :3, :3]).as_rotvec())  # [N, 3]
+    basis = torch.cat([w[:, None].expand(-1, 3, -1), torch.eye(3, dtype=w.dtype).expand(len(w), 3, 3)], -1)
+    V = se3_exp(basis)[..., :3, 3].transpose(1, 2).numpy()  # [N, 3, 3]
     v = np.linalg.solve(V, T[:, :3, 3:])[..., 0]
-    return np.concatenate([w, v], 1).reshape(lead + (6,))
+    return np.concatenate([w.numpy(), v], 1).reshape(lead + (6,))
 
 
 class CameraPoses:
