@@ -15,7 +15,8 @@ Datasets:
 For each dataset, features and matches are computed once (priors, where the dataset has
 them, choose and filter the pairs), then every method maps the same database. Where the
 chosen pairs are not all pairs, the baseline ``incremental-exhaustive`` (COLMAP's usual
-recipe: every pair matched, then incremental mapping) gets its own database, and the
+recipe: every pair matched, no priors, then incremental mapping; once per photo set, or
+estimated from ``--exhaustive-sample`` random pairs) gets its own database, and the
 speed-up of ``adaptive`` end to end over it is printed. Printed per method: total time (extraction + matching + mapping), registered photos, median rotation
 error (degrees) and median camera-centre error after Sim3 alignment to the truth (in the
 truth's units; metres for both datasets). ``adaptive+covisibleK`` is adaptive with
@@ -40,6 +41,7 @@ from core.sfm.config import Priors
 ROOT = Path(__file__).resolve().parents[1]
 HERZ = ROOT.parent / "shared" / "data" / "strecha" / "Herz-Jesus-P8"
 METHODS = ("incremental", "global", "hierarchical", "adaptive")
+RECALL_K = 20  # retrieval recall is measured at 20 neighbours
 
 
 @dataclass
@@ -48,6 +50,7 @@ class Dataset:
     images: Path
     truth: dict  # name -> cam_from_world [4, 4]
     priors: Priors  # none, or the datagen priors file
+    scene: Path | None = None  # datagen folder (cameras, depth/): retrieval recall is measured
 
 
 def herz(out: Path, size: int) -> Dataset:
@@ -58,18 +61,21 @@ def herz(out: Path, size: int) -> Dataset:
     return Dataset("herz", images, read_strecha_poses(HERZ / "gt_dense_cameras"), Priors())
 
 
-def aerial(out: Path, n: int, resolution: int, gps_sigma: float) -> Dataset:
+def aerial(out: Path, n: int, resolution: int, gps_sigma: float, blocks: int = 3) -> Dataset:
+    """The datagen aerial town of ``blocks`` x ``blocks`` city blocks (the flight covers it
+    all, so more blocks keep the photo density of a larger set near that of a smaller one)."""
     from core.io.transforms import read_transforms
 
-    folder = out / f"aerial_{n}_{resolution}px_gps{gps_sigma:g}"
+    town = "" if blocks == 3 else f"_{blocks}blocks"
+    folder = out / f"aerial_{n}_{resolution}px_gps{gps_sigma:g}{town}"
     if not (folder / "transforms.json").is_file():
         cmd = [sys.executable, "-m", "datagen", "scene", "--layout", "aerial", "--out", str(folder),
                "--images", str(n), "--resolution", str(resolution), "--gps-sigma", str(gps_sigma),
-               "--samples", "16", "--seed", "0"]
+               "--blocks", str(blocks), "--samples", "16", "--seed", "0"]
         print("rendering:", " ".join(cmd), flush=True)
         subprocess.run(cmd, check=True, cwd=ROOT)
     truth = {f.name: f.camera.cam_from_world for f in read_transforms(folder / "transforms.json")}
-    return Dataset("aerial", folder / "images", truth, Priors(file=folder / "priors.json"))
+    return Dataset("aerial", folder / "images", truth, Priors(file=folder / "priors.json"), folder)
 
 
 def shuffled(ds: Dataset, out: Path, seed: int = 0) -> Dataset:
@@ -85,7 +91,7 @@ def shuffled(ds: Dataset, out: Path, seed: int = 0) -> Dataset:
         if not (images / new).exists():
             (images / new).symlink_to((ds.images / name).resolve())
         truth[new] = ds.truth[name]
-    return Dataset(f"{ds.name}-shuffled-nogps", images, truth, Priors())
+    return Dataset(f"{ds.name}-shuffled-nogps", images, truth, Priors(), ds.scene)
 
 
 def prepare(ds: Dataset, work: Path, args, exhaustive: bool = False):
@@ -145,7 +151,9 @@ def evaluate(rec, truth: dict) -> dict:
             "center": float(np.median(e["center"])) if finite else None}
 
 
-def run(ds: Dataset, methods: list[str], out: Path, args) -> list[dict]:
+def run(ds: Dataset, methods: list[str], out: Path, args, baselines: dict) -> list[dict]:
+    """Every method on the dataset's chosen pairs; then, for sets above ``--exhaustive-max``,
+    the baseline (``baselines``: computed once per photo set, shared by its shuffled copy)."""
     import pycolmap
 
     pycolmap.logging.minloglevel = 2
@@ -153,21 +161,94 @@ def run(ds: Dataset, methods: list[str], out: Path, args) -> list[dict]:
     db, cfg, photos, priors, prep_s, pairs = prepare(ds, work, args)
     print(f"{ds.name}: {pairs['matched']} pairs matched ({pairs['strategy']}), "
           f"{pairs['matched'] / max(1, pairs['exhaustive_count']):.1%} of all {pairs['exhaustive_count']}", flush=True)
+    if ds.scene is not None and cfg.retrieval > 0 and len(photos.names) > cfg.exhaustive_max:
+        print(f"{ds.name}: {retrieval_quality(ds, db, photos.names, cfg)}", flush=True)
     rows = [_run_method(ds, method, db, cfg, photos, priors, (prep_s, pairs), work / method) for method in methods]
-    n = len(photos.names)
-    if n > cfg.exhaustive_max and "incremental" in methods:
-        work_x = out / f"work_{ds.name}_exhaustive"
-        db_x, cfg_x, _, _, prep_x, pairs_x = prepare(ds, work_x, args, exhaustive=True)
-        base = _run_method(ds, "incremental", db_x, cfg_x, photos, priors, (prep_x, pairs_x), work_x / "incremental",
-                           label="incremental-exhaustive")
+    if len(photos.names) > cfg.exhaustive_max and "incremental" in methods:
+        key = tuple(sorted(str(p.resolve()) for p in ds.images.iterdir()))  # shuffled names, same photos
+        if key not in baselines:
+            baselines[key] = exhaustive_baseline(ds, out, args, rows[methods.index("incremental")])
+        base = baselines[key]
         rows.append(base)
         for r in rows[:-1]:
             if r["registered"]:
                 print(f"{ds.name}: {r['method']} end to end {base['total_s'] / r['total_s']:.2f}x faster than "
-                      f"incremental with exhaustive matching ({r['total_s']:.1f} s vs {base['total_s']:.1f} s), "
+                      f"{base['method']} ({r['total_s']:.1f} s vs {base['total_s']:.1f} s), "
                       f"{r['pairs']} pairs vs {base['pairs']} ({r['pairs'] / base['pairs']:.1%}), median rotation "
                       f"error {_deg(r)} vs {_deg(base)}", flush=True)
     return rows
+
+
+def retrieval_quality(ds: Dataset, db: Path, names: list[str], cfg) -> str:
+    """Recall at k = 20 (#15's protocol; the pairs use ``--retrieval``) of the retrieved photos
+    against those that truly share 30 % / 50 % of the view (from datagen's cameras and depth;
+    shuffled names resolved)."""
+    from benchmarks.datasets import retrieval_recall, view_overlap
+    from core.io.transforms import read_transforms
+    from core.sfm.retrieval import retrieval_pairs
+    from datagen.outputs import read_depth
+
+    start = time.perf_counter()
+    pairs = retrieval_pairs(db, names, RECALL_K, cfg.seed)
+    seconds = time.perf_counter() - start
+    cams = {f.image_path.name: f.camera for f in read_transforms(ds.scene / "transforms.json")}
+    files = [(ds.images / n).resolve().name for n in names]
+    depths = np.array([read_depth(ds.scene / "depth" / f"{Path(f).stem}.exr") for f in files])
+    overlap = view_overlap([cams[f] for f in files], depths)
+    recall = [retrieval_recall(pairs, overlap, RECALL_K, t) for t in (0.3, 0.5)]
+    return (f"retrieval recall at {RECALL_K} of the photos sharing >= 30 % / 50 % of the view: "
+            f"{recall[0]:.3f} / {recall[1]:.3f} ({seconds:.1f} s for retrieval)")
+
+
+def exhaustive_baseline(ds: Dataset, out: Path, args, incremental: dict) -> dict:
+    """COLMAP's usual recipe on the dataset's photos: every pair matched (no priors: none
+    filter the pairs), then one incremental model. With ``--exhaustive-sample S`` only S
+    random pairs are matched and the matching time is scaled to all pairs; the mapping time is
+    then ``incremental``'s on the chosen pairs, a lower bound (all pairs' matches only add
+    work), and the accuracy is not measured."""
+    plain = Dataset(ds.name, ds.images, ds.truth, Priors())
+    work = out / f"work_{ds.name}_exhaustive"
+    if args.exhaustive_sample <= 0:
+        db, cfg, photos, _, prep_s, pairs = prepare(plain, work, args, exhaustive=True)
+        return _run_method(ds, "incremental", db, cfg, photos, {}, (prep_s, pairs), work / "incremental",
+                           label="incremental-exhaustive")
+    extraction_s, matching_s, sampled, total = sampled_matching(plain, work, args)
+    row = {"dataset": ds.name, "method": "incremental-exhaustive (estimated)", "photos": incremental["photos"],
+           "features_matching_s": extraction_s + matching_s * total / sampled,
+           "mapping_s": incremental["mapping_s"], "pairs": total, "registered": None,
+           "rotation_deg": None, "center": None,
+           "error": None, "estimate": {"sampled_pairs": sampled, "sampled_matching_s": matching_s,
+                                       "extraction_s": extraction_s, "mapping": "incremental on the chosen pairs"}}
+    row["total_s"] = row["features_matching_s"] + row["mapping_s"]
+    print(f"{ds.name}: exhaustive matching estimated from {sampled} random pairs of {total} "
+          f"({matching_s:.1f} s: {1000 * matching_s / sampled:.2f} ms a pair); mapping time taken from "
+          f"incremental on the chosen pairs (a lower bound)", flush=True)
+    print(_format(row), flush=True)
+    return row
+
+
+def sampled_matching(ds: Dataset, work: Path, args) -> tuple[float, float, int, int]:
+    """Features of every photo and ``--exhaustive-sample`` random pairs of all matched and
+    verified: (extraction s, matching s, sampled pairs, all pairs)."""
+    from core.sfm.config import SfmConfig
+    from core.sfm.inputs import find_photos
+    from core.sfm.matching import extract, match
+    from core.sfm.pairs import exhaustive_pairs
+
+    cfg = SfmConfig(images=ds.images, out=work / "unused", threads=args.threads)
+    photos = find_photos(ds.images)
+    work.mkdir(parents=True, exist_ok=True)
+    db = work / "database.db"
+    if db.exists():
+        db.unlink()
+    start = time.perf_counter()
+    extract(db, photos, cfg)
+    extraction_s = time.perf_counter() - start
+    every = exhaustive_pairs(len(photos.names))
+    pick = np.random.default_rng(0).choice(len(every), min(args.exhaustive_sample, len(every)), replace=False)
+    start = time.perf_counter()
+    match(db, photos.names, every[np.sort(pick)], work, cfg)
+    return extraction_s, time.perf_counter() - start, len(pick), len(every)
 
 
 def _deg(row: dict) -> str:
@@ -197,7 +278,7 @@ def _format(r: dict) -> str:
     ctr = "-" if r["center"] is None else f"{r['center']:.4f}"
     return (f"{r['dataset']:7s} {r['method']:22s} total {r['total_s']:7.1f} s (features+matching "
             f"{r['features_matching_s']:.1f} s, mapping {r['mapping_s']:.1f} s)  registered "
-            f"{r['registered']}/{r['photos']} (largest model)  {r['pairs']} pairs  median rotation error {rot} deg  "
+            f"{'-' if r['registered'] is None else r['registered']}/{r['photos']} (largest model)  {r['pairs']} pairs  median rotation error {rot} deg  "
             f"median centre error {ctr}"
             + (f"  [{r['error']}]" if r["error"] else ""))
 
@@ -212,19 +293,22 @@ def main() -> None:
     p.add_argument("--herz-size", type=int, default=1024, help="larger side of the downscaled photos")
     p.add_argument("--aerial-images", type=int, default=300, help="photos of the aerial set (>= 200)")
     p.add_argument("--aerial-resolution", type=int, default=256)
+    p.add_argument("--aerial-blocks", type=int, default=3, help="the aerial town is a grid of N x N city blocks")
     p.add_argument("--gps-sigma", type=float, default=3.0)
     p.add_argument("--threads", type=int, default=-1)
     p.add_argument("--workers", type=int, default=2, help="adaptive/hierarchical cluster workers")
     p.add_argument("--cluster-size", type=int, default=40)
+    p.add_argument("--exhaustive-sample", type=int, default=0,
+                   help="estimate the exhaustive baseline from this many random pairs (0: match them all)")
     args = p.parse_args()
     methods = args.methods.split(",")
-    rows = []
+    rows, baselines = [], {}
     for name in args.datasets.split(","):
         ds = herz(args.out, args.herz_size) if name == "herz" else aerial(
-            args.out, args.aerial_images, args.aerial_resolution, args.gps_sigma)
+            args.out, args.aerial_images, args.aerial_resolution, args.gps_sigma, args.aerial_blocks)
         if name == "aerial-shuffled":
             ds = shuffled(ds, args.out)
-        rows += run(ds, methods, args.out, args)
+        rows += run(ds, methods, args.out, args, baselines)
     (args.out / "results.json").write_text(json.dumps(rows, indent=2))
 
 

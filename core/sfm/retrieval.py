@@ -4,9 +4,16 @@ as candidate pairs.
 
 VLAD (Jégou et al., CVPR 2010) with the usual refinements: RootSIFT input (Arandjelović &
 Zisserman, 2012), residuals summed per visual word, intra-normalised per word (Arandjelović
-& Zisserman, 2013), signed square root, L2. The vocabulary is k-means on a sample of the
-photos' own descriptors (seeded), so nothing is shipped or fetched. numpy only; the
-database is read through pycolmap.
+& Zisserman, 2013), signed square root, L2, then average query expansion (Chum et al., ICCV
+2007): each photo's vector is averaged with its ``EXPANSION`` most similar before ranking.
+The vocabulary is k-means on a sample of the photos' own descriptors (seeded), so nothing is
+shipped or fetched. numpy only; the database is read through pycolmap.
+
+Measured on 180 datagen aerial photos at 256 x 192 (recall at 20 of the photos sharing >= 30 %
+of the view, ``benchmarks.datasets.retrieval_recall``): 64 words 0.79, 256 words 0.86, 512
+words 0.89, with the expansion 0.90; matching every pair's descriptors (mutual nearest
+neighbours, ratio 0.8) and ranking by match count, the ceiling of appearance, gives 0.92.
+Memory: one ``WORDS x 128`` float32 vector per photo (256 KB; 1000 photos 256 MB).
 """
 
 from __future__ import annotations
@@ -15,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-WORDS = 64  # visual words: VLAD dimension 64 x 128
+WORDS = 512  # visual words: VLAD dimension 512 x 128
+EXPANSION = 2  # query expansion: each vector averaged with its 2 most similar
 SAMPLE_PER_IMAGE = 200  # descriptors per photo for the vocabulary
 SAMPLE_MAX = 40_000  # descriptors in all for the vocabulary
 KMEANS_ITERATIONS = 12
@@ -94,6 +102,19 @@ def most_similar(vectors: np.ndarray, k: int) -> np.ndarray:
     return np.stack([np.repeat(np.arange(n), k), nn.ravel()], axis=1).astype(np.int64)
 
 
+def expanded(vectors: np.ndarray, n: int = EXPANSION) -> np.ndarray:
+    """Average query expansion of unit ``vectors [N, D]``: each replaced by the normalised sum
+    of itself and its ``n`` most similar others."""
+    if n <= 0 or len(vectors) < 2:
+        return vectors
+    n = min(n, len(vectors) - 1)
+    sim = vectors @ vectors.T
+    np.fill_diagonal(sim, np.inf)  # itself first
+    order = np.argpartition(-sim, n, axis=1)[:, :n + 1]
+    out = vectors[order].sum(1)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
+
+
 def read_descriptors(db_path: Path, names: list[str]):
     """RootSIFT descriptors ``[K_i, 128]`` of each photo of ``names``, read from the database
     one photo at a time (a generator: all of them would not fit in memory for large sets)."""
@@ -111,6 +132,7 @@ def read_descriptors(db_path: Path, names: list[str]):
 def retrieval_pairs(db_path: Path, names: list[str], k: int, seed: int = 0) -> np.ndarray:
     """Each photo of ``names`` with its ``k`` most similar by VLAD: pairs ``[M, 2]`` of indices
     into ``names`` (not deduplicated). Two passes over the database: the vocabulary from a
-    sample, then one VLAD vector per photo."""
+    sample, then one VLAD vector per photo; ranked after query expansion."""
     words = vocabulary(read_descriptors(db_path, names), seed, count=len(names))
-    return most_similar(np.array([vlad(d, words) for d in read_descriptors(db_path, names)]), k)
+    vectors = np.array([vlad(d, words) for d in read_descriptors(db_path, names)], np.float32)
+    return most_similar(expanded(vectors), k)
