@@ -151,9 +151,9 @@ def evaluate(rec, truth: dict) -> dict:
             "center": float(np.median(e["center"])) if finite else None}
 
 
-def run(ds: Dataset, methods: list[str], out: Path, args, baselines: dict) -> list[dict]:
+def run(ds: Dataset, methods: list[str], out: Path, args) -> list[dict]:
     """Every method on the dataset's chosen pairs; then, for sets above ``--exhaustive-max``,
-    the baseline (``baselines``: computed once per photo set, shared by its shuffled copy)."""
+    the baseline (computed once per photo set and kept in ``out``, shared by its shuffled copy)."""
     import pycolmap
 
     pycolmap.logging.minloglevel = 2
@@ -164,11 +164,12 @@ def run(ds: Dataset, methods: list[str], out: Path, args, baselines: dict) -> li
     if ds.scene is not None and cfg.retrieval > 0 and len(photos.names) > cfg.exhaustive_max:
         print(f"{ds.name}: {retrieval_quality(ds, db, photos.names, cfg)}", flush=True)
     rows = [_run_method(ds, method, db, cfg, photos, priors, (prep_s, pairs), work / method) for method in methods]
-    if len(photos.names) > cfg.exhaustive_max and "incremental" in methods:
-        key = tuple(sorted(str(p.resolve()) for p in ds.images.iterdir()))  # shuffled names, same photos
-        if key not in baselines:
-            baselines[key] = exhaustive_baseline(ds, out, args, rows[methods.index("incremental")])
-        base = baselines[key]
+    cached = baseline_file(ds, out, args)
+    if len(photos.names) > cfg.exhaustive_max and ("incremental" in methods or cached.is_file()):
+        if not cached.is_file():  # the same photos under other names (shuffled) share it
+            base = exhaustive_baseline(ds, out, args, rows[methods.index("incremental")])
+            cached.write_text(json.dumps(base, indent=2))
+        base = json.loads(cached.read_text()) | {"dataset": ds.name}
         rows.append(base)
         for r in rows[:-1]:
             if r["registered"]:
@@ -200,12 +201,20 @@ def retrieval_quality(ds: Dataset, db: Path, names: list[str], cfg) -> str:
             f"{recall[0]:.3f} / {recall[1]:.3f} ({seconds:.1f} s for retrieval)")
 
 
+def baseline_file(ds: Dataset, out: Path, args) -> Path:
+    """Where the exhaustive baseline of the dataset's photos is kept: named after the folder of
+    the real photos (shuffled copies link to them), so a later run reuses it."""
+    real = next(iter(sorted(ds.images.iterdir()))).resolve().parent.parent.name
+    sample = f"_sample{args.exhaustive_sample}" if args.exhaustive_sample > 0 else ""
+    return out / f"baseline_{real}{sample}.json"
+
+
 def exhaustive_baseline(ds: Dataset, out: Path, args, incremental: dict) -> dict:
     """COLMAP's usual recipe on the dataset's photos: every pair matched (no priors: none
     filter the pairs), then one incremental model. With ``--exhaustive-sample S`` only S
     random pairs are matched and the matching time is scaled to all pairs; the mapping time is
-    then ``incremental``'s on the chosen pairs, a lower bound (all pairs' matches only add
-    work), and the accuracy is not measured."""
+    then ``incremental``'s on the chosen pairs, an underestimate (matching every pair only
+    adds verified pairs and track observations to map), and the accuracy is not measured."""
     plain = Dataset(ds.name, ds.images, ds.truth, Priors())
     work = out / f"work_{ds.name}_exhaustive"
     if args.exhaustive_sample <= 0:
@@ -302,13 +311,13 @@ def main() -> None:
                    help="estimate the exhaustive baseline from this many random pairs (0: match them all)")
     args = p.parse_args()
     methods = args.methods.split(",")
-    rows, baselines = [], {}
+    rows = []
     for name in args.datasets.split(","):
         ds = herz(args.out, args.herz_size) if name == "herz" else aerial(
             args.out, args.aerial_images, args.aerial_resolution, args.gps_sigma, args.aerial_blocks)
         if name == "aerial-shuffled":
             ds = shuffled(ds, args.out)
-        rows += run(ds, methods, args.out, args, baselines)
+        rows += run(ds, methods, args.out, args)
     (args.out / "results.json").write_text(json.dumps(rows, indent=2))
 
 
