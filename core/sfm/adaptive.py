@@ -98,34 +98,47 @@ def seed_intrinsics(db: Path, rec) -> int:
         database.close()
 
 
+GUIDANCE_MIN_SHARE = 0.5  # without priors, a guidance model must hold this share of its images
+
+
 def guidance_subset(names: list[str], priors: dict, limit: int) -> list[str] | None:
     """At most ``limit`` images spread over the capture for the global mapper (None: all).
 
-    With priors on every image: farthest-point sampling of the prior positions (the
+    Only with priors on every image: farthest-point sampling of the prior positions (the
     priors already place every camera; the subset only has to calibrate the cameras and
-    give rotations everywhere); without: every k-th image in file order.
+    give rotations everywhere). Without, every image: a subset of photos whose positions are
+    unknown shares too few matched pairs to form one model (1000 shuffled aerial photos, 60
+    of them: GLOMAP's largest model held 6; all 1000: one model, 0.09 deg, 160 s on 2 cores).
     """
-    if limit <= 0 or len(names) <= limit:
+    if limit <= 0 or len(names) <= limit or not all(n in priors for n in names):
         return None
-    if all(n in priors for n in names):
-        pts = np.array([priors[n] for n in names], dtype=np.float64)
-        chosen, dist = [0], np.linalg.norm(pts - pts[0], axis=1)
-        for _ in range(limit - 1):
-            chosen.append(int(np.argmax(dist)))
-            dist = np.minimum(dist, np.linalg.norm(pts - pts[chosen[-1]], axis=1))
-        return [names[i] for i in sorted(set(chosen))]
-    step = len(names) / limit
-    return [names[int(i * step)] for i in range(limit)]
+    pts = np.array([priors[n] for n in names], dtype=np.float64)
+    chosen, dist = [0], np.linalg.norm(pts - pts[0], axis=1)
+    for _ in range(limit - 1):
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(pts - pts[chosen[-1]], axis=1))
+    return [names[i] for i in sorted(set(chosen))]
+
+
+def trusted_poses(poses: dict[str, np.ndarray], asked: int, priors: dict) -> dict[str, np.ndarray]:
+    """The global mapper's poses as guidance, or none when, with no priors to check them
+    against, its largest model holds under ``GUIDANCE_MIN_SHARE`` of the ``asked`` images: a
+    fragment would reject every cluster that disagrees with it, while without guidance the
+    clusters are chained through their overlaps."""
+    if not priors and len(poses) < GUIDANCE_MIN_SHARE * asked:
+        return {}
+    return poses
 
 
 def global_guidance(db: Path, image_dir: Path, work: Path, cfg: MapperConfig, priors: dict,
-                    names: list[str] | None = None) -> Guidance:
-    """Guidance from the global mapper on ``names`` (None: every image) and the priors, when
-    given; its calibrated cameras are written into the database for the clusters
-    (``Guidance.calibrated``)."""
+                    names: list[str] | None = None, n_images: int | None = None) -> Guidance:
+    """Guidance from the global mapper on ``names`` (None: every image, ``n_images`` of them)
+    and the priors, when given; its calibrated cameras are written into the database for the
+    clusters (``Guidance.calibrated``)."""
     rec = map_global(db, image_dir, work, cfg, names)
-    poses = camera_poses(rec) if rec is not None else {}
-    calibrated = rec is not None and seed_intrinsics(db, rec) > 0
+    asked = len(names) if names is not None else (n_images or 0)
+    poses = trusted_poses(camera_poses(rec) if rec is not None else {}, asked, priors)
+    calibrated = bool(poses) and seed_intrinsics(db, rec) > 0
     guidance = _guidance(poses, priors, cfg.seed)
     guidance.calibrated = calibrated
     return guidance
@@ -386,7 +399,7 @@ def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work
     mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
     with report.stage("guidance"):
         subset = guidance_subset(names, priors, cfg.guidance_max)
-        guidance = global_guidance(db, image_dir, work / "guidance", mcfg, priors, subset)
+        guidance = global_guidance(db, image_dir, work / "guidance", mcfg, priors, subset, len(names))
     with report.stage("partition"):
         groups = make_clusters(db, cfg)
     local = MapperConfig(per_worker_threads(cfg.threads, cfg.workers), cfg.min_inliers, cfg.seed,

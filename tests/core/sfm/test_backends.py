@@ -47,13 +47,22 @@ def test_synthetic(method, synthetic, tmp_path):
         assert len(clusters) >= 2 and all(c["aligned_by"] for c in clusters)
 
 
-def test_adaptive_with_guidance_on_a_subset(synthetic, tmp_path):
-    """The global mapper guides with 6 of the 16 images; clusters align on those (no priors)."""
+def test_adaptive_without_priors_guides_with_every_image(synthetic, tmp_path):
+    """No priors: a guidance subset (6 of 16) is not taken, the global mapper sees them all."""
     rec, report = _map(Method.ADAPTIVE, synthetic, tmp_path, cluster_size=6, overlap=0.4, guidance_max=6)
     spread = np.median(np.linalg.norm(np.array(list(synthetic.centers.values())), axis=1))
     _check(rec, synthetic, 0.5, 0.01 * spread)
     stats = report.stats["adaptive"]
-    assert stats["guidance_images"] <= 6 and all(c["aligned_by"] for c in stats["clusters"])
+    assert stats["guidance_images"] == 16 and all(c["aligned_by"].startswith("guidance") for c in stats["clusters"])
+
+
+def test_a_fragment_of_a_guidance_is_dropped_without_priors():
+    from core.sfm.adaptive import trusted_poses
+
+    poses = {f"{i}": np.eye(4) for i in range(6)}
+    assert trusted_poses(poses, 1000, {}) == {}  # 6 of 1000: clusters chain instead
+    assert trusted_poses(poses, 10, {}) is poses
+    assert trusted_poses(poses, 1000, {"0": np.zeros(3)}) is poses  # priors check it themselves
 
 
 def test_guidance_subset_spreads_over_the_priors():
@@ -66,7 +75,7 @@ def test_guidance_subset_spreads_over_the_priors():
     nearest = [np.min(np.linalg.norm(pts - p, axis=1)) for p in grid.values()]
     assert len(subset) == 9 and max(nearest) <= 3.0  # every camera near a chosen one
     assert guidance_subset(names, grid, 0) is None and guidance_subset(names[:5], grid, 9) is None
-    assert guidance_subset(names, {}, 10) == names[::10]  # no priors: every k-th
+    assert guidance_subset(names, {}, 10) is None  # no priors: every image
 
 
 def test_adaptive_without_guidance_chains_clusters(synthetic, tmp_path, monkeypatch):
