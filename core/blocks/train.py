@@ -119,11 +119,10 @@ def worker(rank: int, world: int, cfg: BlockwiseConfig, init_method: str | None,
 
 def _resume_hint(cfg: BlockwiseConfig, rank: int) -> str:
     """What a rank that lost its peers tells the user: the step its checkpoints hold."""
-    state_path = Path(cfg.train.out) / "blocks" / f"consensus_rank{rank}.pt"
-    if not state_path.is_file():
+    steps = _generations(Path(cfg.train.out) / "blocks" / f"consensus_rank{rank}.pt")
+    if not steps:
         return "no checkpoint was written yet: start every launcher again with the same command"
-    step = torch.load(state_path, weights_only=False).get("step", "?")
-    return (f"the checkpoints of step {step}/{cfg.train.steps} are kept: start every launcher again "
+    return (f"the checkpoints of step {max(steps)}/{cfg.train.steps} are kept: start every launcher again "
             "with the same command and --resume")
 
 
@@ -256,40 +255,78 @@ def plan_has_consensus(consensus: Consensus) -> bool:
 
 
 def _checkpoint(trainers, duals, consensus, state_path: Path):
-    """Every block's checkpoint and this rank's consensus state. Distributed, the ranks meet
-    first: no rank writes step N while another may still die before reaching N, so the
-    latest checkpoints of all ranks hold one step (a rank that ran on alone used to be ahead,
-    and the resumed ranks then issued mismatched collectives)."""
+    """Every block's checkpoint and this rank's consensus state, each file's previous version
+    kept beside it (``*.prev.pt``). Distributed, the ranks meet first: no rank writes step N
+    while another may still die before reaching N. A rank can still die while it writes, so
+    some files hold N and others N - interval: ``_restore`` takes the newest step every file
+    of every rank holds."""
     if consensus.distributed:
         dist.barrier()
     for t in trainers.values():
-        t.checkpoint(Path(t.cfg.out) / "checkpoint.pt")
+        path = Path(t.cfg.out) / "checkpoint.pt"
+        _keep_previous(path)
+        t.checkpoint(path)
     state = dict(consensus=consensus.state_dict(), step=min(t.step_count for t in trainers.values()),
                  duals={b: dict(z=d.z, u=d.u) for b, d in duals.items()})
+    _keep_previous(state_path)
     with atomic_write(state_path) as f:
         torch.save(state, f)
 
 
+def _keep_previous(path: Path) -> None:
+    if path.is_file():
+        os.replace(path, _previous(path))
+
+
+def _previous(path: Path) -> Path:
+    return path.with_name(path.stem + ".prev.pt")
+
+
+def _generations(path: Path) -> dict[int, Path]:
+    """The checkpoint files of ``path`` (the latest and the previous one) by their step."""
+    out = {}
+    for f in (path, _previous(path)):
+        if f.is_file():
+            try:
+                out[int(torch.load(f, map_location="cpu", weights_only=False)["step"])] = f
+            except Exception as e:
+                raise TesseraError(f"cannot read checkpoint: {e}", f) from None
+    return out
+
+
+def _common_step(files: list[dict[int, Path]], distributed: bool, where: Path) -> int | None:
+    """The newest step that every checkpoint file of every rank holds (None: no checkpoint)."""
+    held = [set(g) for g in files if g]
+    mine = set.intersection(*held) if held else None  # None: this rank has nothing yet
+    if len(held) < len(files) and held:
+        mine = set()  # some files of this rank exist and others not: no common step
+    ranks = [mine]
+    if distributed:
+        ranks = [None] * dist.get_world_size()
+        dist.all_gather_object(ranks, mine)
+    if all(r is None for r in ranks):
+        return None
+    common = set.intersection(*[r if r is not None else set() for r in ranks])
+    if not common:
+        seen = sorted(set().union(*[r or set() for r in ranks]))
+        raise TesseraError(f"block checkpoints share no step (they hold steps {seen}); cannot resume", where)
+    return max(common)
+
+
 def _restore(trainers, duals, consensus, state_path: Path):
-    for t in trainers.values():
-        ckpt = Path(t.cfg.out) / "checkpoint.pt"
-        if ckpt.is_file():
-            t.restore(ckpt)
-    if state_path.is_file():
-        state = torch.load(state_path, weights_only=False)
-        consensus.load_state_dict(state["consensus"])
-        for b, d in duals.items():
-            _dual(trainers[b], d)
-            d.z, d.u = state["duals"][b]["z"], state["duals"][b]["u"]
-    steps = {t.step_count for t in trainers.values()}
-    if consensus.distributed:  # and across ranks
-        low, high = (torch.tensor([min(steps)]), torch.tensor([max(steps)]))
-        dist.all_reduce(low, op=dist.ReduceOp.MIN)
-        dist.all_reduce(high, op=dist.ReduceOp.MAX)
-        steps |= {int(low), int(high)}
-    if len(steps) > 1:
-        raise TesseraError(f"block checkpoints disagree on the step ({sorted(steps)}); cannot resume",
-                           state_path.parent)
+    """Every block and the consensus state from the newest checkpoint step they all hold."""
+    blocks = {b: _generations(Path(t.cfg.out) / "checkpoint.pt") for b, t in trainers.items()}
+    states = _generations(state_path)
+    step = _common_step([*blocks.values(), states], consensus.distributed, state_path.parent)
+    if step is None:
+        return
+    for b, t in trainers.items():
+        t.restore(blocks[b][step])
+    state = torch.load(states[step], weights_only=False)
+    consensus.load_state_dict(state["consensus"])
+    for b, d in duals.items():
+        _dual(trainers[b], d)
+        d.z, d.u = state["duals"][b]["z"], state["duals"][b]["u"]
 
 
 def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: int, gauge: np.ndarray | None):

@@ -136,3 +136,26 @@ def test_ctrl_c_stops_every_worker_at_one_step_and_resume_equals_an_uninterrupte
     r = subprocess.run(args(out) + ["--resume"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert (out / "gaussians.ply").read_bytes() == (tmp_path / "straight" / "gaussians.ply").read_bytes()
+
+
+def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(scene, tmp_path):
+    """A machine lost while writing step N leaves some block files at N and others at the
+    step before: --resume takes the newest step every file holds (the previous versions are
+    kept) and ends with the uninterrupted run's PLY."""
+    import shutil
+
+    args = lambda out: [sys.executable, "-m", "core", "train", "--scene", str(scene), "--out", str(out),  # noqa: E731
+                        "--steps", "60", "--blocks", "2", "--workers", "1", "--sh-degree", "1",
+                        "--checkpoint-every", "20", "--densify-refine-stop", "40", "--consensus-interval", "10"]
+    straight = subprocess.run(args(tmp_path / "straight"), cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert straight.returncode == 0, straight.stderr[-2000:]
+    cut = tmp_path / "cut"
+    shutil.copytree(tmp_path / "straight", cut)  # as it stood before its last checkpoint and merge
+    (cut / "gaussians.ply").unlink()
+    block_1 = cut / "blocks" / "block_1"
+    shutil.copy(block_1 / "checkpoint.prev.pt", block_1 / "checkpoint.pt")  # its step-60 write never happened
+    steps = {b: torch.load(cut / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False)["step"] for b in (0, 1)}
+    assert steps == {0: 60, 1: 40}
+    r = subprocess.run(args(cut) + ["--resume"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (cut / "gaussians.ply").read_bytes() == (tmp_path / "straight" / "gaussians.ply").read_bytes()
