@@ -288,7 +288,8 @@ def _generations(path: Path) -> dict[int, Path]:
     for f in (path, _previous(path)):
         if f.is_file():
             try:
-                out[int(torch.load(f, map_location="cpu", weights_only=False)["step"])] = f
+                # mmap: only the step is read here, the tensors stay on disk until restore
+                out[int(torch.load(f, map_location="cpu", weights_only=False, mmap=True)["step"])] = f
             except Exception as e:
                 raise TesseraError(f"cannot read checkpoint: {e}", f) from None
     return out
@@ -296,10 +297,12 @@ def _generations(path: Path) -> dict[int, Path]:
 
 def _common_step(files: list[dict[int, Path]], distributed: bool, where: Path) -> int | None:
     """The newest step that every checkpoint file of every rank holds (None: no checkpoint)."""
-    held = [set(g) for g in files if g]
-    mine = set.intersection(*held) if held else None  # None: this rank has nothing yet
-    if len(held) < len(files) and held:
-        mine = set()  # some files of this rank exist and others not: no common step
+    if not any(files):
+        mine = None  # this rank has no checkpoint yet
+    elif all(files):
+        mine = set.intersection(*(set(g) for g in files))
+    else:
+        mine = set()  # some of this rank's files exist and others not: no common step
     ranks = [mine]
     if distributed:
         ranks = [None] * dist.get_world_size()

@@ -131,13 +131,11 @@ def trusted_poses(poses: dict[str, np.ndarray], asked: int, priors: dict) -> dic
 
 
 def global_guidance(db: Path, image_dir: Path, work: Path, cfg: MapperConfig, priors: dict,
-                    names: list[str] | None = None, n_images: int | None = None) -> Guidance:
-    """Guidance from the global mapper on ``names`` (None: every image, ``n_images`` of them)
-    and the priors, when given; its calibrated cameras are written into the database for the
-    clusters (``Guidance.calibrated``)."""
+                    names: list[str]) -> Guidance:
+    """Guidance from the global mapper on ``names`` and the priors, when given; its calibrated
+    cameras are written into the database for the clusters (``Guidance.calibrated``)."""
     rec = map_global(db, image_dir, work, cfg, names)
-    asked = len(names) if names is not None else (n_images or 0)
-    poses = trusted_poses(camera_poses(rec) if rec is not None else {}, asked, priors)
+    poses = trusted_poses(camera_poses(rec) if rec is not None else {}, len(names), priors)
     calibrated = bool(poses) and seed_intrinsics(db, rec) > 0
     guidance = _guidance(poses, priors, cfg.seed)
     guidance.calibrated = calibrated
@@ -398,8 +396,8 @@ def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work
 
     mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
     with report.stage("guidance"):
-        subset = guidance_subset(names, priors, cfg.guidance_max)
-        guidance = global_guidance(db, image_dir, work / "guidance", mcfg, priors, subset, len(names))
+        subset = guidance_subset(names, priors, cfg.guidance_max) or names
+        guidance = global_guidance(db, image_dir, work / "guidance", mcfg, priors, subset)
     with report.stage("partition"):
         groups = make_clusters(db, cfg)
     local = MapperConfig(per_worker_threads(cfg.threads, cfg.workers), cfg.min_inliers, cfg.seed,
