@@ -9,8 +9,10 @@ Datasets:
 - ``aerial-shuffled``: the same photos under shuffled names and without priors (#15: pairs
   from retrieval, no GPS).
 - ``aerial``: a datagen town seen from the air (``--aerial-images`` >= 200 photos at
-  ``--aerial-resolution``, noisy GPS priors with ``--gps-sigma`` m), rendered into
-  ``--out``/aerial_N_RESpx_gpsSIGMA if absent (about 1-2 s per 256-pixel photo on 2 cores; slow).
+  ``--aerial-resolution``, noisy GPS priors with ``--gps-sigma`` m, ``--aerial-blocks``), rendered
+  into ``--out``/aerial_N_RESpx_gpsSIGMA if absent (about 1.7 s per 256-pixel photo on 2 cores).
+- ``street``: the same town from a drive at eye height (views ahead, 40 deg left, 40 deg right
+  in turn), with the same options; ``street-shuffled`` as ``aerial-shuffled``.
 
 For each dataset, features and matches are computed once (priors, where the dataset has
 them, choose and filter the pairs), then every method maps the same database. Where the
@@ -61,21 +63,22 @@ def herz(out: Path, size: int) -> Dataset:
     return Dataset("herz", images, read_strecha_poses(HERZ / "gt_dense_cameras"), Priors())
 
 
-def aerial(out: Path, n: int, resolution: int, gps_sigma: float, blocks: int = 3) -> Dataset:
-    """The datagen aerial town of ``blocks`` x ``blocks`` city blocks (the flight covers it
-    all, so more blocks keep the photo density of a larger set near that of a smaller one)."""
+def town(out: Path, layout: str, n: int, resolution: int, gps_sigma: float, blocks: int = 3) -> Dataset:
+    """A datagen town of ``blocks`` x ``blocks`` city blocks seen along ``layout`` (aerial: a
+    survey flight over it all, so more blocks keep the photo density of a larger set near that
+    of a smaller one; street: a drive along every east-west street)."""
     from core.io.transforms import read_transforms
 
-    town = "" if blocks == 3 else f"_{blocks}blocks"
-    folder = out / f"aerial_{n}_{resolution}px_gps{gps_sigma:g}{town}"
+    grid = "" if blocks == 3 else f"_{blocks}blocks"
+    folder = out / f"{layout}_{n}_{resolution}px_gps{gps_sigma:g}{grid}"
     if not (folder / "transforms.json").is_file():
-        cmd = [sys.executable, "-m", "datagen", "scene", "--layout", "aerial", "--out", str(folder),
+        cmd = [sys.executable, "-m", "datagen", "scene", "--layout", layout, "--out", str(folder),
                "--images", str(n), "--resolution", str(resolution), "--gps-sigma", str(gps_sigma),
                "--blocks", str(blocks), "--samples", "16", "--seed", "0"]
         print("rendering:", " ".join(cmd), flush=True)
         subprocess.run(cmd, check=True, cwd=ROOT)
     truth = {f.name: f.camera.cam_from_world for f in read_transforms(folder / "transforms.json")}
-    return Dataset("aerial", folder / "images", truth, Priors(file=folder / "priors.json"), folder)
+    return Dataset(layout, folder / "images", truth, Priors(file=folder / "priors.json"), folder)
 
 
 def shuffled(ds: Dataset, out: Path, seed: int = 0) -> Dataset:
@@ -295,12 +298,13 @@ def _format(r: dict) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--datasets", default="herz,aerial",
-                   help="comma-separated: herz, aerial, aerial-shuffled (names shuffled, no GPS)")
+                   help="comma-separated: herz, aerial, street, and aerial-shuffled, street-shuffled "
+                        "(names shuffled, no GPS)")
     p.add_argument("--methods", default=",".join(METHODS),
                    help="comma-separated: " + ", ".join(METHODS) + ", adaptive+covisibleK")
     p.add_argument("--out", type=Path, default=ROOT / "out" / "bench_sfm")
     p.add_argument("--herz-size", type=int, default=1024, help="larger side of the downscaled photos")
-    p.add_argument("--aerial-images", type=int, default=300, help="photos of the aerial set (>= 200)")
+    p.add_argument("--aerial-images", type=int, default=300, help="photos of the aerial (or street) set (>= 200)")
     p.add_argument("--aerial-resolution", type=int, default=256)
     p.add_argument("--aerial-blocks", type=int, default=3, help="the aerial town is a grid of N x N city blocks")
     p.add_argument("--gps-sigma", type=float, default=3.0)
@@ -313,9 +317,10 @@ def main() -> None:
     methods = args.methods.split(",")
     rows = []
     for name in args.datasets.split(","):
-        ds = herz(args.out, args.herz_size) if name == "herz" else aerial(
-            args.out, args.aerial_images, args.aerial_resolution, args.gps_sigma, args.aerial_blocks)
-        if name == "aerial-shuffled":
+        layout = name.removesuffix("-shuffled")
+        ds = herz(args.out, args.herz_size) if name == "herz" else town(
+            args.out, layout, args.aerial_images, args.aerial_resolution, args.gps_sigma, args.aerial_blocks)
+        if name.endswith("-shuffled"):
             ds = shuffled(ds, args.out)
         rows += run(ds, methods, args.out, args)
     (args.out / "results.json").write_text(json.dumps(rows, indent=2))

@@ -1,8 +1,9 @@
 """Adaptive divide-and-conquer SfM (after AdaSfM, Chen et al. 2023).
 
-1. Guidance: GLOMAP's global mapper over the whole view graph gives a coarse global frame;
-   with position priors it is moved into their metric frame, and priors stand in for
-   images it missed (or for all of them, if it fails).
+1. Guidance (``--guidance``): GLOMAP's global mapper on a subset spread over the position
+   priors gives a coarse global frame, moved into the priors' metric frame; priors stand in
+   for images it missed (or for all of them, if it fails). Without priors, by default, no
+   guidance: the clusters are chained through their overlaps (``wants_global``).
 2. Partition: recursive normalized cuts of the view graph (match weights) into clusters of
    at most ``cluster_size`` images, each grown by ``overlap`` with strongly matched images.
 3. Local SfM: COLMAP incremental mapping per cluster, in a process pool.
@@ -29,7 +30,7 @@ import numpy as np
 
 from .align import AlignConfig, Sim3, align_sim3
 from .clusters import ClusterTask, map_clusters
-from .config import SfmConfig
+from .config import Guide, SfmConfig
 from .mapping import MapperConfig, incremental_options, largest, map_global
 from .matching import view_graph
 from .partition import affinity, expand, partition
@@ -99,6 +100,16 @@ def seed_intrinsics(db: Path, rec) -> int:
 
 
 GUIDANCE_MIN_SHARE = 0.5  # without priors, a guidance model must hold this share of its images
+
+
+def wants_global(mode: Guide, priors: dict) -> bool:
+    """Whether adaptive runs the global mapper for guidance. ``auto``: only with priors.
+    Without them the global mapper has to map every photo (a subset shares too few pairs,
+    see ``guidance_subset``) and costs as much as incremental mapping itself (200 shuffled
+    aerial photos, 2 cores: 57.5 s against incremental's 21.7 s; 1000: 160 s against 243 s),
+    while the clusters chained through their overlaps were as accurate (200: 0.048 deg
+    against 0.047; 1000: 0.078 against 0.090) and adaptive's mapping 3.4x / 1.3x faster."""
+    return mode is Guide.GLOBAL or (mode is Guide.AUTO and bool(priors))
 
 
 def guidance_subset(names: list[str], priors: dict, limit: int) -> list[str] | None:
@@ -396,8 +407,10 @@ def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work
 
     mcfg = MapperConfig(cfg.threads, cfg.min_inliers, cfg.seed)
     with report.stage("guidance"):
-        subset = guidance_subset(names, priors, cfg.guidance_max) or names
-        guidance = global_guidance(db, image_dir, work / "guidance", mcfg, priors, subset)
+        guidance = Guidance()
+        if wants_global(cfg.guidance, priors):
+            subset = guidance_subset(names, priors, cfg.guidance_max) or names
+            guidance = global_guidance(db, image_dir, work / "guidance", mcfg, priors, subset)
     with report.stage("partition"):
         groups = make_clusters(db, cfg)
     local = MapperConfig(per_worker_threads(cfg.threads, cfg.workers), cfg.min_inliers, cfg.seed,

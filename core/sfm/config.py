@@ -29,6 +29,17 @@ class Method(enum.Enum):
                 Method.ADAPTIVE: "Divide and conquer guided by global SfM (AdaSfM)"}[self]
 
 
+class Guide(enum.Enum):
+    """Adaptive's coarse global frame, against which the clusters are placed and checked."""
+
+    AUTO = "auto"  # the global mapper with the priors when there are any, else none
+    GLOBAL = "global"  # the global mapper, with or without priors
+    NONE = "none"  # clusters chained through their overlapping images only
+
+    def __str__(self) -> str:
+        return self.value
+
+
 class Priors:
     """What ``--priors`` names: nothing, the photos' EXIF GPS (``exif``), or a JSON file
     ``{image_name: [x, y, z]}`` (any other text is its path)."""
@@ -95,6 +106,10 @@ class SfmConfig:
     min_inliers: int = field(15, help="verified matches for a pair to count", ge=1)
     cluster_size: int = field(40, help="adaptive: largest cluster before overlap", ge=3)
     overlap: float = field(0.3, help="adaptive: overlap images added per cluster, fraction of its size", ge=0, le=1)
+    guidance: Guide = field(Guide.AUTO, help="adaptive: the global frame the clusters are placed in: the global "
+                            "mapper's (with the priors when given), or none (clusters chained through their "
+                            "overlaps); auto: global with priors, none without (without priors the global "
+                            "mapper must map every photo, which costs as much as the incremental mapper)")
     guidance_max: int = field(60, help="adaptive: the global mapper's guidance uses at most this many images, "
                               "spread over the capture (0: all)", ge=0)
     min_registered: float = field(0.0, help="exit with status 2 when fewer than this fraction of the photos is "

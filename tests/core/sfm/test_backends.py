@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from core.sfm.adaptive import map_adaptive
-from core.sfm.config import Method, SfmConfig
+from core.sfm.config import Guide, Method, SfmConfig
 from core.sfm.mapping import MapperConfig, map_global, map_hierarchical, map_incremental
 from core.sfm.poses import camera_poses, compare_poses
 from core.sfm.report import Report
@@ -48,8 +48,10 @@ def test_synthetic(method, synthetic, tmp_path):
 
 
 def test_adaptive_without_priors_guides_with_every_image(synthetic, tmp_path):
-    """No priors: a guidance subset (6 of 16) is not taken, the global mapper sees them all."""
-    rec, report = _map(Method.ADAPTIVE, synthetic, tmp_path, cluster_size=6, overlap=0.4, guidance_max=6)
+    """No priors, global guidance asked for: a guidance subset (6 of 16) is not taken, the
+    global mapper sees them all."""
+    rec, report = _map(Method.ADAPTIVE, synthetic, tmp_path, cluster_size=6, overlap=0.4, guidance_max=6,
+                       guidance=Guide.GLOBAL)
     spread = np.median(np.linalg.norm(np.array(list(synthetic.centers.values())), axis=1))
     _check(rec, synthetic, 0.5, 0.01 * spread)
     stats = report.stats["adaptive"]
@@ -78,12 +80,16 @@ def test_guidance_subset_spreads_over_the_priors():
     assert guidance_subset(names, {}, 10) is None  # no priors: every image
 
 
-def test_adaptive_without_guidance_chains_clusters(synthetic, tmp_path, monkeypatch):
-    """With the global mapper failing, clusters are chained through their overlaps."""
+@pytest.mark.parametrize("guide", [Guide.AUTO, Guide.GLOBAL])
+def test_adaptive_without_guidance_chains_clusters(guide, synthetic, tmp_path, monkeypatch):
+    """No priors and the default guidance: the global mapper is not run; or it is asked for
+    and fails. Either way the clusters are chained through their overlaps."""
     import core.sfm.adaptive as adaptive
 
-    monkeypatch.setattr(adaptive, "map_global", lambda *a, **k: None)
-    rec, report = _map(Method.ADAPTIVE, synthetic, tmp_path, cluster_size=6, overlap=0.4)
+    calls = []
+    monkeypatch.setattr(adaptive, "map_global", lambda *a, **k: calls.append(a))
+    rec, report = _map(Method.ADAPTIVE, synthetic, tmp_path, cluster_size=6, overlap=0.4, guidance=guide)
+    assert len(calls) == (guide is Guide.GLOBAL)
     via = [c["aligned_by"] for c in report.stats["adaptive"]["clusters"]]
     assert report.stats["adaptive"]["guidance"] == "none" and "reference" in via
     assert all(v.startswith("chain") for v in via if v != "reference")
