@@ -48,7 +48,8 @@ def downscale_photos(src: Path, dst: Path, max_size: int, names: list[str] | Non
 def view_overlap(cameras: list, depths: np.ndarray, stride: int = 8, tolerance: float = 0.03,
                  max_angle_deg: float = 45.0, chunk: int = 256) -> np.ndarray:
     """How much of each photo another photo sees, from a renderer's cameras and depth maps:
-    ``[N, N]`` share of photo i's pixels (a grid every ``stride`` pixels) whose surface point
+    ``[N, N]`` share of photo i's surface pixels (a grid every ``stride`` pixels; sky, of depth 0,
+    is not counted) whose surface point
     (at i's depth ``depths [N, H, W]``, camera z) projects inside photo j, in front of it and
     at j's own depth within ``tolerance`` (relative), so occluded points do not count, and
     seen by the two cameras from directions at most ``max_angle_deg`` apart: beyond about
@@ -57,14 +58,19 @@ def view_overlap(cameras: list, depths: np.ndarray, stride: int = 8, tolerance: 
     ``cameras``: ``core.cameras.Camera`` (pinhole, OpenCV axes), all of size W x H."""
     n, h, w = depths.shape
     v, u = np.mgrid[stride // 2:h:stride, stride // 2:w:stride]
-    pix = np.stack([u.ravel() + 0.5, v.ravel() + 0.5, np.ones(u.size)], axis=1)  # [P, 3]
+    v, u = v.ravel(), u.ravel()
     K = np.array([c.K for c in cameras])  # [N, 3, 3]
     T = np.array([c.cam_from_world for c in cameras])  # [N, 4, 4]
     centres = np.array([c.center for c in cameras])  # [N, 3] world
     cos_max = np.cos(np.radians(max_angle_deg))
     out = np.zeros((n, n))
     for i in range(n):
-        z = depths[i][v.ravel(), u.ravel()].astype(np.float64)  # [P]
+        z = depths[i][v, u].astype(np.float64)  # [P]
+        surface = np.isfinite(z) & (z > 0)  # datagen writes 0 for the sky: no shared view
+        if not surface.any():
+            continue
+        z = z[surface]
+        pix = np.stack([u[surface] + 0.5, v[surface] + 0.5, np.ones(len(z))], axis=1)  # [P, 3]
         cam = (np.linalg.inv(K[i]) @ pix.T).T * z[:, None]
         world = (np.linalg.inv(T[i]) @ np.c_[cam, np.ones(len(cam))].T)[:3]  # [3, P]
         for s in range(0, n, chunk):

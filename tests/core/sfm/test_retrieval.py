@@ -3,6 +3,7 @@ the same place, on synthetic descriptors and on real photos whose order is shuff
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -106,8 +107,14 @@ def test_view_overlap_of_nadir_cameras_over_a_plane_is_the_footprints_intersecti
         return Camera(w, h, K, T)
 
     cams = [nadir(0.0), nadir(footprint / 4), nadir(1.5 * footprint)]
-    o = view_overlap(cams, np.full((3, h, w), alt, np.float32), stride=2)
+    depths = np.full((3, h, w), alt, np.float32)
+    o = view_overlap(cams, depths, stride=2)
     np.testing.assert_allclose(o, [[1, 0.75, 0], [0.75, 1, 0], [0, 0, 1]], atol=0.02)
+    depths[0, : h // 2] = 0.0  # sky (datagen's depth 0) in the top half: shares of the ground only
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no 0/0 from rays of length zero
+        o = view_overlap(cams, depths, stride=2)
+    np.testing.assert_allclose(o[0], [1, 0.75, 0], atol=0.02)
 
 
 @pytest.fixture(scope="module")
