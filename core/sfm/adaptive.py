@@ -176,7 +176,8 @@ class ClusterStatus(str, enum.Enum):
 
     OK = "ok"  # placed by the guidance
     WEAK = "weak"  # too few cameras shared with the guidance (placed through overlaps, if at all)
-    REJECTED = "rejected"  # most shared cameras disagree with the guidance: a broken local model
+    REJECTED = "rejected"  # most shared cameras disagree with the guidance, or its focal length
+    # disagrees with the other clusters' (``odd_intrinsics``): a broken local model
     FAILED = "failed"  # the cluster's mapping produced no model
 
 
@@ -208,10 +209,24 @@ class Placed:
 MIN_COMMON = 4  # cameras shared with the guidance or with placed clusters, to trust an alignment
 
 
+MAX_ROLL_DEG = 5.0  # a cluster placed by its centres alone must fix its rotation this well
+
+
+def roll_uncertainty_deg(target: np.ndarray, result) -> float:
+    """How poorly centres ``target [N, 3]`` fix a Sim3's rotation: the rotation about their
+    principal axis is set by their spread across it (the second singular value), against
+    the residuals' robust sigma, averaged over N cameras: about atan(sigma / (spread sqrt N)).
+    Collinear centres (a drive down one street) give 90 deg."""
+    spread = np.linalg.svd(target - target.mean(0), compute_uv=False)[1] / np.sqrt(len(target))
+    sigma = 1.4826 * float(np.median(result.residuals[result.inliers]))
+    return float(np.degrees(np.arctan2(sigma, spread * np.sqrt(len(target)))))
+
+
 def align_to_guidance(poses: dict[str, np.ndarray], guidance: Guidance,
                       seed: int) -> tuple[Placed | None, ClusterStatus]:
     """Place a cluster by the guidance: (placement, OK); (None, WEAK) when it shares too few
-    cameras with it; (None, REJECTED) when most of them disagree (a broken cluster)."""
+    cameras with it, or, placed by centres alone, they leave its rotation loose
+    (``roll_uncertainty_deg``); (None, REJECTED) when most of them disagree (a broken cluster)."""
     names = sorted(n for n in poses if n in guidance.centers)
     mapped = [n for n in names if n in guidance.rotations]  # placed by the global mapper, not raw priors
     if len(mapped) >= MIN_COMMON:
@@ -225,17 +240,21 @@ def align_to_guidance(poses: dict[str, np.ndarray], guidance: Guidance,
     result = _align(centers(poses, names), target, seed, rot_s, rot_t)
     if result is None or result.inliers.sum() < max(MIN_COMMON, 0.5 * len(names)):
         return None, ClusterStatus.REJECTED
+    if not use_rot and roll_uncertainty_deg(target[result.inliers], result) > MAX_ROLL_DEG:
+        return None, ClusterStatus.WEAK  # centres near a line (a street): chained instead
     inliers = int(result.inliers.sum())
     return Placed(result.target_from_source, Via.GUIDANCE, inliers, len(names), result.threshold), ClusterStatus.OK
 
 
 def align_by_chain(poses: dict[str, np.ndarray], placed_poses: dict[str, np.ndarray],
                    seed: int) -> Placed | None:
-    """Place a cluster by its overlap with clusters already in the global frame."""
+    """Place a cluster by its overlap with clusters already in the global frame: the cameras
+    both hold, centres and rotations (so that shared cameras along a line still fix the roll)."""
     names = sorted(n for n in poses if n in placed_poses)
     if len(names) < MIN_COMMON:
         return None
-    result = _align(centers(poses, names), centers(placed_poses, names), seed)
+    result = _align(centers(poses, names), centers(placed_poses, names), seed,
+                    world_from_cam_rotations(poses, names), world_from_cam_rotations(placed_poses, names))
     if result is None or result.inliers.sum() < max(MIN_COMMON, 0.5 * len(names)):
         return None
     return Placed(result.target_from_source, Via.CHAIN, int(result.inliers.sum()), len(names), result.threshold)
@@ -420,8 +439,10 @@ def map_adaptive(db: Path, image_dir: Path, names: list[str], priors: dict, work
         results = map_clusters_(tasks, cfg.workers)
     with report.stage("alignment"):
         recs, placed, status = _place(results, guidance, cfg.seed)
-    retry = [_retry_task(t) for t in tasks if status[t.index] in (ClusterStatus.REJECTED, ClusterStatus.FAILED)]
-    if retry:  # a broken local model: map it once more with another seed
+    broken = [t for t in tasks if status[t.index] in (ClusterStatus.REJECTED, ClusterStatus.FAILED)]
+    fixed = bool(broken) and (guidance.calibrated or consensus_intrinsics(db, recs, status))
+    retry = [_retry_task(t, fixed) for t in broken]
+    if retry:  # a broken local model: map it once more with another seed (and the others' intrinsics)
         with report.stage("clusters"):
             for r in map_clusters_(retry, cfg.workers):
                 results[r.index] = r
@@ -460,9 +481,11 @@ def merge_and_refine(db: Path, image_dir: Path, names: list[str], recs: dict[int
     return rec
 
 
-def _retry_task(task: ClusterTask) -> ClusterTask:
-    """The same cluster mapped again, with another seed, into another folder."""
-    mapper = dataclasses.replace(task.mapper, seed=task.mapper.seed + 1)
+def _retry_task(task: ClusterTask, fixed_intrinsics: bool) -> ClusterTask:
+    """The same cluster mapped again, with another seed, into another folder; with
+    ``fixed_intrinsics``, keeping the database's intrinsics instead of refining its own."""
+    mapper = dataclasses.replace(task.mapper, seed=task.mapper.seed + 1,
+                                 refine_intrinsics=task.mapper.refine_intrinsics and not fixed_intrinsics)
     return dataclasses.replace(task, out=task.out.with_name(task.out.name + "_retry"), mapper=mapper)
 
 
@@ -471,9 +494,41 @@ def _place(results: list, guidance: Guidance, seed: int):
     import pycolmap
 
     recs = {r.index: pycolmap.Reconstruction(str(r.model)) for r in results if r.model is not None}
-    cluster_poses = [camera_poses(recs[k]) if k in recs else {} for k in range(len(results))]
+    odd = odd_intrinsics(recs)
+    cluster_poses = [camera_poses(recs[k]) if k in recs and k not in odd else {} for k in range(len(results))]
     placed, status = place_clusters(cluster_poses, guidance, seed)
+    status.update({k: ClusterStatus.REJECTED for k in odd})
     return recs, placed, status
+
+
+FOCAL_TOLERANCE = 0.1  # relative distance of a cluster's focal length from the clusters' median
+
+
+def odd_intrinsics(recs: dict[int, object]) -> set[int]:
+    """Clusters whose focal length for a camera that at least two other clusters estimated
+    too is over ``FOCAL_TOLERANCE`` away from their median: self-calibration gone wrong (in
+    nadir views of nearly flat ground focal length and distance trade off; 200 shuffled
+    aerial photos, no guidance: one cluster of eight at 1413 px against 201, its rotations
+    then off by degrees). Without guidance no other check would catch it."""
+    focal: dict[int, dict[int, float]] = {}  # camera_id -> {cluster: focal length, pixels}
+    for k, rec in recs.items():
+        for camera_id, camera in rec.cameras.items():
+            focal.setdefault(camera_id, {})[k] = float(camera.mean_focal_length())
+    odd = set()
+    for per_cluster in focal.values():
+        if len(per_cluster) >= 3:
+            median = float(np.median(list(per_cluster.values())))
+            odd |= {k for k, f in per_cluster.items() if abs(f - median) > FOCAL_TOLERANCE * median}
+    return odd
+
+
+def consensus_intrinsics(db: Path, recs: dict[int, object], status: dict[int, ClusterStatus]) -> bool:
+    """Write the intrinsics of the largest cluster not broken into the database, for the
+    retried clusters to keep; False when every cluster is broken."""
+    good = [k for k in recs if status[k] not in (ClusterStatus.REJECTED, ClusterStatus.FAILED)]
+    if not good:
+        return False
+    return seed_intrinsics(db, recs[max(good, key=lambda k: recs[k].num_reg_images())]) > 0
 
 
 def adaptive_stats(guidance: Guidance, groups: list, results: list, placed: dict[int, Placed],

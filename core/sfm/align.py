@@ -71,6 +71,31 @@ def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = True,
     return Sim3(scale, R, mu_t - scale * R @ mu_s)
 
 
+def rotation_mean(rotations: np.ndarray) -> np.ndarray:
+    """Chordal L2 mean ``[3, 3]`` of rotations ``[N, 3, 3]``: the rotation nearest their sum."""
+    U, _, Vt = np.linalg.svd(rotations.sum(axis=0))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def similarity_from_rotations(source: np.ndarray, target: np.ndarray, rot_s: np.ndarray,
+                              rot_t: np.ndarray) -> Sim3:
+    """``target_from_source`` for cameras known in both frames: the rotation is the mean of
+    ``rot_t[i] @ rot_s[i].T`` (``world_from_cam [N, 3, 3]`` in each frame), scale and
+    translation the least-squares fit of the centres ``[N, 3]`` under it (N >= 2). Unlike
+    ``umeyama`` it stays determined when the centres lie on a line (a drive down a street),
+    where a fit of the centres alone leaves the roll about that line free."""
+    source, target = np.asarray(source, np.float64), np.asarray(target, np.float64)
+    R = rotation_mean(np.asarray(rot_t) @ np.swapaxes(np.asarray(rot_s), 1, 2))
+    mu_s, mu_t = source.mean(0), target.mean(0)
+    xs, xt = (source - mu_s) @ R.T, target - mu_t
+    var = float((xs**2).sum())
+    scale = float((xs * xt).sum() / var) if var > 0 else 1.0
+    if scale <= 0:  # centres that disagree completely: no similarity maps one onto the other
+        scale = 1.0
+    return Sim3(scale, R, mu_t - scale * R @ mu_s)
+
+
 def rotation_angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angles (radians) between rotations ``a, b [N, 3, 3]``."""
     cos = (np.einsum("nij,nij->n", a, b) - 1.0) / 2.0
@@ -114,20 +139,27 @@ def _residuals(sim: Sim3, source, target, rot_s, rot_t, max_angle) -> np.ndarray
 
 def ransac_sim3(source, target, threshold: float, cfg: AlignConfig, rng: np.random.Generator,
                 rot_s=None, rot_t=None) -> tuple[Sim3, np.ndarray]:
-    """MSAC with a fixed ``threshold``: best ``target_from_source`` and its inliers [N] bool."""
+    """MSAC with a fixed ``threshold``: best ``target_from_source`` and its inliers [N] bool.
+    With rotations, hypotheses and the refit use them (``similarity_from_rotations``, two
+    cameras a sample); without, the centres alone (``umeyama``, three)."""
     n = len(source)
     max_angle = np.deg2rad(cfg.max_rotation_deg)
+
+    def fit(idx):
+        if rot_s is None:
+            return umeyama(source[idx], target[idx])
+        return similarity_from_rotations(source[idx], target[idx], rot_s[idx], rot_t[idx])
+
     best, best_cost = None, np.inf
     for _ in range(cfg.iterations):
-        idx = rng.choice(n, 3, replace=False)
-        sim = umeyama(source[idx], target[idx])
+        sim = fit(rng.choice(n, 2 if rot_s is not None else 3, replace=False))
         r = _residuals(sim, source, target, rot_s, rot_t, max_angle)
         cost = np.minimum(r, threshold).__pow__(2).sum()
         if cost < best_cost:
             best, best_cost = sim, cost
     inliers = _residuals(best, source, target, rot_s, rot_t, max_angle) < threshold
     if inliers.sum() >= 3:  # refit on all inliers, then take the inliers of the refit
-        best = umeyama(source[inliers], target[inliers])
+        best = fit(np.flatnonzero(inliers))
         inliers = _residuals(best, source, target, rot_s, rot_t, max_angle) < threshold
     return best, inliers
 

@@ -150,3 +150,48 @@ def test_completion_registers_an_image_the_merge_lost(synthetic, tmp_path):
     done = complete(synthetic.database, synthetic.root, rec, tmp_path / "completion", MAPPER)
     assert name in camera_poses(done)
     _check(done, synthetic, 0.5, 0.01 * np.median(np.linalg.norm(np.array(list(synthetic.centers.values())), axis=1)))
+
+
+def test_odd_focal_lengths_mark_a_cluster_broken():
+    from types import SimpleNamespace
+
+    from core.sfm.adaptive import odd_intrinsics
+
+    def rec(*focals):  # camera id -> focal length
+        cams = {i: SimpleNamespace(mean_focal_length=lambda f=f: f) for i, f in enumerate(focals, 1)}
+        return SimpleNamespace(cameras=cams)
+
+    assert odd_intrinsics({0: rec(200.0), 1: rec(201.0), 2: rec(1413.0), 3: rec(199.5)}) == {2}
+    assert odd_intrinsics({0: rec(200.0), 1: rec(215.0), 2: rec(190.0)}) == set()  # within 10 %
+    assert odd_intrinsics({0: rec(200.0), 1: rec(1413.0)}) == set()  # two: no majority to tell
+    assert odd_intrinsics({0: rec(200.0, 50.0), 1: rec(201.0), 2: rec(202.0, 300.0)}) == set()
+
+
+def test_a_cluster_with_a_wrong_focal_length_is_mapped_again_with_the_others(synthetic, tmp_path, monkeypatch):
+    """No priors, no guidance: one cluster's self-calibration is broken (its focal length set
+    5x too long, as a real run on 200 shuffled aerial photos had it at 7x). It is rejected,
+    mapped again keeping the largest good cluster's intrinsics, and every camera comes out right."""
+    import pycolmap
+
+    import core.sfm.adaptive as adaptive
+
+    mapped, original = [], adaptive.map_clusters
+
+    def map_clusters(tasks, workers, tick=None):
+        results = original(tasks, workers, tick)
+        mapped.append(tasks)
+        for t, r in zip(tasks, results):
+            if r.index == 1 and not t.out.name.endswith("_retry"):
+                rec = pycolmap.Reconstruction(str(r.model))
+                for camera in rec.cameras.values():
+                    camera.params = [5 * camera.params[0], *camera.params[1:]]
+                rec.write(str(r.model))
+        return results
+
+    monkeypatch.setattr(adaptive, "map_clusters", map_clusters)
+    rec, report = _map(Method.ADAPTIVE, synthetic, tmp_path, cluster_size=5, overlap=0.4)
+    stats = report.stats["adaptive"]
+    assert len(stats["clusters"]) >= 3 and stats["retried"] == 1
+    assert [t.index for t in mapped[1]] == [1] and not mapped[1][0].mapper.refine_intrinsics
+    spread = np.median(np.linalg.norm(np.array(list(synthetic.centers.values())), axis=1))
+    _check(rec, synthetic, 0.5, 0.01 * spread)
