@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .align import AlignConfig, Sim3, align_sim3
+from .align import AlignConfig, Sim3, align_sim3, roll_uncertainty_deg
 from .clusters import ClusterTask, map_clusters
 from .config import Guide, SfmConfig
 from .mapping import MapperConfig, incremental_options, largest, map_global
@@ -58,12 +58,18 @@ def _align(source: np.ndarray, target: np.ndarray, seed: int, rot_s=None, rot_t=
     return align_sim3(source, target, AlignConfig(threshold=0.05 * _spread(target), seed=seed), rot_s, rot_t)
 
 
+MAX_ROLL_DEG = 5.0  # a Sim3 fitted to prior centres alone must fix its rotation this well
+
+
 def guidance_from_priors(poses: dict[str, np.ndarray], priors: dict[str, np.ndarray], seed: int) -> Guidance:
     """The global mapper's cameras moved into the priors' frame; priors fill in the rest."""
     names = sorted(n for n in poses if n in priors)
     result = None
     if len(names) >= 3:
-        result = _align(centers(poses, names), np.array([priors[n] for n in names]), seed)
+        target = np.array([priors[n] for n in names])
+        result = _align(centers(poses, names), target, seed)
+        if result is not None and roll_uncertainty_deg(target[result.inliers], result) > MAX_ROLL_DEG:
+            result = None  # priors near a line cannot turn its rotations into their frame
     if result is None:
         return Guidance({n: np.asarray(p) for n, p in priors.items()}, {}, "priors")
     sim, all_names = result.target_from_source, sorted(poses)
@@ -207,19 +213,6 @@ class Placed:
 
 
 MIN_COMMON = 4  # cameras shared with the guidance or with placed clusters, to trust an alignment
-
-
-MAX_ROLL_DEG = 5.0  # a cluster placed by its centres alone must fix its rotation this well
-
-
-def roll_uncertainty_deg(target: np.ndarray, result) -> float:
-    """How poorly centres ``target [N, 3]`` fix a Sim3's rotation: the rotation about their
-    principal axis is set by their spread across it (the second singular value), against
-    the residuals' robust sigma, averaged over N cameras: about atan(sigma / (spread sqrt N)).
-    Collinear centres (a drive down one street) give 90 deg."""
-    spread = np.linalg.svd(target - target.mean(0), compute_uv=False)[1] / np.sqrt(len(target))
-    sigma = 1.4826 * float(np.median(result.residuals[result.inliers]))
-    return float(np.degrees(np.arctan2(sigma, spread * np.sqrt(len(target)))))
 
 
 def align_to_guidance(poses: dict[str, np.ndarray], guidance: Guidance,

@@ -71,11 +71,10 @@ def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = True,
     return Sim3(scale, R, mu_t - scale * R @ mu_s)
 
 
-def rotation_mean(rotations: np.ndarray) -> np.ndarray:
+def mean_rotation(rotations: np.ndarray) -> np.ndarray:
     """Chordal L2 mean ``[3, 3]`` of rotations ``[N, 3, 3]``: the rotation nearest their sum."""
     U, _, Vt = np.linalg.svd(rotations.sum(axis=0))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
+    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
 
 
 def similarity_from_rotations(source: np.ndarray, target: np.ndarray, rot_s: np.ndarray,
@@ -86,7 +85,7 @@ def similarity_from_rotations(source: np.ndarray, target: np.ndarray, rot_s: np.
     ``umeyama`` it stays determined when the centres lie on a line (a drive down a street),
     where a fit of the centres alone leaves the roll about that line free."""
     source, target = np.asarray(source, np.float64), np.asarray(target, np.float64)
-    R = rotation_mean(np.asarray(rot_t) @ np.swapaxes(np.asarray(rot_s), 1, 2))
+    R = mean_rotation(np.asarray(rot_t) @ np.swapaxes(np.asarray(rot_s), 1, 2))
     mu_s, mu_t = source.mean(0), target.mean(0)
     xs, xt = (source - mu_s) @ R.T, target - mu_t
     var = float((xs**2).sum())
@@ -187,6 +186,16 @@ def align_sim3(source: np.ndarray, target: np.ndarray, cfg: AlignConfig = AlignC
     if inliers.sum() < cfg.min_inliers:
         return None
     return AlignResult(sim, inliers, threshold, r, round_)
+
+
+def roll_uncertainty_deg(target: np.ndarray, result: "AlignResult") -> float:
+    """How loosely the inlier centres ``target [N, 3]`` of an alignment fix its rotation about
+    their principal axis: about atan(sigma / s2), the inlier residuals' robust sigma against
+    s2, the second singular value of the centred centres (their spread across that axis,
+    summed in quadrature over the cameras). Collinear centres (one street) give 90 deg."""
+    s2 = np.linalg.svd(target - target.mean(0), compute_uv=False)[1]
+    sigma = MAD_TO_SIGMA * float(np.median(result.residuals[result.inliers]))
+    return float(np.degrees(np.arctan2(sigma, s2)))
 
 
 def _next_threshold(sim: Sim3, inliers, source, target, threshold: float, cfg: AlignConfig) -> float:

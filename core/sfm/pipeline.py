@@ -11,7 +11,7 @@ from ..config import validate
 from ..errors import TesseraError
 from ..io.outdir import WORK, claim_output
 from ..launch import peers_reported
-from .align import AlignConfig, align_sim3
+from .align import AlignConfig, align_sim3, roll_uncertainty_deg
 from .config import Method, SfmConfig
 from .distributed import ClusterGroup, launched
 from .inputs import Photos, find_photos
@@ -77,9 +77,11 @@ def map_scene(db: Path, image_dir: Path, names: list[str], priors: dict, work: P
     return require(rec, cfg.method.value, len(names))
 
 
-def georegister(rec, priors: dict[str, np.ndarray]) -> float | None:
+def georegister(rec, priors: dict[str, np.ndarray]) -> tuple[float, float] | None:
     """Move ``rec`` into the priors' metric frame (adaptive Sim3 RANSAC on camera centres);
-    returns the median prior residual (metres), or None when it could not be placed."""
+    returns the median prior residual (metres) and how loosely the priors fix the rotation
+    about their principal axis (degrees, ``roll_uncertainty_deg``), or None when it could
+    not be placed."""
     poses = camera_poses(rec)
     names = [n for n in poses if n in priors]
     if len(names) < 3:
@@ -90,7 +92,19 @@ def georegister(rec, priors: dict[str, np.ndarray]) -> float | None:
     if result is None:
         return None
     rec.transform(to_pycolmap(result.target_from_source))
-    return float(np.median(result.residuals[result.inliers]))
+    return float(np.median(result.residuals[result.inliers])), roll_uncertainty_deg(target[result.inliers], result)
+
+
+MAX_PRIOR_ROLL_DEG = 5.0  # priors that fix the model's rotation more loosely get a warning
+
+
+def roll_warning(stats: dict) -> list[str]:
+    """A warning when the priors, near a line, leave the model's rotation about it loose."""
+    roll = stats.get("prior_roll_uncertainty_deg")
+    if roll is None or roll <= MAX_PRIOR_ROLL_DEG:
+        return []
+    return [f"the position priors lie near a line (one street?): they fix the model's rotation about it only "
+            f"to about {roll:.0f} deg, so its roll in the priors' frame may be off"]
 
 
 def run_sfm(cfg: SfmConfig) -> dict:
@@ -147,10 +161,11 @@ def _reconstruct(cfg: SfmConfig, photos: Photos, priors: dict, report: Report, c
             features_and_matches(db, work, photos, priors, cfg, report)
             rec = map_scene(db, photos.root, photos.names, priors, work, cfg, report, cluster_mapper)
             if priors:
-                residual = georegister(rec, priors)
-                report.stats["georegistered"] = residual is not None
-                if residual is not None:
-                    report.stats["prior_residual_m"] = residual
+                placed = georegister(rec, priors)
+                residual = None if placed is None else placed[0]
+                report.stats["georegistered"] = placed is not None
+                if placed is not None:
+                    report.stats["prior_residual_m"], report.stats["prior_roll_uncertainty_deg"] = placed
                 if cfg.prior_sigma > 0 and residual is not None:
                     with report.stage("prior_bundle_adjustment"):
                         report.stats["prior_bundle_adjustment"] = prior_bundle_adjustment(rec, priors,
@@ -159,7 +174,7 @@ def _reconstruct(cfg: SfmConfig, photos: Photos, priors: dict, report: Report, c
             registered = set(camera_poses(rec))
             report.stats["unregistered"] = sorted(set(photos.names) - registered)
             report.stats["coverage"] = coverage(view_graph(db, cfg.min_inliers), photos.names, registered)
-            report.stats["warnings"] = coverage_warnings(report.stats["coverage"])
+            report.stats["warnings"] = coverage_warnings(report.stats["coverage"]) + roll_warning(report.stats)
             with report.stage("output"):
                 write_scene(Path(cfg.out), work, rec, photos.root, report.as_json(), cfg.undistort)
     finally:

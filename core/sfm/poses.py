@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .align import AlignConfig, Sim3, align_sim3, rotation_angles
+from .align import AlignConfig, Sim3, align_sim3, mean_rotation, rotation_angles
 
 
 def camera_poses(rec) -> dict[str, np.ndarray]:
@@ -31,12 +31,6 @@ def to_pycolmap(sim: Sim3):
     import pycolmap
 
     return pycolmap.Sim3d(float(sim.scale), pycolmap.Rotation3d(sim.rotation), sim.translation.reshape(3, 1))
-
-
-def mean_rotation(rotations: np.ndarray) -> np.ndarray:
-    """Chordal L2 mean ``[3, 3]`` of rotations ``[N, 3, 3]``."""
-    U, _, Vt = np.linalg.svd(rotations.sum(axis=0))
-    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
 
 
 def compare_poses(est: dict[str, np.ndarray], truth: dict[str, np.ndarray],

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from core.sfm.align import AlignConfig, Sim3, align_sim3, rotation_angles, umeyama
+from core.sfm.align import (AlignConfig, Sim3, align_sim3, roll_uncertainty_deg, rotation_angles,
+                            similarity_from_rotations, umeyama)
 
 
 def _scene(scale: float, n: int = 60, outlier_ratio: float = 0.3, seed: int = 0):
@@ -76,6 +77,33 @@ def test_rotations_reject_cameras_whose_orientation_disagrees():
     result = align_sim3(source, target, AlignConfig(threshold=0.05), rot_s, rot_t)
     assert not result.inliers[flipped].any()
     assert result.inliers.sum() >= len(source) - 15 - 3
+
+
+def _street(n: int = 40, seed: int = 0):
+    """Cameras along a straight street (x, 0.1 m of lateral noise), a known Sim3, rotations."""
+    rng = np.random.default_rng(seed)
+    target = np.c_[np.linspace(0, 50, n), rng.normal(0, 0.1, n), rng.normal(0, 0.1, n)]
+    truth = Sim3(1.7, Rotation.from_rotvec([0.4, 0.2, -0.9]).as_matrix(), np.array([1.0, 2.0, 3.0]))
+    source = truth.inverse().apply(target + rng.normal(0, 0.05, target.shape))
+    rot_s = Rotation.random(n, random_state=seed + 1).as_matrix()
+    rot_t = Rotation.from_rotvec(rng.normal(0, 0.002, (n, 3))).as_matrix() @ truth.rotation @ rot_s
+    return source, target, truth, rot_s, rot_t
+
+
+def test_cameras_along_a_street_need_their_rotations_to_fix_the_roll():
+    """Centres on a line leave the rotation about it free: the centres-only fit's roll
+    uncertainty says so, and the fit with the cameras' rotations recovers the truth."""
+    source, target, truth, rot_s, rot_t = _street()
+    centres_only = align_sim3(source, target, AlignConfig(threshold=0.5))
+    assert _error(centres_only, truth, 50.0)[1] > 1.5  # the roll follows 0.1 m of lateral noise
+    assert roll_uncertainty_deg(target[centres_only.inliers], centres_only) > 5  # adaptive's MAX_ROLL_DEG
+    with_rotations = align_sim3(source, target, AlignConfig(threshold=0.5), rot_s, rot_t)
+    assert _error(with_rotations, truth, 50.0)[1] < 0.5 and abs(with_rotations.target_from_source.scale - 1.7) < 0.02
+    direct = similarity_from_rotations(source, target, rot_s, rot_t)
+    assert np.rad2deg(rotation_angles(direct.rotation[None], truth.rotation[None])[0]) < 0.5
+    plane_s, plane_t, _, _ = _scene(10.0, outlier_ratio=0.0)
+    plane = align_sim3(plane_s, plane_t, AlignConfig(threshold=0.5))
+    assert roll_uncertainty_deg(plane_t[plane.inliers], plane) < 1  # spread over a plane: well fixed
 
 
 def test_too_few_cameras():

@@ -32,3 +32,11 @@ def test_a_covered_run_says_nothing():
     names = [f"p{k}" for k in range(10)]
     cov = coverage(_graph(names, [(f"p{k}", f"p{k + 1}") for k in range(9)]), names, set(names[:9]))
     assert cov["registered"] == 9 and coverage_warnings(cov) == []  # 90 %: no warning
+
+
+def test_priors_along_a_line_warn_that_they_leave_the_roll_loose():
+    from core.sfm.pipeline import roll_warning
+
+    assert roll_warning({}) == [] and roll_warning({"prior_roll_uncertainty_deg": 0.4}) == []
+    (text,) = roll_warning({"prior_roll_uncertainty_deg": 31.0})
+    assert "near a line" in text and "31 deg" in text
