@@ -137,14 +137,15 @@ def guidance_subset(names: list[str], priors: dict, limit: int) -> list[str] | N
     return [names[i] for i in sorted(set(chosen))]
 
 
-def trusted_poses(poses: dict[str, np.ndarray], asked: int, priors: dict) -> dict[str, np.ndarray]:
-    """The global mapper's poses as guidance, or none when, with no priors to check them
-    against, its largest model holds under ``GUIDANCE_MIN_SHARE`` of the ``asked`` images: a
-    fragment would reject every cluster that disagrees with it, while without guidance the
-    clusters are chained through their overlaps."""
-    if not priors and len(poses) < GUIDANCE_MIN_SHARE * asked:
-        return {}
-    return poses
+def trusted_poses(poses: dict[str, np.ndarray], asked: int) -> dict[str, np.ndarray]:
+    """The global mapper's poses as guidance, or none when its largest model holds under
+    ``GUIDANCE_MIN_SHARE`` of the ``asked`` images. Without priors a fragment would reject
+    every cluster that disagrees with it (1000 shuffled aerial photos: a 6-photo model),
+    while without guidance the clusters are chained through their overlaps. With priors a
+    fragment cannot be checked either (200 street photos: models of 3-9 photos, focal
+    lengths from 137 to 460 px against 201; seeded into the database, they failed every
+    cluster), and the priors alone place the clusters."""
+    return {} if len(poses) < GUIDANCE_MIN_SHARE * asked else poses
 
 
 def global_guidance(db: Path, image_dir: Path, work: Path, cfg: MapperConfig, priors: dict,
@@ -152,7 +153,7 @@ def global_guidance(db: Path, image_dir: Path, work: Path, cfg: MapperConfig, pr
     """Guidance from the global mapper on ``names`` and the priors, when given; its calibrated
     cameras are written into the database for the clusters (``Guidance.calibrated``)."""
     rec = map_global(db, image_dir, work, cfg, names)
-    poses = trusted_poses(camera_poses(rec) if rec is not None else {}, len(names), priors)
+    poses = trusted_poses(camera_poses(rec) if rec is not None else {}, len(names))
     calibrated = bool(poses) and seed_intrinsics(db, rec) > 0
     guidance = _guidance(poses, priors, cfg.seed)
     guidance.calibrated = calibrated

@@ -58,13 +58,12 @@ def test_adaptive_without_priors_guides_with_every_image(synthetic, tmp_path):
     assert stats["guidance_images"] == 16 and all(c["aligned_by"].startswith("guidance") for c in stats["clusters"])
 
 
-def test_a_fragment_of_a_guidance_is_dropped_without_priors():
+def test_a_fragment_of_a_guidance_is_dropped():
     from core.sfm.adaptive import trusted_poses
 
     poses = {f"{i}": np.eye(4) for i in range(6)}
-    assert trusted_poses(poses, 1000, {}) == {}  # 6 of 1000: clusters chain instead
-    assert trusted_poses(poses, 10, {}) is poses
-    assert trusted_poses(poses, 1000, {"0": np.zeros(3)}) is poses  # priors check it themselves
+    assert trusted_poses(poses, 1000) == {}  # 6 of 1000: clusters chain (or priors place them) instead
+    assert trusted_poses(poses, 10) is poses
 
 
 def test_guidance_subset_spreads_over_the_priors():
