@@ -105,7 +105,7 @@ def seed_intrinsics(db: Path, rec) -> int:
         database.close()
 
 
-GUIDANCE_MIN_SHARE = 0.5  # without priors, a guidance model must hold this share of its images
+GUIDANCE_MIN_SHARE = 0.5  # a global mapper's model must hold this share of the images it was given
 
 
 def wants_global(mode: Guide, priors: dict) -> bool:
