@@ -188,14 +188,18 @@ def align_sim3(source: np.ndarray, target: np.ndarray, cfg: AlignConfig = AlignC
     return AlignResult(sim, inliers, threshold, r, round_)
 
 
+MEDIAN_NORM_TO_SIGMA = 1.538  # median length of a 3D standard normal vector (chi, 3 degrees of freedom)
+
+
 def roll_uncertainty_deg(target: np.ndarray, result: "AlignResult") -> float:
     """How loosely the inlier centres ``target [N, 3]`` of an alignment fix its rotation about
-    their principal axis: about atan(sigma / s2), the inlier residuals' robust sigma against
-    s2, the second singular value of the centred centres (their spread across that axis,
-    summed in quadrature over the cameras). Collinear centres (one street) give 90 deg."""
-    s2 = np.linalg.svd(target - target.mean(0), compute_uv=False)[1]
-    sigma = MAD_TO_SIGMA * float(np.median(result.residuals[result.inliers]))
-    return float(np.degrees(np.arctan2(sigma, s2)))
+    their principal axis, degrees: about atan(sigma / sqrt(s2^2 + s3^2)), with sigma the
+    per-axis noise of the inlier residuals (their median length / 1.538) and s2, s3 the
+    second and third singular values of the centred centres (their lever arm about that
+    axis, summed in quadrature over the cameras). Collinear centres (one street) give 90."""
+    s = np.linalg.svd(target - target.mean(0), compute_uv=False)
+    sigma = float(np.median(result.residuals[result.inliers])) / MEDIAN_NORM_TO_SIGMA
+    return float(np.degrees(np.arctan2(sigma, np.hypot(s[1], s[2]))))
 
 
 def _next_threshold(sim: Sim3, inliers, source, target, threshold: float, cfg: AlignConfig) -> float:

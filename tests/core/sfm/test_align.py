@@ -80,11 +80,13 @@ def test_rotations_reject_cameras_whose_orientation_disagrees():
 
 
 def _street(n: int = 40, seed: int = 0):
-    """Cameras along a straight street (x, 0.1 m of lateral noise), a known Sim3, rotations."""
+    """Cameras along a 50 m straight street (0.1 m of lateral and vertical scatter), their
+    centres known to 0.3 m in the target frame (as GPS is to metres along a real street), a
+    known Sim3, rotations."""
     rng = np.random.default_rng(seed)
     target = np.c_[np.linspace(0, 50, n), rng.normal(0, 0.1, n), rng.normal(0, 0.1, n)]
     truth = Sim3(1.7, Rotation.from_rotvec([0.4, 0.2, -0.9]).as_matrix(), np.array([1.0, 2.0, 3.0]))
-    source = truth.inverse().apply(target + rng.normal(0, 0.05, target.shape))
+    source = truth.inverse().apply(target + rng.normal(0, 0.3, target.shape))
     rot_s = Rotation.random(n, random_state=seed + 1).as_matrix()
     rot_t = Rotation.from_rotvec(rng.normal(0, 0.002, (n, 3))).as_matrix() @ truth.rotation @ rot_s
     return source, target, truth, rot_s, rot_t
@@ -94,10 +96,10 @@ def test_cameras_along_a_street_need_their_rotations_to_fix_the_roll():
     """Centres on a line leave the rotation about it free: the centres-only fit's roll
     uncertainty says so, and the fit with the cameras' rotations recovers the truth."""
     source, target, truth, rot_s, rot_t = _street()
-    centres_only = align_sim3(source, target, AlignConfig(threshold=0.5))
-    assert _error(centres_only, truth, 50.0)[1] > 1.5  # the roll follows 0.1 m of lateral noise
+    centres_only = align_sim3(source, target, AlignConfig(threshold=1.0))
+    assert _error(centres_only, truth, 50.0)[1] > 5  # the roll follows the noise
     assert roll_uncertainty_deg(target[centres_only.inliers], centres_only) > 5  # adaptive's MAX_ROLL_DEG
-    with_rotations = align_sim3(source, target, AlignConfig(threshold=0.5), rot_s, rot_t)
+    with_rotations = align_sim3(source, target, AlignConfig(threshold=1.0), rot_s, rot_t)
     assert _error(with_rotations, truth, 50.0)[1] < 0.5 and abs(with_rotations.target_from_source.scale - 1.7) < 0.02
     direct = similarity_from_rotations(source, target, rot_s, rot_t)
     assert np.rad2deg(rotation_angles(direct.rotation[None], truth.rotation[None])[0]) < 0.5
