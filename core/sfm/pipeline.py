@@ -162,11 +162,10 @@ def _reconstruct(cfg: SfmConfig, photos: Photos, priors: dict, report: Report, c
             rec = map_scene(db, photos.root, photos.names, priors, work, cfg, report, cluster_mapper)
             if priors:
                 placed = georegister(rec, priors)
-                residual = None if placed is None else placed[0]
                 report.stats["georegistered"] = placed is not None
                 if placed is not None:
                     report.stats["prior_residual_m"], report.stats["prior_roll_uncertainty_deg"] = placed
-                if cfg.prior_sigma > 0 and residual is not None:
+                if cfg.prior_sigma > 0 and placed is not None:
                     with report.stage("prior_bundle_adjustment"):
                         report.stats["prior_bundle_adjustment"] = prior_bundle_adjustment(rec, priors,
                                                                                           cfg.prior_sigma)
