@@ -33,6 +33,7 @@ import json
 import subprocess
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -122,9 +123,10 @@ def prepare(ds: Dataset, work: Path, args, exhaustive: bool = False):
     return db, cfg, photos, priors, seconds, report.stats["pairs"]
 
 
-def map_method(method: str, db: Path, cfg, photos, priors, work: Path):
+def map_method(method: str, db: Path, cfg, photos, priors, work: Path, report=None):
     """The method's reconstruction of a copy of the prepared database (adaptive writes into its
-    database: calibrated cameras, co-visible matches; the next method must not see them)."""
+    database: calibrated cameras, co-visible matches; the next method must not see them);
+    ``report`` (a ``core.sfm.report.Report``) receives its stage timings and statistics."""
     import dataclasses
     import shutil
 
@@ -139,7 +141,7 @@ def map_method(method: str, db: Path, cfg, photos, priors, work: Path):
     shutil.copy(db, work / "database.db")
     db = work / "database.db"
     with colmap_logs(work / "logs"):  # cluster workers log too: into the method's folder
-        return map_scene(db, photos.root, photos.names, priors, work, cfg, Report())
+        return map_scene(db, photos.root, photos.names, priors, work, cfg, report or Report())
 
 
 def evaluate(rec, truth: dict) -> dict:
@@ -269,10 +271,13 @@ def _deg(row: dict) -> str:
 
 def _run_method(ds, method, db, cfg, photos, priors, prepared: tuple[float, dict], work: Path,
                 label: str | None = None) -> dict:
+    from core.sfm.report import Report
+
     prep_s, pairs = prepared
+    report = Report()
     start = time.perf_counter()
     try:
-        rec = map_method(method, db, cfg, photos, priors, work)
+        rec = map_method(method, db, cfg, photos, priors, work, report)
         error = None
     except Exception as e:  # a backend failing is a result, not a crash of the benchmark
         rec, error = None, str(e)
@@ -280,9 +285,26 @@ def _run_method(ds, method, db, cfg, photos, priors, prepared: tuple[float, dict
     row = {"dataset": ds.name, "method": label or method, "photos": len(photos.names),
            "features_matching_s": prep_s, "mapping_s": mapping_s, "total_s": prep_s + mapping_s,
            "pairs": pairs["matched"],
-           **evaluate(rec, ds.truth), "error": error}
+           **evaluate(rec, ds.truth), "error": error,
+           "stages_s": {k: round(v, 1) for k, v in report.timings.items()}}
+    if "adaptive" in report.stats:
+        row["adaptive"] = adaptive_summary(report.stats)
     print(_format(row), flush=True)
+    if "adaptive" in row:
+        print(f"  {row['adaptive']}; stages (s) {row['stages_s']}", flush=True)
     return row
+
+
+def adaptive_summary(stats: dict) -> str:
+    """Which path adaptive took and how its clusters were placed, in one line."""
+    a = stats["adaptive"]
+    clusters = a["clusters"]
+    placed = Counter(c["aligned_by"] or "not placed" for c in clusters)
+    broken = sum(c["guidance"] in ("rejected", "failed") for c in clusters)
+    return (f"adaptive: {stats.get('adaptive_path', 'clusters')}, guidance {a['guidance']}, {len(clusters)} clusters ("
+            + ", ".join(f"{n} {how}" for how, n in placed.most_common())
+            + f"), {broken} rejected or failed after {a['retried']} retried, "
+            f"{len(a.get('images_from_guidance', []))} photos from the guidance, {len(a.get('missing_after_merge', []))} completed")
 
 
 def _format(r: dict) -> str:
