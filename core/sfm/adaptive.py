@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .align import AlignConfig, Sim3, align_sim3, roll_uncertainty_deg
+from .align import LOOSE_ROLL_DEG, AlignConfig, Sim3, align_sim3, roll_uncertainty_deg
 from .clusters import ClusterTask, map_clusters
 from .config import Guide, SfmConfig
 from .mapping import MapperConfig, incremental_options, largest, map_global
@@ -58,9 +58,6 @@ def _align(source: np.ndarray, target: np.ndarray, seed: int, rot_s=None, rot_t=
     return align_sim3(source, target, AlignConfig(threshold=0.05 * _spread(target), seed=seed), rot_s, rot_t)
 
 
-MAX_ROLL_DEG = 5.0  # a Sim3 fitted to prior centres alone must fix its rotation this well
-
-
 def guidance_from_priors(poses: dict[str, np.ndarray], priors: dict[str, np.ndarray], seed: int) -> Guidance:
     """The global mapper's cameras moved into the priors' frame; priors fill in the rest."""
     names = sorted(n for n in poses if n in priors)
@@ -68,7 +65,7 @@ def guidance_from_priors(poses: dict[str, np.ndarray], priors: dict[str, np.ndar
     if len(names) >= 3:
         target = np.array([priors[n] for n in names])
         result = _align(centers(poses, names), target, seed)
-        if result is not None and roll_uncertainty_deg(target[result.inliers], result) > MAX_ROLL_DEG:
+        if result is not None and roll_uncertainty_deg(target, result) > LOOSE_ROLL_DEG:
             result = None  # priors near a line cannot turn its rotations into their frame
     if result is None:
         return Guidance({n: np.asarray(p) for n, p in priors.items()}, {}, "priors")
@@ -234,7 +231,7 @@ def align_to_guidance(poses: dict[str, np.ndarray], guidance: Guidance,
     result = _align(centers(poses, names), target, seed, rot_s, rot_t)
     if result is None or result.inliers.sum() < max(MIN_COMMON, 0.5 * len(names)):
         return None, ClusterStatus.REJECTED
-    if not use_rot and roll_uncertainty_deg(target[result.inliers], result) > MAX_ROLL_DEG:
+    if not use_rot and roll_uncertainty_deg(target, result) > LOOSE_ROLL_DEG:
         return None, ClusterStatus.WEAK  # centres near a line (a street): chained instead
     inliers = int(result.inliers.sum())
     return Placed(result.target_from_source, Via.GUIDANCE, inliers, len(names), result.threshold), ClusterStatus.OK

@@ -189,15 +189,17 @@ def align_sim3(source: np.ndarray, target: np.ndarray, cfg: AlignConfig = AlignC
 
 
 MEDIAN_NORM_TO_SIGMA = 1.538  # median length of a 3D standard normal vector (chi, 3 degrees of freedom)
+LOOSE_ROLL_DEG = 5.0  # an alignment whose roll_uncertainty_deg exceeds this does not fix its rotation
 
 
 def roll_uncertainty_deg(target: np.ndarray, result: "AlignResult") -> float:
-    """How loosely the inlier centres ``target [N, 3]`` of an alignment fix its rotation about
-    their principal axis, degrees: about atan(sigma / sqrt(s2^2 + s3^2)), with sigma the
+    """How loosely the centres ``target [N, 3]`` of an alignment (its inliers among them) fix
+    its rotation about their principal axis, degrees: about atan(sigma / sqrt(s2^2 + s3^2)), with sigma the
     per-axis noise of the inlier residuals (their median length / 1.538) and s2, s3 the
     second and third singular values of the centred centres (their lever arm about that
     axis, summed in quadrature over the cameras). Collinear centres (one street) give 90."""
-    s = np.linalg.svd(target - target.mean(0), compute_uv=False)
+    inliers = np.asarray(target)[result.inliers]
+    s = np.linalg.svd(inliers - inliers.mean(0), compute_uv=False)
     sigma = float(np.median(result.residuals[result.inliers])) / MEDIAN_NORM_TO_SIGMA
     return float(np.degrees(np.arctan2(sigma, np.hypot(s[1], s[2]))))
 

@@ -11,7 +11,7 @@ from ..config import validate
 from ..errors import TesseraError
 from ..io.outdir import WORK, claim_output
 from ..launch import peers_reported
-from .align import AlignConfig, align_sim3, roll_uncertainty_deg
+from .align import LOOSE_ROLL_DEG, AlignConfig, align_sim3, roll_uncertainty_deg
 from .config import Method, SfmConfig
 from .distributed import ClusterGroup, launched
 from .inputs import Photos, find_photos
@@ -92,16 +92,13 @@ def georegister(rec, priors: dict[str, np.ndarray]) -> tuple[float, float] | Non
     if result is None:
         return None
     rec.transform(to_pycolmap(result.target_from_source))
-    return float(np.median(result.residuals[result.inliers])), roll_uncertainty_deg(target[result.inliers], result)
-
-
-MAX_PRIOR_ROLL_DEG = 5.0  # priors that fix the model's rotation more loosely get a warning
+    return float(np.median(result.residuals[result.inliers])), roll_uncertainty_deg(target, result)
 
 
 def roll_warning(stats: dict) -> list[str]:
     """A warning when the priors, near a line, leave the model's rotation about it loose."""
     roll = stats.get("prior_roll_uncertainty_deg")
-    if roll is None or roll <= MAX_PRIOR_ROLL_DEG:
+    if roll is None or roll <= LOOSE_ROLL_DEG:
         return []
     return [f"the position priors lie near a line (one street?): they fix the model's rotation about it only "
             f"to about {roll:.0f} deg, so its roll in the priors' frame may be off"]

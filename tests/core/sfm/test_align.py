@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from core.sfm.align import (AlignConfig, Sim3, align_sim3, roll_uncertainty_deg, rotation_angles,
+from core.sfm.align import (LOOSE_ROLL_DEG, AlignConfig, Sim3, align_sim3, roll_uncertainty_deg, rotation_angles,
                             similarity_from_rotations, umeyama)
 
 
@@ -98,14 +98,14 @@ def test_cameras_along_a_street_need_their_rotations_to_fix_the_roll():
     source, target, truth, rot_s, rot_t = _street()
     centres_only = align_sim3(source, target, AlignConfig(threshold=1.0))
     assert _error(centres_only, truth, 50.0)[1] > 5  # the roll follows the noise
-    assert roll_uncertainty_deg(target[centres_only.inliers], centres_only) > 5  # adaptive's MAX_ROLL_DEG
+    assert roll_uncertainty_deg(target, centres_only) > LOOSE_ROLL_DEG
     with_rotations = align_sim3(source, target, AlignConfig(threshold=1.0), rot_s, rot_t)
     assert _error(with_rotations, truth, 50.0)[1] < 0.5 and abs(with_rotations.target_from_source.scale - 1.7) < 0.02
     direct = similarity_from_rotations(source, target, rot_s, rot_t)
     assert np.rad2deg(rotation_angles(direct.rotation[None], truth.rotation[None])[0]) < 0.5
     plane_s, plane_t, _, _ = _scene(10.0, outlier_ratio=0.0)
     plane = align_sim3(plane_s, plane_t, AlignConfig(threshold=0.5))
-    assert roll_uncertainty_deg(plane_t[plane.inliers], plane) < 1  # spread over a plane: well fixed
+    assert roll_uncertainty_deg(plane_t, plane) < 1  # spread over a plane: well fixed
 
 
 def test_too_few_cameras():
