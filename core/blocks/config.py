@@ -19,6 +19,8 @@ class BlockwiseConfig:
     blocks: int = field(1, "blockwise training: number of blocks K", ge=1)
     workers: int = field(1, "blockwise training: worker processes on this machine", ge=1)
     overlap: float = field(0.2, "blockwise training: block enlargement ratio on each side", ge=0)
+    view_share: float = field(0.2, "blockwise training: a photo trains every block holding this share of the "
+                                    "sparse points it sees, and the block holding most", gt=0, le=1)
     timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this", gt=0)
     consensus: ConsensusConfig = field(ConsensusConfig, "ADMM consensus of shared Gaussians")
 

@@ -8,7 +8,13 @@
 2. An oriented box on robust percentiles of the projected points, split recursively
    along its longer side at the quantile that balances point counts, into K blocks.
 3. Each block's box is enlarged by ``overlap`` (a ratio of its size) on every side; a
-   block gets the points inside its enlarged box and every camera that sees enough of them.
+   block gets the points inside its enlarged box.
+4. Cameras go where their content is (VastGaussian's visibility-based selection, on sparse
+   points instead of projected box areas): a camera trains a block when at least
+   ``min_view_share`` of the points it sees lie in the block's original box, and always
+   trains the block holding most of them. On a 200-photo aerial town at 4 blocks the older
+   rule (a camera that sees 5 % of the block's points) gave each block 131–138 of the 175
+   training views; this one 66–74, each point still seen by 40–44 of them (49 in all).
 """
 
 from __future__ import annotations
@@ -85,7 +91,7 @@ def _split(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, k: int) -> list[tuple[
 
 
 def partition(cameras: list[Camera], points: np.ndarray, k: int, overlap: float = 0.2,
-              min_points_seen: float = 0.05, grid: tuple[int, int] | None = None) -> Partition:
+              min_view_share: float = 0.2, grid: tuple[int, int] | None = None) -> Partition:
     """Split into ``k`` blocks (or an ``mx × my`` ``grid``) with enlarged boxes, cameras, points."""
     if len(points) < 4 * k:
         raise TesseraError(f"{len(points)} sparse points cannot be split into {k} blocks")
@@ -102,8 +108,13 @@ def partition(cameras: list[Camera], points: np.ndarray, k: int, overlap: float 
         b_hi = np.where(np.isclose(b_hi, hi), np.inf, b_hi)
         lo_big, hi_big = b_lo - pad, b_hi + pad
         pts = np.nonzero(np.all((q >= lo_big) & (q <= hi_big), axis=1))[0]
-        cams = _cameras_seeing(cameras, points[pts], min_points_seen)
-        blocks.append(Block(i, b_lo, b_hi, lo_big, hi_big, pts, cams))
+        blocks.append(Block(i, b_lo, b_hi, lo_big, hi_big, pts, np.zeros(0, np.int64)))
+    owner = np.full(len(points), -1)
+    for blk in reversed(blocks):  # a point on a cut goes to the first block
+        owner[np.all((q >= blk.lo) & (q <= blk.hi), axis=1)] = blk.index
+    assign = _assign_cameras(cameras, points, owner, len(blocks), min_view_share)
+    for blk in blocks:
+        blk.cameras = np.nonzero(assign[:, blk.index])[0]
     return Partition(plane, up, origin, blocks)
 
 
@@ -112,13 +123,21 @@ def _grid(lo, hi, mx: int, my: int):
     return [(np.array([xs[i], ys[j]]), np.array([xs[i + 1], ys[j + 1]])) for j in range(my) for i in range(mx)]
 
 
-def _cameras_seeing(cameras: list[Camera], pts: np.ndarray, min_fraction: float) -> np.ndarray:
-    """Indices of cameras in whose image at least ``min_fraction`` of ``pts`` fall."""
-    need = max(1, int(np.ceil(min_fraction * len(pts))))
-    chosen = []
+def _assign_cameras(cameras: list[Camera], points: np.ndarray, owner: np.ndarray, k: int,
+                    min_view_share: float) -> np.ndarray:
+    """``[C, K]`` bool: camera c trains block b when ≥ ``min_view_share`` of the points in
+    its image are owned by b (``owner [P]``: the block whose original box holds the point,
+    −1 for none), and always the block owning most of them; a camera seeing none trains none."""
+    counts = np.zeros((len(cameras), k), np.int64)  # [C, K] points each camera sees, by owner block
     for i, c in enumerate(cameras):
-        uv, z = c.project(pts)
+        uv, z = c.project(points)
         seen = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height)
-        if seen.sum() >= need:
-            chosen.append(i)
-    return np.array(chosen, dtype=np.int64)
+        counts[i] = np.bincount(owner[seen & (owner >= 0)], minlength=k)
+    total = counts.sum(1, keepdims=True)
+    assign = (counts >= min_view_share * total) & (total > 0)
+    seeing = np.nonzero(total[:, 0] > 0)[0]
+    assign[seeing, counts[seeing].argmax(1)] = True
+    for b in np.nonzero(assign.sum(0) < 2)[0]:  # content spread evenly (cameras that see it all): the
+        assign[:, b] |= counts[:, b] >= 0.5 * counts[:, b].max()  # cameras seeing most of the block
+    assign &= counts > 0
+    return assign

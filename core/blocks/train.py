@@ -60,7 +60,7 @@ def make_plan(cfg: BlockwiseConfig, scene, train_frames) -> Plan:
     if cfg.blocks == 1:
         blk = Block(0, None, None, None, None, np.arange(n_pts), np.arange(len(train_frames)))
         return Plan(None, [blk], np.full(n_pts, -1), 0)
-    part = partition([f.camera for f in train_frames], scene.points, cfg.blocks, cfg.overlap)
+    part = partition([f.camera for f in train_frames], scene.points, cfg.blocks, cfg.overlap, cfg.view_share)
     members = np.zeros(n_pts, int)
     for b in part.blocks:
         members[b.points] += 1

@@ -16,12 +16,13 @@ from core.blocks.config import BlockwiseConfig
 from core.blocks.consensus import ConsensusConfig
 from core.blocks.partition import partition
 from core.blocks.train import train_blocks
+from core.cameras import Camera, intrinsics
 from core.io.ply import read_ply
 from core.splat.evaluate import EvalConfig, evaluate_file
 from core.splat.strategy import DensifyConfig
 from core.splat.trainer import TrainConfig, train
 from tests.conftest import ROOT
-from tests.helpers.scenes import ring_cameras
+from tests.helpers.scenes import look_at, ring_cameras
 from tests.helpers.splat_scene import make_scene
 
 
@@ -54,6 +55,27 @@ def test_partition_balances_points_and_overlaps():
     np.testing.assert_allclose(abs(part.up @ [0, 0, 1.0]), 1.0, atol=0.05)  # ground plane found
     assert all(len(b.cameras) > 0 for b in part.blocks)
     assert [b.points.tolist() for b in part.blocks] == [np.nonzero(m)[0].tolist() for m in big]
+
+
+def test_cameras_train_the_blocks_their_content_is_in():
+    # a long strip of ground points under nadir cameras at x = -3.6 ... 3.6; 2 blocks cut at x = 0:
+    # a camera well inside one half sees nothing of the other (old rule: any camera seeing 5 % of a
+    # block's points trained it), cameras over the cut train both, and the block it sees most of
+    rng = np.random.default_rng(1)
+    pts = np.c_[rng.uniform(-4, 4, 6000), rng.uniform(-0.5, 0.5, 6000), rng.normal(0, 0.02, 6000)]
+    xs = np.linspace(-3.6, 3.6, 13)
+    cams = [Camera(64, 48, intrinsics(40.0, 40.0, 32, 24), look_at(np.array([x, 0, 2.0]), np.array([x, 0.01, 0])))
+            for x in xs]
+    part = partition(cams, pts, 2, overlap=0.1)
+    left = int(np.argmin([pts[b.points, 0].mean() for b in part.blocks]))
+    own = [set(b.cameras.tolist()) for b in part.blocks]
+    centre = int(np.argmin(abs(xs)))
+    assert centre in own[0] and centre in own[1]  # x = 0: half of what it sees is in each block
+    for i, x in enumerate(xs):
+        b = left if x < 0 else 1 - left  # the side its image lies on ...
+        if abs(x) > 1.5:  # ... and wholly on one side: the other block does not get it
+            assert i in own[b] and i not in own[1 - b], (x, own)
+    assert set.union(*own) == set(range(len(cams)))
 
 
 def test_one_block_equals_the_single_trainer(scene, tmp_path):
