@@ -32,6 +32,7 @@ from core.io.transforms import Frame, write_transforms
 from core.splat.data import split_train_test
 from core.splat.evaluate import EvalConfig, evaluate_file
 from core.splat.render import rasterize
+from core.splat.snapshots import FOLDER, read_times, snapshot_path
 from core.splat.strategy import DensifyConfig
 from core.splat.trainer import TrainConfig, train
 
@@ -90,7 +91,8 @@ def straddling(cfg: BlockwiseConfig, scene) -> set[str]:
 
 def run(cfg: BlockwiseConfig | TrainConfig) -> dict:
     """Wall time and held-out PSNR (mean and per view) of one blockwise run, or of the single
-    trainer on the whole scene (DOGS's baseline)."""
+    trainer on the whole scene (DOGS's baseline); with snapshots, the held-out PSNR of each
+    (``curve``: [(step, wall s, PSNR)], scored after the run, outside its clock)."""
     t0 = time.perf_counter()
     if isinstance(cfg, TrainConfig):
         train(cfg)
@@ -99,16 +101,39 @@ def run(cfg: BlockwiseConfig | TrainConfig) -> dict:
         ply = train_blocks(cfg)
     wall = time.perf_counter() - t0
     tc = cfg if isinstance(cfg, TrainConfig) else cfg.train
-    rep = evaluate_file(EvalConfig(scene=tc.scene, gaussians=ply, background=tc.background))
-    return dict(wall=wall, psnr=rep["psnr"], views={v["view"]: v["psnr"] for v in rep["views"]})
+    score = lambda path, out: evaluate_file(EvalConfig(scene=tc.scene, gaussians=path,  # noqa: E731
+                                                       background=tc.background, out=out))
+    rep = score(ply, None)
+    curve = [(t["step"], t["wall_s"], score(snapshot_path(tc.out, t["step"]),
+                                            Path(tc.out) / FOLDER / f"eval_{t['step']:06d}")["psnr"])
+             for t in read_times(Path(tc.out))]
+    return dict(wall=wall, psnr=rep["psnr"], views={v["view"]: v["psnr"] for v in rep["views"]}, curve=curve)
 
 
-def projection(step_s: float, steps: int, rounds: int, payload: float):
+def time_to(curve: list, target: float) -> tuple[int, float] | None:
+    """(step, wall s) of the first snapshot at or above ``target`` dB, None if none is."""
+    return next(((step, wall) for step, wall, p in curve if p >= target), None)
+
+
+def block_stats(cfg: BlockwiseConfig, scene) -> list[dict]:
+    """Per block of a finished run: views, Gaussians at the end, steps, mean step time."""
+    train_f, _ = split_train_test(scene, cfg.train.test_every)
+    plan = make_plan(cfg, scene, train_f)
+    out = []
+    for b, blk in enumerate(plan.blocks):
+        log = torch.load(Path(cfg.train.out) / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False,
+                         map_location="cpu")["log"]
+        out.append(dict(views=len(blk.cameras), gaussians=log[-1]["gaussians"], steps=len(log),
+                        step_s=float(np.mean([r["seconds"] for r in log]))))
+    return out
+
+
+def projection(step_s: float, steps: int, rounds: int, payload: float, reduce_s: float):
     """Ring all-reduce: each machine sends and receives 2 (M − 1)/M × payload per round."""
     print("\nprojection, one block per machine (K = M), same steps per block:")
-    print(f"  inputs: per-block step {step_s * 1000:.1f} ms (2-process wall / steps / 2 blocks each, 1 thread), "
-          f"{steps} steps, "
-          f"{rounds} consensus rounds, all-reduce payload {payload / 1e6:.2f} MB per round (measured S × P)")
+    print(f"  inputs: slowest block's step {step_s * 1000:.1f} ms (measured at its own size, 2 threads), "
+          f"{steps} steps, {rounds} consensus rounds, all-reduce payload {payload / 1e6:.2f} MB per round "
+          f"(measured S × P; {reduce_s * 1000:.1f} ms per all-reduce between 2 processes here)")
     print("  model: wall = steps × step + rounds × (2 (M−1)/M × payload / bandwidth + 2 (M−1) × 50 µs)")
     for m in (4, 8, 16):
         line = []
@@ -116,50 +141,101 @@ def projection(step_s: float, steps: int, rounds: int, payload: float):
             comm = rounds * (2 * (m - 1) / m * payload * 8 / (gbit * 1e9) + 2 * (m - 1) * 50e-6)
             line.append(f"{gbit:2d} Gbit/s {steps * step_s + comm:7.1f} s (comm {comm:5.2f} s)")
         print(f"  M = {m:2d}: " + "   ".join(line))
+    return lambda n_steps, n_rounds, gbit=1, m=4: n_steps * step_s + n_rounds * (
+        2 * (m - 1) / m * payload * 8 / (gbit * 1e9) + 2 * (m - 1) * 50e-6)
+
+CONFIGS = ("p1t2", "p2t1", "nocons", "single", "single4")
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--scene", type=Path)
-    ap.add_argument("--steps", type=int, default=600)
+    ap.add_argument("--steps", type=int, default=600, help="steps of every block (and of the 'single' run)")
+    ap.add_argument("--single-steps", type=int, help="steps of the 'single4' run (default: 4 × --steps, the "
+                                                     "blocks' total)")
+    ap.add_argument("--snapshot-every", type=int, default=0,
+                    help="score a snapshot every N steps of each run: time to the single trainer's PSNR − 0.3 dB")
+    ap.add_argument("--sh-degree", type=int, default=1)
+    ap.add_argument("--configs", default=",".join(CONFIGS), help=f"which runs, of {', '.join(CONFIGS)}")
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_blocks")
     args = ap.parse_args()
     scene_dir = args.scene or synthetic_strip(ROOT / "out" / "bench_blocks" / "strip")
-    out = ROOT / "out" / "bench_blocks"
-    base = dict(scene=scene_dir, steps=args.steps, sh_degree=1, checkpoint_every=10**6,
-                densify=DensifyConfig(refine_start=100, refine_every=50, refine_stop=args.steps // 2,
-                                      reset_every=10**6))
+    out, single_steps = args.out, args.single_steps or 4 * args.steps
+    chosen = [c.strip() for c in args.configs.split(",") if c.strip()]
+    if unknown := set(chosen) - set(CONFIGS):
+        ap.error(f"unknown --configs {sorted(unknown)}: choose from {', '.join(CONFIGS)}")
 
-    base4 = dict(base, steps=4 * args.steps)  # the blocks' total steps, in one trainer
-    base4["densify"] = DensifyConfig(refine_start=100, refine_every=50, refine_stop=2 * args.steps, reset_every=10**6)
+    def schedule(steps: int) -> dict:
+        snap = args.snapshot_every * steps // args.steps if args.snapshot_every else 0  # the same count of snapshots
+        return dict(scene=scene_dir, steps=steps, sh_degree=args.sh_degree, checkpoint_every=10**6,
+                    snapshot_every=snap, densify=DensifyConfig(refine_start=100, refine_every=50,
+                                                               refine_stop=steps // 2, reset_every=10**6))
 
     def blockwise(out_dir, workers, threads, consensus=ConsensusConfig(interval=20)):
-        return BlockwiseConfig(TrainConfig(out=out_dir, threads=threads, **base), blocks=4, workers=workers,
-                               consensus=consensus)
+        return BlockwiseConfig(TrainConfig(out=out_dir, threads=threads, **schedule(args.steps)), blocks=4,
+                               workers=workers, consensus=consensus)
 
     configs = {
-        "1 process x 2 threads": blockwise(out / "p1t2", 1, 2),
-        "2 processes x 1 thread": blockwise(out / "p2t1", 2, 1),
-        "2 processes, no consensus": blockwise(out / "nocons", 2, 1, ConsensusConfig(start=10**9)),
-        f"single trainer, {args.steps} steps": TrainConfig(out=out / "single", threads=2, **base),
-        f"single trainer, {4 * args.steps} steps": TrainConfig(out=out / "single4", threads=2, **base4),
+        "p1t2": ("1 process x 2 threads", blockwise(out / "p1t2", 1, 2)),
+        "p2t1": ("2 processes x 1 thread", blockwise(out / "p2t1", 2, 1)),
+        "nocons": ("2 processes, no consensus", blockwise(out / "nocons", 2, 1, ConsensusConfig(start=10**9))),
+        "single": (f"single trainer, {args.steps} steps", TrainConfig(out=out / "single", threads=2,
+                                                                      **schedule(args.steps))),
+        "single4": (f"single trainer, {single_steps} steps", TrainConfig(out=out / "single4", threads=2,
+                                                                         **schedule(single_steps))),
     }
-    results = {name: run(cfg) for name, cfg in configs.items()}
+    results = {}
+    for key in chosen:
+        print(f"running {configs[key][0]} ...", flush=True)
+        results[key] = run(configs[key][1])
+    report(args, scene_dir, configs, results)
+
+
+def report(args, scene_dir: Path, configs: dict, results: dict) -> None:
     scene = read_scene(scene_dir)
-    seam = straddling(configs["1 process x 2 threads"], scene)
-    print(f"scene {scene_dir}: {len(scene.frames)} views, {len(scene.points)} sparse points, 4 blocks, "
+    seam = straddling(configs["p2t1"][1], scene)
+    print(f"\nscene {scene_dir}: {len(scene.frames)} views, {len(scene.points)} sparse points, 4 blocks, "
           f"{args.steps} steps per block")
-    for name, r in results.items():
+    for key, r in results.items():
         seam_psnr = np.mean([r["views"][v] for v in seam]) if seam else float("nan")
-        print(f"  {name:28s} wall {r['wall']:7.1f} s  held-out PSNR {r['psnr']:.2f} dB  "
+        print(f"  {configs[key][0]:32s} wall {r['wall']:7.1f} s  held-out PSNR {r['psnr']:.2f} dB  "
               f"seam views ({len(seam)}) {seam_psnr:.2f} dB")
-    a, b = results["1 process x 2 threads"], results["2 processes x 1 thread"]
-    ok = a["wall"] / b["wall"] >= 1.3 and a["psnr"] - b["psnr"] <= 0.3
-    print(f"  speed-up {a['wall'] / b['wall']:.2f}x at {a['psnr'] - b['psnr']:+.2f} dB loss "
-          f"({'meets' if ok else 'misses'} the 1.3x / 0.3 dB target)")
-    state = torch.load(out / "p2t1" / "blocks" / "consensus_rank0.pt", weights_only=False)["consensus"]
-    z = state["z_prev"]
-    payload = (z.numel() + z.shape[0] + 2) * 8 if z is not None else 0
-    projection(b["wall"] / args.steps / 2, args.steps, len(state["history"]), payload)
+    if "p1t2" in results and "p2t1" in results:
+        a, b = results["p1t2"], results["p2t1"]
+        print(f"  2 processes against 1: {a['wall'] / b['wall']:.2f}x at {a['psnr'] - b['psnr']:+.2f} dB")
+    for key in ("p1t2", "p2t1"):
+        if key in results:
+            print(f"  blocks of '{configs[key][0]}':")
+            for b, st in enumerate(block_stats(configs[key][1], scene)):
+                print(f"    block {b}: {st['views']} views, {st['gaussians']} Gaussians, {st['steps']} steps, "
+                      f"{st['step_s'] * 1000:.1f} ms per step")
+    base = results.get("single4")
+    if base and base["curve"]:
+        target = base["psnr"] - 0.3
+        print(f"\ntime to the single trainer's final PSNR - 0.3 dB = {target:.2f} dB (snapshots every "
+              f"{args.snapshot_every} block steps):")
+        for key, r in results.items():
+            hit = time_to(r["curve"], target)
+            curve = "  ".join(f"{s}:{p:.2f}" for s, _, p in r["curve"])
+            when = (f"step {hit[0]}, {hit[1]:.1f} s = {hit[1] / base['wall']:.2f}x the single trainer's wall"
+                    if hit else "not reached")
+            print(f"  {configs[key][0]:32s} {when}\n    curve (step:dB) {curve}")
+    if "p2t1" in results and "p1t2" in results:
+        state = torch.load(configs["p2t1"][1].train.out / "blocks" / "consensus_rank0.pt", weights_only=False)
+        hist = state["consensus"]["history"]
+        z = state["consensus"]["z_prev"]
+        payload = (z.numel() + z.shape[0] + 2) * 8 if z is not None else 0
+        reduce_s = float(np.mean([h.get("reduce_s", 0.0) for h in hist])) if hist else 0.0
+        slowest = max(st["step_s"] for st in block_stats(configs["p1t2"][1], scene))
+        model = projection(slowest, args.steps, len(hist), payload, reduce_s)
+        hit = time_to(results["p2t1"]["curve"], base["psnr"] - 0.3) if base and base["curve"] else None
+        if hit:
+            rounds = sum(h["step"] <= hit[0] for h in hist)
+            single_hit = time_to(base["curve"], base["psnr"] - 0.3)
+            t4 = model(hit[0], rounds)
+            print(f"  to the target on M = 4 (1 Gbit/s): {t4:.1f} s, {base['wall'] / t4:.1f}x faster than the single "
+                  f"trainer's whole run ({base['wall']:.1f} s), {single_hit[1] / t4:.1f}x than its time to the "
+                  f"target ({single_hit[1]:.1f} s)")
 
 
 if __name__ == "__main__":

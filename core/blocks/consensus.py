@@ -13,6 +13,7 @@ The global step is one all-reduce of [S, P] sums and [S] counts over ``torch.dis
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import torch
@@ -93,7 +94,9 @@ class Consensus:
             u = d.u.double() if d.u is not None else torch.zeros_like(x)
             total.index_add_(0, d.ids, xhat[b][0] + u)
             count.index_add_(0, d.ids, torch.ones(len(d.ids), dtype=torch.float64))
+        t0 = time.perf_counter()
         self._reduce(total, count)
+        reduce_s = time.perf_counter() - t0  # the all-reduce of S × P values (benchmarks.blocks' projection)
         z = total / count.clamp(min=1)[:, None]
         sq = torch.zeros(2, dtype=torch.float64)  # Σ_k ‖x_k − z‖², Σ_k ‖z − z_prev‖² over copies
         for b, d in duals.items():
@@ -106,7 +109,7 @@ class Consensus:
                 sq[1] += ((z[d.ids] - self.z_prev[d.ids]) ** 2).sum()
         self._reduce(sq)
         r, s = float(sq[0].sqrt()), self.rho * float(sq[1].sqrt())
-        rec = dict(step=step, primal=r, dual=s, rho=self.rho)
+        rec = dict(step=step, primal=r, dual=s, rho=self.rho, reduce_s=reduce_s)
         self._balance(r, s, duals)
         self.z_prev = z
         self.history.append(rec)

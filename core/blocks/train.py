@@ -36,6 +36,7 @@ from ..io.scene import read_scene
 from ..splat.data import load_views, split_train_test
 from ..splat.model import PARAM_NAMES, gaussians_from_params, init_from_points
 from ..splat.choices import Device
+from ..splat.snapshots import Snapshots
 from ..splat.trainer import StepRecord, Trainer, TrainHooks, background_of
 from .config import BlockwiseConfig
 from .consensus import BlockDual, Consensus, shared_width
@@ -176,7 +177,14 @@ def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> Non
     state_path = Path(cfg.train.out) / "blocks" / f"consensus_rank{rank}.pt"
     if cfg.train.resume:
         _restore(trainers, duals, consensus, state_path)
-    _train_loop(cfg, trainers, duals, consensus, state_path, rank, agreement)
+    step = min(t.step_count for t in trainers.values())
+    snaps = Snapshots(cfg.train.out, cfg.train.snapshot_every, step) if rank == 0 else None
+
+    def snapshot(step: int) -> None:
+        if cfg.train.snapshot_every and step % cfg.train.snapshot_every == 0:
+            _snapshot(cfg, plan, trainers, consensus, rank, snaps, step, _gauge_now(train_frames, agreement))
+
+    _train_loop(cfg, trainers, duals, consensus, state_path, rank, agreement, snapshot)
     gauge = None if agreement is None else _refined_cameras(cfg, scene, train_frames, test_frames, agreement, rank)
     _write_block_parts(cfg, plan, trainers, consensus, rank, gauge)
     if distributed:
@@ -203,7 +211,30 @@ def _refined_cameras(cfg, scene, train_frames, test_frames, agreement: PoseAgree
                          scene_extent([f.camera for f in train_frames]), points)
 
 
-def _train_loop(cfg, trainers, duals, consensus, state_path, rank, agreement=None):
+def _gauge_now(train_frames, agreement: PoseAgreement | None) -> np.ndarray | None:
+    """With pose refinement, the gauge (initial_from_trained [4, 4]) of the cameras now."""
+    if agreement is None:
+        return None
+    from ..splat.poses import gauge_to_initial
+
+    initial = np.stack([f.camera.cam_from_world for f in train_frames]).astype(np.float64)
+    return gauge_to_initial(agreement.refined(initial), initial)[1]
+
+
+def _snapshot(cfg, plan: Plan, trainers, consensus: Consensus, rank: int, snaps: Snapshots | None, step: int,
+              gauge: np.ndarray | None) -> None:
+    """``--snapshot-every``: every rank writes its blocks' parts as they are at ``step``, then
+    rank 0 merges them into ``OUT/snapshots/step_N.ply`` (its clock read before any write)."""
+    wall = snaps.elapsed() if snaps is not None else 0.0
+    _write_block_parts(cfg, plan, trainers, consensus, rank, gauge, prefix="snapshot_")
+    if consensus.distributed:
+        dist.barrier()  # every part written before rank 0 reads them
+    if rank == 0:
+        merge(cfg, plan, prefix="snapshot_", dest=snaps.path(step))
+        snaps.record(step, wall)
+
+
+def _train_loop(cfg, trainers, duals, consensus, state_path, rank, agreement=None, snapshot=None):
     start = consensus_start(cfg)
     step = min(t.step_count for t in trainers.values())
     with stop_requests() as stopped:
@@ -216,6 +247,8 @@ def _train_loop(cfg, trainers, duals, consensus, state_path, rank, agreement=Non
                     step % cfg.consensus.interval == 0 or step == cfg.train.steps):
                 agreement.agree()  # cameras shared by blocks: one pose
             _after_step(cfg, trainers, duals, consensus, state_path, rank, step, start)
+            if snapshot is not None:
+                snapshot(step)
             if step < cfg.train.steps and _any_rank(stopped(), consensus.distributed):
                 _checkpoint(trainers, duals, consensus, state_path)  # every rank, at the same step
                 if consensus.distributed:
@@ -332,7 +365,8 @@ def _restore(trainers, duals, consensus, state_path: Path):
         d.z, d.u = state["duals"][b]["z"], state["duals"][b]["u"]
 
 
-def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: int, gauge: np.ndarray | None):
+def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: int, gauge: np.ndarray | None,
+                       prefix: str = ""):
     """Each block cropped to its original box (shared rows too when no consensus ran);
     rank 0 also writes the shared Gaussians from z. ``gauge``: with pose refinement, the
     Sim3 (initial_from_trained) that takes the Gaussians into the initial cameras' frame."""
@@ -345,10 +379,13 @@ def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: in
             keep = plan.part.inside(g.means.astype(np.float64), b, enlarged=False)
         if used_z:
             keep &= t.strategy.tags.numpy() < 0
-        write_ply(Path(t.cfg.out) / "part.ply", g.subset(keep))
+        write_ply(Path(t.cfg.out) / f"{prefix}part.ply", g.subset(keep))
+    shared = Path(cfg.train.out) / "blocks" / f"{prefix}shared.ply"
     if rank == 0 and used_z:
         t = next(iter(trainers.values()))
-        write_ply(Path(cfg.train.out) / "blocks" / "shared.ply", moved(_unflatten(consensus.z_prev.float(), t.params)))
+        write_ply(shared, moved(_unflatten(consensus.z_prev.float(), t.params)))
+    elif rank == 0:
+        shared.unlink(missing_ok=True)  # one left by a run resumed from before its consensus
 
 
 def _unflatten(z: torch.Tensor, like: dict) -> Gaussians:
@@ -362,15 +399,19 @@ def _unflatten(z: torch.Tensor, like: dict) -> Gaussians:
     return gaussians_from_params(out)
 
 
-def merge(cfg: BlockwiseConfig, plan: Plan) -> Path:
-    parts = [read_ply(Path(cfg.train.out) / "blocks" / f"block_{b}" / "part.ply") for b in range(len(plan.blocks))]
-    shared = Path(cfg.train.out) / "blocks" / "shared.ply"
+def merge(cfg: BlockwiseConfig, plan: Plan, prefix: str = "", dest: Path | None = None) -> Path:
+    """The blocks' parts (and the shared Gaussians from z, if written since this run's
+    consensus began) joined into one PLY: ``dest``, by default ``OUT/gaussians.ply``."""
+    blocks = Path(cfg.train.out) / "blocks"
+    parts = [read_ply(blocks / f"block_{b}" / f"{prefix}part.ply") for b in range(len(plan.blocks))]
+    shared = blocks / f"{prefix}shared.ply"
     if shared.is_file():
         parts.append(read_ply(shared))
     cat = lambda name: np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
     g = Gaussians(cat("means"), cat("quats"), cat("log_scales"), cat("opacity_logits"), cat("sh"))
-    write_ply(Path(cfg.train.out) / "gaussians.ply", g)
-    return Path(cfg.train.out) / "gaussians.ply"
+    dest = Path(cfg.train.out) / "gaussians.ply" if dest is None else Path(dest)
+    write_ply(dest, g)
+    return dest
 
 
 def _free_port() -> int:

@@ -31,6 +31,7 @@ from .loss import photometric_loss, psnr, ssim
 from .model import gaussians_from_params, init_from_points, params_from_gaussians, random_points_in_view
 from .poses import CameraPoses, PoseConfig, align_camera, blur
 from .render import rasterize
+from .snapshots import Snapshots
 from .strategy import DefaultStrategy, DensifyConfig
 
 def background_of(value) -> Background:
@@ -66,6 +67,8 @@ class TrainConfig:
                                     "instead of points")
     test_every: int = field(8, "hold out every n-th view when the scene has no test split", ge=1)
     checkpoint_every: int = field(1000, "steps between checkpoints", ge=1)
+    snapshot_every: int = field(0, "write OUT/snapshots/step_N.ply every N steps, with the wall time to it in "
+                                   "OUT/snapshots/times.json (0: none)", ge=0)
     progress_every: int = field(10, "steps between progress reports", ge=1)
     progress_json: bool = field(False, "one JSON object per line on stdout instead of a progress bar")
     resume: bool = field(False, "continue from OUT/checkpoint.pt")
@@ -111,6 +114,7 @@ class StepRecord:
     cloned: int = 0
     split: int = 0
     pruned: int = 0
+    seconds: float = 0.0  # wall time of the step
 
 
 def _view_on(view: View, device: torch.device) -> View:
@@ -244,6 +248,7 @@ class Trainer:
 
     def step(self) -> StepRecord:
         """One iteration: render a view, loss, backward, densify, Adam."""
+        t0 = time.perf_counter()
         s = self.step_count
         index = self.index_at(s)
         view = self.train_views[index]
@@ -264,7 +269,7 @@ class Trainer:
         refined = self.strategy.post_backward(self.step_count, self.params, self.optimizers, out,
                                               view.camera.width, view.camera.height)
         rec = StepRecord(self.step_count, loss.item(), psnr(out.rgb.detach(), view.image),
-                         len(self.params["means"]), **refined)
+                         len(self.params["means"]), **refined, seconds=time.perf_counter() - t0)
         self.log.append(rec)
         return rec
 
@@ -398,6 +403,16 @@ class Trainer:
             raise TesseraError(f"cannot resume: the checkpoint is at step {state['step']}, beyond "
                                f"--steps {self.cfg.steps}", path)
 
+    def model_gaussians(self):
+        """The Gaussians now, in the initial cameras' frame (with pose refinement, the gauge
+        that ``save_outputs`` applies removed)."""
+        g = gaussians_from_params(self.params)
+        if self.poses is None:
+            return g
+        from .poses import gauge_to_initial
+
+        return g.transformed(gauge_to_initial(self.refined_cameras(), self.initial_cameras())[1])
+
     def save_outputs(self) -> Path:
         out = Path(self.cfg.out)
         g = gaussians_from_params(self.params)
@@ -431,10 +446,15 @@ def _train(cfg: TrainConfig) -> Trainer:
     if cfg.resume and ckpt.is_file():
         trainer.restore(ckpt)
     progress = Progress(cfg, trainer.step_count)
+    snaps = Snapshots(cfg.out, cfg.snapshot_every, trainer.step_count)
     with stop_requests() as stopped:
         while trainer.step_count < cfg.steps:
             rec = trainer.step()
             progress.update(rec)
+            if snaps.due(trainer.step_count):
+                wall = snaps.elapsed()
+                write_ply(snaps.path(trainer.step_count), trainer.model_gaussians())
+                snaps.record(trainer.step_count, wall)
             if trainer.step_count % cfg.checkpoint_every == 0 or trainer.step_count == cfg.steps or stopped():
                 trainer.checkpoint(ckpt)
             if stopped() and trainer.step_count < cfg.steps:

@@ -181,3 +181,19 @@ def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(s
     r = subprocess.run(args(cut) + ["--resume"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert (cut / "gaussians.ply").read_bytes() == (tmp_path / "straight" / "gaussians.ply").read_bytes()
+
+
+def test_snapshots_of_two_workers_merge_every_block_at_their_step(scene, tmp_path):
+    from core.splat.snapshots import read_times
+
+    out = tmp_path / "snap"
+    train_blocks(config(scene, out, steps=120, blocks=2, workers=2, snapshot_every=40))
+    times = read_times(out)
+    assert [t["step"] for t in times] == [40, 80, 120]
+    assert np.all(np.diff([t["wall_s"] for t in times]) > 0)
+    final, last = read_ply(out / "gaussians.ply"), read_ply(out / "snapshots" / "step_000120.ply")
+    np.testing.assert_array_equal(last.means, final.means)
+    np.testing.assert_array_equal(last.sh, final.sh)
+    early = read_ply(out / "snapshots" / "step_000040.ply")  # before consensus: both blocks' own copies
+    assert held_out_psnr(scene, out / "snapshots" / "step_000040.ply") < held_out_psnr(scene, out / "gaussians.ply")
+    assert len(early) > 0

@@ -178,3 +178,21 @@ def test_a_run_that_ends_on_a_reset_step_writes_the_trained_opacities(scene, tmp
     g = read_ply(tmp_path / "out" / "gaussians.ply")
     reset_value = 2 * dens.prune_opacity
     assert (1 / (1 + np.exp(-np.asarray(g.opacity_logits)))).max() > 2 * reset_value
+
+
+def test_snapshots_are_the_model_at_their_step_and_their_clock_survives_a_resume(scene, tmp_path):
+    from core.splat.snapshots import read_times
+
+    train(config(scene, tmp_path, steps=40, snapshot_every=20))
+    first = read_times(tmp_path)
+    assert [t["step"] for t in first] == [20, 40]
+    trainer = train(config(scene, tmp_path, steps=60, snapshot_every=20, resume=True))
+    times = read_times(tmp_path)
+    assert [t["step"] for t in times] == [20, 40, 60]
+    assert times[:2] == first  # the resumed run keeps the entries up to its start ...
+    assert 0 < times[0]["wall_s"] < times[1]["wall_s"] < times[2]["wall_s"]  # ... and continues their clock
+    last = read_ply(tmp_path / "snapshots" / "step_000060.ply")
+    np.testing.assert_array_equal(last.means, trainer.params["means"].detach().numpy())
+    np.testing.assert_array_equal(last.means, read_ply(tmp_path / "gaussians.ply").means)
+    mid = read_ply(tmp_path / "snapshots" / "step_000040.ply")
+    assert len(mid) != len(last) or not np.array_equal(mid.means, last.means)
