@@ -15,6 +15,7 @@ and inputs of the multi-machine projection (one machine is all there is to measu
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -92,7 +93,8 @@ def straddling(cfg: BlockwiseConfig, scene) -> set[str]:
 def run(cfg: BlockwiseConfig | TrainConfig) -> dict:
     """Wall time and held-out PSNR (mean and per view) of one blockwise run, or of the single
     trainer on the whole scene (DOGS's baseline); with snapshots, the held-out PSNR of each
-    (``curve``: [(step, wall s, PSNR)], scored after the run, outside its clock)."""
+    (``curve``: [(step, wall s, PSNR)], scored after the run, outside its clock). Kept in
+    ``OUT/bench_run.json`` for ``--report-only``."""
     t0 = time.perf_counter()
     if isinstance(cfg, TrainConfig):
         train(cfg)
@@ -101,13 +103,46 @@ def run(cfg: BlockwiseConfig | TrainConfig) -> dict:
         ply = train_blocks(cfg)
     wall = time.perf_counter() - t0
     tc = cfg if isinstance(cfg, TrainConfig) else cfg.train
-    score = lambda path, out: evaluate_file(EvalConfig(scene=tc.scene, gaussians=path,  # noqa: E731
-                                                       background=tc.background, out=out))
-    rep = score(ply, None)
-    curve = [(t["step"], t["wall_s"], score(snapshot_path(tc.out, t["step"]),
-                                            Path(tc.out) / FOLDER / f"eval_{t['step']:06d}")["psnr"])
-             for t in read_times(Path(tc.out))]
-    return dict(wall=wall, psnr=rep["psnr"], views={v["view"]: v["psnr"] for v in rep["views"]}, curve=curve)
+    rep = _score(tc, ply, None)
+    result = dict(wall=wall, psnr=rep["psnr"], views={v["view"]: v["psnr"] for v in rep["views"]},
+                  curve=scored_snapshots(tc))
+    (Path(tc.out) / "bench_run.json").write_text(json.dumps(result))
+    return result
+
+
+def _score(tc: TrainConfig, path: Path, out: Path | None) -> dict:
+    return evaluate_file(EvalConfig(scene=tc.scene, gaussians=path, background=tc.background, out=out))
+
+
+def scored_snapshots(tc: TrainConfig) -> list[tuple[int, float, float]]:
+    """[(step, wall s, held-out PSNR)] of the run's snapshots (each scored once: its report is kept)."""
+    curve = []
+    for t in read_times(Path(tc.out)):
+        out = Path(tc.out) / FOLDER / f"eval_{t['step']:06d}"
+        if (out / "report.json").is_file():
+            psnr = json.loads((out / "report.json").read_text())["psnr"]
+        else:
+            psnr = _score(tc, snapshot_path(tc.out, t["step"]), out)["psnr"]
+        curve.append((t["step"], t["wall_s"], psnr))
+    return curve
+
+
+def stored(cfg: BlockwiseConfig | TrainConfig) -> dict | None:
+    """``--report-only``: a run's result from its output folder: ``bench_run.json``, or for a
+    run cut short or written before that file existed, its snapshots (the wall time is the
+    last snapshot's; the final PSNR that of the last snapshot; None without snapshots)."""
+    tc = cfg if isinstance(cfg, TrainConfig) else cfg.train
+    path = Path(tc.out) / "bench_run.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    curve = scored_snapshots(tc)
+    if not curve:
+        return None
+    last = snapshot_path(tc.out, curve[-1][0])
+    rep = json.loads((Path(tc.out) / FOLDER / f"eval_{curve[-1][0]:06d}" / "report.json").read_text())
+    print(f"  ({tc.out}: no bench_run.json; from its snapshots up to step {curve[-1][0]} of {tc.steps}, {last.name})")
+    return dict(wall=curve[-1][1], psnr=rep["psnr"], views={v["view"]: v["psnr"] for v in rep["views"]},
+                curve=curve, partial=curve[-1][0] < tc.steps)
 
 
 def time_to(curve: list, target: float) -> tuple[int, float] | None:
@@ -131,7 +166,7 @@ def block_stats(cfg: BlockwiseConfig, scene) -> list[dict]:
 def projection(step_s: float, steps: int, rounds: int, payload: float, reduce_s: float):
     """Ring all-reduce: each machine sends and receives 2 (M − 1)/M × payload per round."""
     print("\nprojection, one block per machine (K = M), same steps per block:")
-    print(f"  inputs: slowest block's step {step_s * 1000:.1f} ms (measured at its own size, 2 threads), "
+    print(f"  inputs: slowest block's step {step_s * 1000:.1f} ms (measured at its own size), "
           f"{steps} steps, {rounds} consensus rounds, all-reduce payload {payload / 1e6:.2f} MB per round "
           f"(measured S × P; {reduce_s * 1000:.1f} ms per all-reduce between 2 processes here)")
     print("  model: wall = steps × step + rounds × (2 (M−1)/M × payload / bandwidth + 2 (M−1) × 50 µs)")
@@ -158,6 +193,8 @@ def main():
     ap.add_argument("--sh-degree", type=int, default=1)
     ap.add_argument("--configs", default=",".join(CONFIGS), help=f"which runs, of {', '.join(CONFIGS)}")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_blocks")
+    ap.add_argument("--report-only", action="store_true",
+                    help="no training: report the runs already in --out (same arguments as when they ran)")
     args = ap.parse_args()
     scene_dir = args.scene or synthetic_strip(ROOT / "out" / "bench_blocks" / "strip")
     out, single_steps = args.out, args.single_steps or 4 * args.steps
@@ -186,6 +223,10 @@ def main():
     }
     results = {}
     for key in chosen:
+        if args.report_only:
+            if (found := stored(configs[key][1])) is not None:
+                results[key] = found
+            continue
         print(f"running {configs[key][0]} ...", flush=True)
         results[key] = run(configs[key][1])
     report(args, scene_dir, configs, results)
@@ -198,8 +239,9 @@ def report(args, scene_dir: Path, configs: dict, results: dict) -> None:
           f"{args.steps} steps per block")
     for key, r in results.items():
         seam_psnr = np.mean([r["views"][v] for v in seam]) if seam else float("nan")
+        cut = f"  (cut short: step {r['curve'][-1][0]})" if r.get("partial") else ""
         print(f"  {configs[key][0]:32s} wall {r['wall']:7.1f} s  held-out PSNR {r['psnr']:.2f} dB  "
-              f"seam views ({len(seam)}) {seam_psnr:.2f} dB")
+              f"seam views ({len(seam)}) {seam_psnr:.2f} dB{cut}")
     if "p1t2" in results and "p2t1" in results:
         a, b = results["p1t2"], results["p2t1"]
         print(f"  2 processes against 1: {a['wall'] / b['wall']:.2f}x at {a['psnr'] - b['psnr']:+.2f} dB")
@@ -220,23 +262,31 @@ def report(args, scene_dir: Path, configs: dict, results: dict) -> None:
             when = (f"step {hit[0]}, {hit[1]:.1f} s = {hit[1] / base['wall']:.2f}x the single trainer's wall"
                     if hit else "not reached")
             print(f"  {configs[key][0]:32s} {when}\n    curve (step:dB) {curve}")
-    if "p2t1" in results and "p1t2" in results:
-        state = torch.load(configs["p2t1"][1].train.out / "blocks" / "consensus_rank0.pt", weights_only=False)
-        hist = state["consensus"]["history"]
-        z = state["consensus"]["z_prev"]
-        payload = (z.numel() + z.shape[0] + 2) * 8 if z is not None else 0
-        reduce_s = float(np.mean([h.get("reduce_s", 0.0) for h in hist])) if hist else 0.0
-        slowest = max(st["step_s"] for st in block_stats(configs["p1t2"][1], scene))
-        model = projection(slowest, args.steps, len(hist), payload, reduce_s)
-        hit = time_to(results["p2t1"]["curve"], base["psnr"] - 0.3) if base and base["curve"] else None
-        if hit:
-            rounds = sum(h["step"] <= hit[0] for h in hist)
-            single_hit = time_to(base["curve"], base["psnr"] - 0.3)
-            t4 = model(hit[0], rounds)
-            print(f"  to the target on M = 4 (1 Gbit/s): {t4:.1f} s, {base['wall'] / t4:.1f}x faster than the single "
-                  f"trainer's whole run ({base['wall']:.1f} s), {single_hit[1] / t4:.1f}x than its time to the "
-                  f"target ({single_hit[1]:.1f} s)")
+    if "p2t1" in results:
+        project(args, scene, configs, results, base)
 
+
+def project(args, scene, configs: dict, results: dict, base: dict | None) -> None:
+    """The projection to M machines from the 2-worker run's consensus (rounds, payload,
+    measured all-reduce) and the slowest block's measured step: at 2 threads from the
+    1-process run when it ran, else at 1 thread from the 2-worker run (a core per block)."""
+    state = torch.load(configs["p2t1"][1].train.out / "blocks" / "consensus_rank0.pt", weights_only=False)
+    hist = state["consensus"]["history"]
+    z = state["consensus"]["z_prev"]
+    payload = (z.numel() + z.shape[0] + 2) * 8 if z is not None else 0
+    reduce_s = float(np.mean([h.get("reduce_s", 0.0) for h in hist])) if hist else 0.0
+    timed = "p1t2" if "p1t2" in results else "p2t1"
+    slowest = max(st["step_s"] for st in block_stats(configs[timed][1], scene))
+    print(f"\n(block steps timed in '{configs[timed][0]}')")
+    model = projection(slowest, args.steps, len(hist), payload, reduce_s)
+    hit = time_to(results["p2t1"]["curve"], base["psnr"] - 0.3) if base and base["curve"] else None
+    if hit:
+        rounds = sum(h["step"] <= hit[0] for h in hist)
+        single_hit = time_to(base["curve"], base["psnr"] - 0.3)
+        t4 = model(hit[0], rounds)
+        print(f"  to the target on M = 4 (1 Gbit/s): {t4:.1f} s, {base['wall'] / t4:.1f}x faster than the single "
+              f"trainer's whole run ({base['wall']:.1f} s), {single_hit[1] / t4:.1f}x than its time to the "
+              f"target ({single_hit[1]:.1f} s)")
 
 if __name__ == "__main__":
     main()

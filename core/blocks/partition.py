@@ -14,7 +14,9 @@
    ``min_view_share`` of the points it sees lie in the block's original box, and always
    trains the block holding most of them. On a 200-photo aerial town at 4 blocks the older
    rule (a camera that sees 5 % of the block's points) gave each block 131–138 of the 175
-   training views; this one 66–74, each point still seen by 40–44 of them (49 in all).
+   training views; this one 73–82, each point still seen by a median 43–47 of them (49 of
+   all 175). At a share of 0.25 (VastGaussian's area threshold; 66–74 views) cameras on
+   the cut of a 2-block strip were too few for blockwise pose refinement to agree on.
 """
 
 from __future__ import annotations
