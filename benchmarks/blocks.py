@@ -2,15 +2,18 @@
 seam quality with and without consensus, the single trainer on the whole scene (DOGS's
 baseline: the same steps, and the blocks' total steps), and a projection to several machines.
 
-    .venv/bin/python -m benchmarks.blocks [--scene DIR] [--steps N]
+    .venv/bin/python -m benchmarks.blocks [--scene DIR] [--steps N] [--single-steps N]
+        [--snapshot-every N] [--configs p1t2,p2t1,nocons,single,single4] [--out DIR] [--report-only]
 
 ``--scene`` takes a scene folder with a sparse model (e.g. a datagen ``scene`` render);
 without it a synthetic aerial strip (flat coloured splats on an 8 × 2 ground strip, 48
 nadir views at 64×64, rendered by core's rasterizer) is made in ``out/bench_blocks``.
-Prints wall time and held-out PSNR per configuration (target: 2 processes ≥ 1.3× faster
-at ≤ 0.3 dB loss), PSNR on held-out views that straddle block borders, and the model
-and inputs of the multi-machine projection (one machine is all there is to measure).
-"""
+Prints wall time and held-out PSNR per configuration, PSNR on held-out views that straddle
+block borders, per block its photos, Gaussians and step time, and the model and inputs of
+the multi-machine projection (one machine is all there is to measure). With
+``--snapshot-every`` every run's snapshots are scored: the wall time each configuration
+takes to reach the single trainer's final PSNR − 0.3 dB (#19: blockwise ≤ 0.6× its wall).
+A town run takes hours here: ``--report-only`` rebuilds the report from ``--out``."""
 
 from __future__ import annotations
 
