@@ -5,7 +5,8 @@ every N steps, and in ``OUT/snapshots/times.json`` the wall seconds of training 
 A curve of held-out PSNR against wall time is what says which of two ways of training gets
 to a quality sooner (``benchmarks.blocks``); a user can also look at a model mid-run. A
 resumed run continues the clock from the entry of the step it resumes from (the time lost
-between the stop and the resume is not counted), and drops entries beyond that step.
+between the stop and the resume is not counted), and drops entries and snapshots beyond
+that step (a fresh run, all of an earlier run's).
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ class Snapshots:
     def __init__(self, out: Path, every: int, start_step: int = 0):
         self.dir, self.every = Path(out) / FOLDER, every
         self.times = [t for t in read_times(Path(out)) if t["step"] <= start_step] if start_step else []
+        for old in self.dir.glob("step_*.ply") if every > 0 else []:  # an earlier run's, beyond this one's start
+            if int(old.stem.split("_")[1]) > start_step:
+                old.unlink()
         offset = self.times[-1]["wall_s"] if self.times else 0.0
         self.t0 = time.perf_counter() - offset
 

@@ -196,3 +196,6 @@ def test_snapshots_are_the_model_at_their_step_and_their_clock_survives_a_resume
     np.testing.assert_array_equal(last.means, read_ply(tmp_path / "gaussians.ply").means)
     mid = read_ply(tmp_path / "snapshots" / "step_000040.ply")
     assert len(mid) != len(last) or not np.array_equal(mid.means, last.means)
+    train(config(scene, tmp_path, steps=20, snapshot_every=20))  # a fresh, shorter run: nothing of the last one
+    assert [t["step"] for t in read_times(tmp_path)] == [20]
+    assert sorted(p.name for p in (tmp_path / "snapshots").glob("*.ply")) == ["step_000020.ply"]
