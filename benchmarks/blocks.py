@@ -167,20 +167,25 @@ def block_stats(cfg: BlockwiseConfig, scene) -> list[dict]:
 
 
 def projection(step_s: float, steps: int, rounds: int, payload: float, reduce_s: float):
-    """Ring all-reduce: each machine sends and receives 2 (M − 1)/M × payload per round."""
+    """Ring all-reduce: each machine sends and receives 2 (M − 1)/M × payload per round.
+    Prints the model at full length; returns it as ``wall(n_steps, n_rounds, gbit, m)``."""
+    def comm(n_rounds: int, gbit: float, m: int) -> float:
+        return n_rounds * (2 * (m - 1) / m * payload * 8 / (gbit * 1e9) + 2 * (m - 1) * 50e-6)
+
+    def wall(n_steps: int, n_rounds: int, gbit: float = 1, m: int = 4) -> float:
+        return n_steps * step_s + comm(n_rounds, gbit, m)
+
     print("\nprojection, one block per machine (K = M), same steps per block:")
     print(f"  inputs: slowest block's step {step_s * 1000:.1f} ms (measured at its own size), "
           f"{steps} steps, {rounds} consensus rounds, all-reduce payload {payload / 1e6:.2f} MB per round "
           f"(measured S × P; {reduce_s * 1000:.1f} ms per all-reduce between 2 processes here)")
     print("  model: wall = steps × step + rounds × (2 (M−1)/M × payload / bandwidth + 2 (M−1) × 50 µs)")
     for m in (4, 8, 16):
-        line = []
-        for gbit in (1, 10):
-            comm = rounds * (2 * (m - 1) / m * payload * 8 / (gbit * 1e9) + 2 * (m - 1) * 50e-6)
-            line.append(f"{gbit:2d} Gbit/s {steps * step_s + comm:7.1f} s (comm {comm:5.2f} s)")
+        line = [f"{gbit:2d} Gbit/s {wall(steps, rounds, gbit, m):7.1f} s (comm {comm(rounds, gbit, m):5.2f} s)"
+                for gbit in (1, 10)]
         print(f"  M = {m:2d}: " + "   ".join(line))
-    return lambda n_steps, n_rounds, gbit=1, m=4: n_steps * step_s + n_rounds * (
-        2 * (m - 1) / m * payload * 8 / (gbit * 1e9) + 2 * (m - 1) * 50e-6)
+    return wall
+
 
 CONFIGS = ("p1t2", "p2t1", "nocons", "single", "single4")
 
@@ -248,12 +253,12 @@ def report(args, scene_dir: Path, configs: dict, results: dict) -> None:
     if "p1t2" in results and "p2t1" in results:
         a, b = results["p1t2"], results["p2t1"]
         print(f"  2 processes against 1: {a['wall'] / b['wall']:.2f}x at {a['psnr'] - b['psnr']:+.2f} dB")
-    for key in ("p1t2", "p2t1"):
-        if key in results:
-            print(f"  blocks of '{configs[key][0]}':")
-            for b, st in enumerate(block_stats(configs[key][1], scene)):
-                print(f"    block {b}: {st['views']} views, {st['gaussians']} Gaussians, {st['steps']} steps, "
-                      f"{st['step_s'] * 1000:.1f} ms per step")
+    stats = {key: block_stats(configs[key][1], scene) for key in ("p1t2", "p2t1") if key in results}
+    for key, per_block in stats.items():
+        print(f"  blocks of '{configs[key][0]}':")
+        for b, st in enumerate(per_block):
+            print(f"    block {b}: {st['views']} views, {st['gaussians']} Gaussians, {st['steps']} steps, "
+                  f"{st['step_s'] * 1000:.1f} ms per step")
     base = results.get("single4")
     if base and base["curve"]:
         target = base["psnr"] - 0.3
@@ -266,10 +271,10 @@ def report(args, scene_dir: Path, configs: dict, results: dict) -> None:
                     if hit else "not reached")
             print(f"  {configs[key][0]:32s} {when}\n    curve (step:dB) {curve}")
     if "p2t1" in results:
-        project(args, scene, configs, results, base)
+        project(args, configs, results, base, stats)
 
 
-def project(args, scene, configs: dict, results: dict, base: dict | None) -> None:
+def project(args, configs: dict, results: dict, base: dict | None, stats: dict) -> None:
     """The projection to M machines from the 2-worker run's consensus (rounds, payload,
     measured all-reduce) and the slowest block's measured step: at 2 threads from the
     1-process run when it ran, else at 1 thread from the 2-worker run (a core per block)."""
@@ -278,8 +283,8 @@ def project(args, scene, configs: dict, results: dict, base: dict | None) -> Non
     z = state["consensus"]["z_prev"]
     payload = (z.numel() + z.shape[0] + 2) * 8 if z is not None else 0
     reduce_s = float(np.mean([h.get("reduce_s", 0.0) for h in hist])) if hist else 0.0
-    timed = "p1t2" if "p1t2" in results else "p2t1"
-    slowest = max(st["step_s"] for st in block_stats(configs[timed][1], scene))
+    timed = "p1t2" if "p1t2" in stats else "p2t1"
+    slowest = max(st["step_s"] for st in stats[timed])
     print(f"\n(block steps timed in '{configs[timed][0]}')")
     model = projection(slowest, args.steps, len(hist), payload, reduce_s)
     hit = time_to(results["p2t1"]["curve"], base["psnr"] - 0.3) if base and base["curve"] else None
@@ -290,6 +295,7 @@ def project(args, scene, configs: dict, results: dict, base: dict | None) -> Non
         print(f"  to the target on M = 4 (1 Gbit/s): {t4:.1f} s, {base['wall'] / t4:.1f}x faster than the single "
               f"trainer's whole run ({base['wall']:.1f} s), {single_hit[1] / t4:.1f}x than its time to the "
               f"target ({single_hit[1]:.1f} s)")
+
 
 if __name__ == "__main__":
     main()
