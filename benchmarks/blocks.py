@@ -187,7 +187,7 @@ def projection(step_s: float, steps: int, rounds: int, payload: float, reduce_s:
     return wall
 
 
-CONFIGS = ("p1t2", "p2t1", "nocons", "single", "single4")
+CONFIGS = ("p1t2", "p2t1", "nocons", "admm", "single", "single4")
 
 
 def main():
@@ -224,6 +224,8 @@ def main():
         "p1t2": ("1 process x 2 threads", blockwise(out / "p1t2", 1, 2)),
         "p2t1": ("2 processes x 1 thread", blockwise(out / "p2t1", 2, 1)),
         "nocons": ("2 processes, no consensus", blockwise(out / "nocons", 2, 1, ConsensusConfig(start=10**9))),
+        "admm": ("2 processes, ADMM penalty", blockwise(out / "admm", 2, 1, ConsensusConfig(
+            interval=20, averaging=False, weighted=False))),
         "single": (f"single trainer, {args.steps} steps", TrainConfig(out=out / "single", threads=2,
                                                                       **schedule(args.steps))),
         "single4": (f"single trainer, {single_steps} steps", TrainConfig(out=out / "single4", threads=2,

@@ -22,7 +22,7 @@ class BlockwiseConfig:
     view_share: float = field(0.2, "blockwise training: a photo trains every block holding this share of the "
                                     "sparse points it sees, and the block holding most", gt=0, le=1)
     timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this", gt=0)
-    consensus: ConsensusConfig = field(ConsensusConfig, "ADMM consensus of shared Gaussians")
+    consensus: ConsensusConfig = field(ConsensusConfig, "consensus of the shared Gaussians (weighted averaging, or ADMM)")
 
     @property
     def blockwise(self) -> bool:

@@ -1,12 +1,29 @@
-"""ADMM consensus on the Gaussians shared by several blocks (DOGS, NeurIPS 2024).
+"""Consensus on the Gaussians shared by several blocks (DOGS, NeurIPS 2024).
 
 Each block k holds a local copy x_k of the shared Gaussians it contains (rows indexed by
-global shared id). With scaled duals u_k and penalty ρ:
+global shared id). Two ways to make the copies agree, a round every ``interval`` steps:
+
+Averaging (the default): z = Σ_k w_k x_k / Σ_k w_k, then every x_k ← z. The weight w_k of a
+copy is how many of block k's photos see the Gaussian (``weighted``; else 1): a block that
+holds a Gaussian at the edge of its box, seen by few of its photos, barely moves it. Between
+rounds each copy follows its block's photometric gradient alone; when training ends every
+copy is z, the value written.
+
+ADMM (``averaging`` off), with scaled duals u_k and penalty ρ:
     local:   min_x  loss_k(x) + ρ/2 ‖x_k − z + u_k‖²         (the penalty term below)
     global:  x̂_k = α x_k + (1 − α) z_prev  (over-relaxation);  z = mean_k (x̂_k + u_k)
     dual:    u_k ← u_k + x̂_k − z
     ρ by residual balancing: primal r = ‖x − z‖, dual s = ρ‖z − z_prev‖; if r > μ s then
     ρ ← τ ρ, u ← u / τ; if s > μ r then ρ ← ρ / τ, u ← τ u.
+
+Why averaging: on benchmarks.blocks' strip (2026-12-18, seeds 0–2) ADMM ended 0.06–0.12 dB
+below no consensus, weighted averaging 0.08–0.14 dB above it (seam views +0.10–0.24 dB).
+Under ADMM, residual balancing raised ρ a thousandfold (0.01 → 10.24) because Adam's
+decaying steps could not close the copies' gap (primal residual 25 → 6 over the rounds): the
+penalty (2.5 at the first round, 108 at step 500 of 600, against a photometric loss near
+0.03) outweighs the photometric loss of the shared Gaussians, and z, the mean of
+copies that never met, is a value that neither block's neighbours were fitted to.
+
 The global step is one all-reduce of [S, P] sums and [S] counts over ``torch.distributed``
 (gloo on CPU, nccl on GPU); with one process the same code runs without it.
 """
@@ -33,6 +50,12 @@ class ConsensusConfig:
     over_relaxation: float = field(1.5, "α of the over-relaxed global step (1: none)", gt=0, le=2)
     balance_mu: float = field(10.0, "residual ratio that triggers a change of ρ", gt=1)
     balance_tau: float = field(2.0, "factor by which ρ changes", gt=1)
+    weighted: bool = field(True, "z weights each block's copy by how many of its photos see the Gaussian "
+                           "(else the plain mean of the copies)")
+    averaging: bool = field(True, "each round sets every copy to z, the mean of the copies (no penalty, no "
+                            "duals); off: ADMM's penalty, whose residual balancing let the penalty drown the "
+                            "photometric gradient (-0.06 to -0.12 dB against no consensus on benchmarks.blocks' "
+                            "strip)")
     lr_decay: float = field(1.0, "once consensus starts, every lr shrinks to this fraction by the end (1: kept; "
                             "a shrink to 0.3 cost 1.1 dB held out on benchmarks.blocks' strip)", gt=0, le=1)
 
@@ -48,6 +71,17 @@ def flat_shared(params: dict[str, torch.Tensor], rows: torch.Tensor) -> torch.Te
                       for n in PARAM_NAMES], dim=1)
 
 
+@torch.no_grad()
+def set_shared(params: dict[str, torch.Tensor], rows: torch.Tensor, flat: torch.Tensor) -> None:
+    """Write ``flat [S_k, P]`` (as ``flat_shared`` lays it out) into the Gaussians at ``rows``."""
+    cols = 0
+    for n in PARAM_NAMES:
+        shape = params[n].shape[1:]
+        k = int(torch.tensor(shape).prod())
+        params[n].data[rows] = flat[:, cols:cols + k].reshape((len(rows),) + tuple(shape)).to(params[n].dtype)
+        cols += k
+
+
 @dataclass
 class BlockDual:
     """One block's view of the consensus: which rows are shared, their ids, z and u."""
@@ -56,10 +90,11 @@ class BlockDual:
     ids: torch.Tensor  # [S_k] global shared id of those rows
     z: torch.Tensor | None = None  # [S_k, P] consensus value (None before the first round)
     u: torch.Tensor | None = None  # [S_k, P] scaled dual
+    weight: torch.Tensor | None = None  # [S_k] this block's weight of each copy in z (None: 1)
 
     def penalty(self, params, rho: float) -> torch.Tensor:
         """ρ/2 ‖x_k − z + u_k‖² summed over the block's shared Gaussians."""
-        if self.z is None or len(self.rows) == 0:
+        if self.z is None or self.u is None or len(self.rows) == 0:
             return torch.zeros(())
         x = flat_shared(params, self.rows)
         return 0.5 * rho * ((x - self.z + self.u) ** 2).sum()
@@ -84,6 +119,8 @@ class Consensus:
     def round(self, step: int, duals: dict[int, BlockDual], params: dict[int, dict]) -> dict:
         """One global + dual update for this process's blocks; returns the residuals."""
         S, P, cfg = self.n_shared, self.width, self.cfg
+        if cfg.averaging:
+            return self._average(step, duals, params)
         alpha = cfg.over_relaxation if self.z_prev is not None else 1.0
         total, count = torch.zeros(S, P, dtype=torch.float64), torch.zeros(S, dtype=torch.float64)
         xhat = {}
@@ -92,12 +129,13 @@ class Consensus:
             zp = self.z_prev[d.ids] if self.z_prev is not None else x
             xhat[b] = (alpha * x + (1 - alpha) * zp, x)
             u = d.u.double() if d.u is not None else torch.zeros_like(x)
-            total.index_add_(0, d.ids, xhat[b][0] + u)
-            count.index_add_(0, d.ids, torch.ones(len(d.ids), dtype=torch.float64))
+            w = d.weight.double() if d.weight is not None else torch.ones(len(d.ids), dtype=torch.float64)
+            total.index_add_(0, d.ids, w[:, None] * (xhat[b][0] + u))
+            count.index_add_(0, d.ids, w)
         t0 = time.perf_counter()
         self._reduce(total, count)
         reduce_s = time.perf_counter() - t0  # the all-reduce of S × P values (benchmarks.blocks' projection)
-        z = total / count.clamp(min=1)[:, None]
+        z = total / count.clamp(min=1e-12)[:, None]
         sq = torch.zeros(2, dtype=torch.float64)  # Σ_k ‖x_k − z‖², Σ_k ‖z − z_prev‖² over copies
         for b, d in duals.items():
             xh, x = xhat[b]
@@ -112,6 +150,31 @@ class Consensus:
         rec = dict(step=step, primal=r, dual=s, rho=self.rho, reduce_s=reduce_s)
         self._balance(r, s, duals)
         self.z_prev = z
+        self.history.append(rec)
+        return rec
+
+    def _average(self, step: int, duals: dict[int, BlockDual], params: dict[int, dict]) -> dict:
+        """Parameter averaging: z = the (weighted) mean of the copies, then every copy ← z."""
+        total = torch.zeros(self.n_shared, self.width, dtype=torch.float64)
+        count = torch.zeros(self.n_shared, dtype=torch.float64)
+        xs = {}
+        for b, d in duals.items():
+            xs[b] = flat_shared(params[b], d.rows).double()
+            w = d.weight.double() if d.weight is not None else torch.ones(len(d.ids), dtype=torch.float64)
+            total.index_add_(0, d.ids, w[:, None] * xs[b])
+            count.index_add_(0, d.ids, w)
+        t0 = time.perf_counter()
+        self._reduce(total, count)
+        reduce_s = time.perf_counter() - t0
+        z = total / count.clamp(min=1e-12)[:, None]
+        sq = torch.zeros(1, dtype=torch.float64)
+        for b, d in duals.items():
+            sq[0] += ((xs[b] - z[d.ids]) ** 2).sum()
+            set_shared(params[b], d.rows, z[d.ids])
+            d.z = z[d.ids].float()
+        self._reduce(sq)
+        self.z_prev = z
+        rec = dict(step=step, primal=float(sq[0].sqrt()), dual=0.0, rho=0.0, reduce_s=reduce_s)
         self.history.append(rec)
         return rec
 

@@ -1,9 +1,9 @@
-"""Blockwise training with ADMM consensus: ``python -m core train --blocks K --workers N``.
+"""Blockwise training with consensus: ``python -m core train --blocks K --workers N``.
 
 The scene is split into K overlapping blocks (``partition``); Gaussians initialised from
 points inside two or more enlarged boxes are *shared*: every block containing them holds
-a copy, frozen against densification, kept consistent by ADMM (``consensus``) once
-densification has stopped. Blocks are dealt round-robin to N worker processes (spawned
+a copy, frozen against densification, made one value by ``consensus`` (weighted
+averaging, or ADMM) once densification has stopped. Blocks are dealt round-robin to N worker processes (spawned
 here for one machine; under ``torchrun`` the same ``worker`` runs in each launched
 process). At the end each block is cropped to its original box, shared Gaussians are
 taken from the consensus z, and one ``gaussians.ply`` is written and evaluated.
@@ -271,6 +271,8 @@ def _after_step(cfg, trainers, duals, consensus, state_path, rank, step, start):
     if plan_has_consensus(consensus) and step >= start and (step - start) % cfg.consensus.interval == 0:
         for b, t in trainers.items():
             _dual(t, duals[b])
+            if cfg.consensus.weighted:
+                duals[b].weight = _views_seeing(t, duals[b].rows)
         rec = consensus.round(step, duals, {b: t.params for b, t in trainers.items()})
         if rank == 0 and cfg.train.progress_json:
             print(json.dumps(dict(consensus=rec)), flush=True)
@@ -281,6 +283,17 @@ def _after_step(cfg, trainers, duals, consensus, state_path, rank, step, start):
         print(json.dumps(dict(step=step, total=cfg.train.steps, loss=float(np.mean([r.loss for r in recs])),
                               psnr=float(np.mean([r.psnr for r in recs])),
                               gaussians=int(sum(r.gaussians for r in recs)))), flush=True)
+
+
+def _views_seeing(trainer: Trainer, rows: torch.Tensor) -> torch.Tensor:
+    """``[S_k]``: how many of the block's training photos hold each of ``rows``' means in
+    front of the camera and inside the image (0.1 added, so that no copy weighs nothing)."""
+    means = trainer.params["means"].detach()[rows].double().cpu().numpy()
+    seen = np.full(len(rows), 0.1)
+    for v in trainer.train_views:
+        uv, z = v.camera.project(means)
+        seen += (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < v.camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < v.camera.height)
+    return torch.from_numpy(seen)
 
 
 def plan_has_consensus(consensus: Consensus) -> bool:

@@ -1,5 +1,5 @@
-"""Blockwise training: partition, one block = single trainer, 2 gloo processes with ADMM
-consensus against one process, and a killed worker resumed."""
+"""Blockwise training: partition, one block = single trainer, 2 gloo processes with
+consensus (averaging, and ADMM) against one process, and a killed worker resumed."""
 
 import os
 import signal
@@ -32,12 +32,12 @@ def scene(tmp_path_factory):
     return make_scene(tmp_path_factory.mktemp("bscene"), n_views=15, size=32, points=True, layout="strip")
 
 
-def config(scene, out, blocks=1, workers=1, lr_decay=1.0, **kw):
+def config(scene, out, blocks=1, workers=1, consensus=None, **kw):
     base = dict(scene=scene, out=out, steps=120, sh_degree=1, sh_every=40, checkpoint_every=40,
                 densify=DensifyConfig(refine_start=10, refine_every=10, refine_stop=60, reset_every=10**6))
     base.update(kw)
     return BlockwiseConfig(TrainConfig(**base), blocks=blocks, workers=workers,
-                           consensus=ConsensusConfig(interval=10, rho=0.05, lr_decay=lr_decay))
+                           consensus=consensus or ConsensusConfig(interval=10, rho=0.05))
 
 
 def test_partition_balances_points_and_overlaps():
@@ -90,19 +90,49 @@ def held_out_psnr(scene, ply):
     return evaluate_file(EvalConfig(scene=scene, gaussians=ply, background="white"))["psnr"]
 
 
-def test_two_workers_gloo_consensus_matches_one_process(scene, tmp_path):
-    # shrinking local steps (ADMM's convergence condition; off by default, it costs PSNR): the
-    # two workers' copies of the shared Gaussians are pulled together over gloo
-    cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2, lr_decay=0.3)
+def shared_copies(out: Path, blocks: int) -> list[torch.Tensor]:
+    """Each block's copies of the shared Gaussians, ``[S, P]`` ordered by shared id, from its checkpoint."""
+    from core.blocks.consensus import flat_shared
+
+    copies = []
+    for b in range(blocks):
+        state = torch.load(out / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False)
+        rows = torch.nonzero(state["tags"] >= 0).squeeze(1)
+        order = torch.argsort(state["tags"][rows])
+        copies.append((state["tags"][rows][order], flat_shared(state["params"], rows[order])))
+    return copies
+
+
+def test_two_workers_gloo_averaging_leaves_one_value_per_shared_gaussian(scene, tmp_path):
+    # the default consensus (weighted averaging) over gloo: when training ends, the two
+    # workers' copies of every Gaussian both blocks hold are one value, and it is the merged one
+    cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2, consensus=ConsensusConfig(interval=10))
     train_blocks(cfg)
-    hist = torch.load(tmp_path / "two" / "blocks" / "consensus_rank0.pt", weights_only=False)["consensus"]["history"]
-    primal = [h["primal"] for h in hist]
-    assert len(primal) >= 10 and primal[-1] < 0.5 * max(primal[:3]), primal
+    (ids0, x0), (ids1, x1) = shared_copies(tmp_path / "two", 2)
+    both, i0, i1 = np.intersect1d(ids0.numpy(), ids1.numpy(), return_indices=True)
+    assert len(both) > 20
+    torch.testing.assert_close(x0[i0], x1[i1], rtol=0, atol=1e-6)
+    merged = read_ply(tmp_path / "two" / "gaussians.ply")
+    means0 = x0[i0, :3].numpy()
+    dist = np.linalg.norm(merged.means[None, :, :] - means0[:, None, :], axis=-1).min(axis=1)
+    assert dist.max() < 1e-5  # the agreed value is the one written
     single = train(config(scene, tmp_path / "one", steps=240).train)
     p_blocks = held_out_psnr(scene, tmp_path / "two" / "gaussians.ply")
     p_single = held_out_psnr(scene, tmp_path / "one" / "gaussians.ply")
     assert p_blocks > p_single - 0.5, (p_blocks, p_single)
     assert single.step_count == 240
+
+
+def test_two_workers_gloo_admm_pulls_the_copies_together(scene, tmp_path):
+    # ADMM's penalty (--no-consensus-averaging) with shrinking local steps (its convergence
+    # condition; off by default, it costs PSNR): the two workers' copies are pulled together
+    admm = ConsensusConfig(interval=10, rho=0.05, lr_decay=0.3, averaging=False, weighted=False)
+    cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2, consensus=admm)
+    train_blocks(cfg)
+    hist = torch.load(tmp_path / "two" / "blocks" / "consensus_rank0.pt", weights_only=False)["consensus"]["history"]
+    primal = [h["primal"] for h in hist]
+    assert len(primal) >= 10 and primal[-1] < 0.5 * max(primal[:3]), primal
+    assert held_out_psnr(scene, tmp_path / "two" / "gaussians.ply") > 20.0
 
 
 def _children(pid):

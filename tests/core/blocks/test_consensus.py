@@ -1,0 +1,58 @@
+"""The consensus round on its own: weighted averaging against a brute-force mean, and the
+visibility weights against a direct count."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import torch
+
+from core.blocks.consensus import BlockDual, Consensus, ConsensusConfig, flat_shared, shared_width
+from core.blocks.train import _views_seeing
+from core.cameras import Camera, intrinsics
+from tests.helpers.scenes import look_at
+
+
+def random_params(n: int, gen: torch.Generator) -> dict[str, torch.nn.Parameter]:
+    shapes = dict(means=(3,), quats=(4,), log_scales=(3,), opacity_logits=(), sh0=(1, 3), shN=(3, 3))
+    return {k: torch.nn.Parameter(torch.randn((n,) + s, generator=gen)) for k, s in shapes.items()}
+
+
+def test_averaging_sets_every_copy_to_the_visibility_weighted_mean():
+    gen = torch.Generator().manual_seed(0)
+    # block 0: 6 Gaussians, rows 1, 3, 4 shared (ids 0, 1, 2); block 1: 5, rows 0, 2 (ids 2, 0)
+    params = {0: random_params(6, gen), 1: random_params(5, gen)}
+    untouched = {b: {k: v.detach().clone() for k, v in p.items()} for b, p in params.items()}
+    duals = {0: BlockDual(torch.tensor([1, 3, 4]), torch.tensor([0, 1, 2]), weight=torch.tensor([1.0, 2.0, 3.0])),
+             1: BlockDual(torch.tensor([0, 2]), torch.tensor([2, 0]), weight=torch.tensor([5.0, 0.5]))}
+    before = {b: flat_shared(params[b], d.rows).detach().double().numpy() for b, d in duals.items()}
+    width = shared_width(params[0])
+    cons = Consensus(ConsensusConfig(averaging=True, weighted=True), n_shared=3, width=width, distributed=False)
+    cons.round(100, duals, params)
+    # brute force, per shared id: Σ w x / Σ w over the blocks holding it
+    want = {0: (1.0 * before[0][0] + 0.5 * before[1][1]) / 1.5,
+            1: before[0][1],
+            2: (3.0 * before[0][2] + 5.0 * before[1][0]) / 8.0}
+    for b, d in duals.items():
+        got = flat_shared(params[b], d.rows).detach().double().numpy()
+        for row, i in enumerate(d.ids.tolist()):
+            np.testing.assert_allclose(got[row], want[i], rtol=1e-6, atol=1e-6)
+        others = torch.ones(len(params[b]["means"]), dtype=torch.bool)
+        others[d.rows] = False
+        for k in params[b]:
+            torch.testing.assert_close(params[b][k].data[others], untouched[b][k][others], rtol=0, atol=0)
+    np.testing.assert_allclose(cons.z_prev.numpy(), np.stack([want[0], want[1], want[2]]), rtol=1e-6, atol=1e-6)
+    assert duals[0].penalty(params[0], 1.0).item() == 0.0  # no penalty term with averaging
+
+
+def test_views_seeing_counts_the_photos_that_hold_a_mean():
+    K = intrinsics(60.0, 60.0, 20.0, 15.0)
+    up = (0.0, 1.0, 0.0)
+    ahead = look_at(np.array([0.0, 0.0, -5.0]), np.zeros(3), up)  # looks at the origin along +z
+    behind = look_at(np.array([0.0, 0.0, -30.0]), np.array([0.0, 0.0, -50.0]), up)  # looks away from it
+    views = [SimpleNamespace(camera=Camera(40, 30, K, c)) for c in (ahead, ahead, behind)]
+    means = torch.tensor([[0.0, 0.0, 0.0],  # in front of both "ahead" photos, inside the image
+                          [50.0, 0.0, 0.0],  # in front of them, far outside the image
+                          [0.0, 0.0, -40.0]])  # behind the "ahead" photos, in front of the other
+    trainer = SimpleNamespace(params=dict(means=means), train_views=views)
+    seen = _views_seeing(trainer, torch.tensor([0, 1, 2]))
+    np.testing.assert_allclose(seen.numpy(), [2.1, 0.1, 1.1])
