@@ -1,9 +1,10 @@
 """Blockwise training: 1 process × 2 threads against 2 processes × 1 thread (4 blocks),
-seam quality with and without consensus, the single trainer on the whole scene (DOGS's
-baseline: the same steps, and the blocks' total steps), and a projection to several machines.
+seam quality with and without consensus (ADMM, the default; averaging by owner or views;
+with and without ``--own-pixels``), the single trainer on the whole scene (DOGS's baseline:
+the same steps, and the blocks' total steps), and a projection to several machines.
 
-    .venv/bin/python -m benchmarks.blocks [--scene DIR] [--steps N] [--single-steps N]
-        [--snapshot-every N] [--configs p1t2,p2t1,nocons,single,single4] [--out DIR] [--report-only]
+    .venv/bin/python -m benchmarks.blocks [--scene DIR] [--steps N] [--single-steps N] [--seed S]
+        [--snapshot-every N] [--configs p1t2,p2t1,nocons,average,...] [--out DIR] [--report-only]
 
 ``--scene`` takes a scene folder with a sparse model (e.g. a datagen ``scene`` render);
 without it a synthetic aerial strip (flat coloured splats on an 8 × 2 ground strip, 48
@@ -26,7 +27,7 @@ import numpy as np
 import torch
 
 from core.blocks.config import BlockwiseConfig
-from core.blocks.consensus import ConsensusConfig
+from core.blocks.consensus import ConsensusConfig, Weighting
 from core.blocks.train import make_plan, train_blocks
 from core.cameras import Camera, intrinsics, rigid_inverse
 from core.gaussians import Gaussians
@@ -187,7 +188,7 @@ def projection(step_s: float, steps: int, rounds: int, payload: float, reduce_s:
     return wall
 
 
-CONFIGS = ("p1t2", "p2t1", "nocons", "admm", "single", "single4")
+CONFIGS = ("p1t2", "p2t1", "nocons", "average", "average_views", "nocons_own", "average_own", "single", "single4")
 
 
 def main():
@@ -199,6 +200,7 @@ def main():
     ap.add_argument("--snapshot-every", type=int, default=0,
                     help="score a snapshot every N steps of each run: time to the single trainer's PSNR − 0.3 dB")
     ap.add_argument("--sh-degree", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0, help="every run's seed")
     ap.add_argument("--configs", default=",".join(CONFIGS), help=f"which runs, of {', '.join(CONFIGS)}")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_blocks")
     ap.add_argument("--report-only", action="store_true",
@@ -212,20 +214,25 @@ def main():
 
     def schedule(steps: int) -> dict:
         snap = args.snapshot_every * steps // args.steps if args.snapshot_every else 0  # the same count of snapshots
-        return dict(scene=scene_dir, steps=steps, sh_degree=args.sh_degree, checkpoint_every=10**6,
+        return dict(scene=scene_dir, steps=steps, sh_degree=args.sh_degree, checkpoint_every=10**6, seed=args.seed,
                     snapshot_every=snap, densify=DensifyConfig(refine_start=100, refine_every=50,
                                                                refine_stop=steps // 2, reset_every=10**6))
 
-    def blockwise(out_dir, workers, threads, consensus=ConsensusConfig(interval=20)):
+    def blockwise(out_dir, workers, threads, consensus=ConsensusConfig(interval=20), own_pixels=False):
         return BlockwiseConfig(TrainConfig(out=out_dir, threads=threads, **schedule(args.steps)), blocks=4,
-                               workers=workers, consensus=consensus)
+                               workers=workers, consensus=consensus, own_pixels=own_pixels)
+
+    none, average = ConsensusConfig(start=10**9), ConsensusConfig(interval=20, averaging=True)
 
     configs = {
         "p1t2": ("1 process x 2 threads", blockwise(out / "p1t2", 1, 2)),
         "p2t1": ("2 processes x 1 thread", blockwise(out / "p2t1", 2, 1)),
-        "nocons": ("2 processes, no consensus", blockwise(out / "nocons", 2, 1, ConsensusConfig(start=10**9))),
-        "admm": ("2 processes, ADMM penalty", blockwise(out / "admm", 2, 1, ConsensusConfig(
-            interval=20, averaging=False, weighted=False))),
+        "nocons": ("2 processes, no consensus", blockwise(out / "nocons", 2, 1, none)),
+        "average": ("2 processes, averaging (owner)", blockwise(out / "average", 2, 1, average)),
+        "average_views": ("2 processes, averaging (views)", blockwise(out / "average_views", 2, 1, ConsensusConfig(
+            interval=20, averaging=True, weighting=Weighting.VIEWS))),
+        "nocons_own": ("2 processes, own pixels, no consensus", blockwise(out / "nocons_own", 2, 1, none, True)),
+        "average_own": ("2 processes, own pixels, averaging", blockwise(out / "average_own", 2, 1, average, True)),
         "single": (f"single trainer, {args.steps} steps", TrainConfig(out=out / "single", threads=2,
                                                                       **schedule(args.steps))),
         "single4": (f"single trainer, {single_steps} steps", TrainConfig(out=out / "single4", threads=2,

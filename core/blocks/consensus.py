@@ -3,26 +3,36 @@
 Each block k holds a local copy x_k of the shared Gaussians it contains (rows indexed by
 global shared id). Two ways to make the copies agree, a round every ``interval`` steps:
 
-Averaging (the default): z = Σ_k w_k x_k / Σ_k w_k, then every x_k ← z. The weight w_k of a
-copy is how many of block k's photos see the Gaussian (``weighted``; else 1): a block that
-holds a Gaussian at the edge of its box, seen by few of its photos, barely moves it. Between
-rounds each copy follows its block's photometric gradient alone; when training ends every
-copy is z, the value written.
-
-ADMM (``averaging`` off), with scaled duals u_k and penalty ρ:
+ADMM (the default), with scaled duals u_k and penalty ρ:
     local:   min_x  loss_k(x) + ρ/2 ‖x_k − z + u_k‖²         (the penalty term below)
     global:  x̂_k = α x_k + (1 − α) z_prev  (over-relaxation);  z = mean_k (x̂_k + u_k)
     dual:    u_k ← u_k + x̂_k − z
     ρ by residual balancing: primal r = ‖x − z‖, dual s = ρ‖z − z_prev‖; if r > μ s then
     ρ ← τ ρ, u ← u / τ; if s > μ r then ρ ← ρ / τ, u ← τ u.
 
-Why averaging: on benchmarks.blocks' strip (2026-12-18, seeds 0–2) ADMM ended 0.06–0.12 dB
-below no consensus, weighted averaging 0.08–0.14 dB above it (seam views +0.10–0.24 dB).
-Under ADMM, residual balancing raised ρ a thousandfold (0.01 → 10.24) because Adam's
-decaying steps could not close the copies' gap (primal residual 25 → 6 over the rounds): the
-penalty (2.5 at the first round, 108 at step 500 of 600, against a photometric loss near
-0.03) outweighs the photometric loss of the shared Gaussians, and z, the mean of
-copies that never met, is a value that neither block's neighbours were fitted to.
+Averaging (``averaging``): z = Σ_k w_k x_k / Σ_k w_k, then every x_k ← z; between rounds
+each copy follows its block's photometric gradient alone, and when training ends every copy
+is z, the value written. ``weighting``: w_k = 1 for the block whose own box holds the
+Gaussian and 0 for the others (owner: the others follow it), or how many of block k's
+photos see it (views), or 1 (equal).
+
+Measured (2026-12-18, this 2-core machine; held-out PSNR against no consensus, seam views
+in brackets). benchmarks.blocks' strip, 600 steps, seeds 0–2: ADMM −0.06 to −0.12 dB;
+averaging by views +0.08 to +0.14 (+0.10 to +0.24), by owner +0.06 to +0.16 (+0.09 to
++0.27). Under ADMM, residual balancing raised ρ a thousandfold (0.01 → 10.24) because
+Adam's decaying steps could not close the copies' gap (primal residual 25 → 6): the penalty
+(2.5 at the first round, 108 at step 500, against a photometric loss near 0.03) outweighs
+the photometric loss of the shared Gaussians. But on the 200-photo datagen town (1000
+steps, 4 blocks on 2 workers) every consensus cost quality: none 28.69 dB, ADMM 28.32,
+averaging by views 27.40, by owner 26.84. There the photos are oblique and every block's
+photos show its neighbours' boxes; given the neighbour's values for the shared Gaussians,
+a block bends its own Gaussians to make up for them in its own photos (the merged model's
+loss sat in one block's box: that block's part alone, swapped into the no-consensus merge,
+took it from 28.69 to 26.78 dB). With ``--own-pixels`` (a block's loss reads only the
+pixels that show its own box) averaging by owner came to 28.13 dB against 28.16 without
+consensus, and on the strip to +0.02 to +0.05 dB (+0.04 to +0.09) above no consensus with
+own pixels — but own pixels cost the town 0.53 dB against whole photos. ADMM stays the
+default: the least loss on the town.
 
 The global step is one all-reduce of [S, P] sums and [S] counts over ``torch.distributed``
 (gloo on CPU, nccl on GPU); with one process the same code runs without it.
@@ -37,12 +47,21 @@ import torch
 import torch.distributed as dist
 
 from ..config import field
+from ..splat.choices import Choice
 from ..splat.model import PARAM_NAMES
+
+
+class Weighting(Choice):
+    """How averaging weighs the copies of a shared Gaussian."""
+
+    OWNER = "owner"
+    VIEWS = "views"
+    EQUAL = "equal"
 
 
 @dataclass
 class ConsensusConfig:
-    """ADMM consensus of shared Gaussians."""
+    """Consensus of shared Gaussians: ADMM, or averaging."""
 
     interval: int = field(50, "steps between consensus rounds", ge=1)
     start: int = field(-1, "first consensus step (−1: when densification stops)", ge=-1)
@@ -50,12 +69,11 @@ class ConsensusConfig:
     over_relaxation: float = field(1.5, "α of the over-relaxed global step (1: none)", gt=0, le=2)
     balance_mu: float = field(10.0, "residual ratio that triggers a change of ρ", gt=1)
     balance_tau: float = field(2.0, "factor by which ρ changes", gt=1)
-    weighted: bool = field(True, "z weights each block's copy by how many of its photos see the Gaussian "
-                           "(else the plain mean of the copies)")
-    averaging: bool = field(True, "each round sets every copy to z, the mean of the copies (no penalty, no "
-                            "duals); off: ADMM's penalty, whose residual balancing let the penalty drown the "
-                            "photometric gradient (-0.06 to -0.12 dB against no consensus on benchmarks.blocks' "
-                            "strip)")
+    averaging: bool = field(False, "each round sets every copy to z, the weighted mean of the copies (no "
+                            "penalty, no duals) instead of ADMM's penalty (see the module's measurements)")
+    weighting: Weighting = field(Weighting.OWNER, "averaging: the weight of each block's copy in z. owner: the "
+                                 "copy of the block whose own box holds the Gaussian (the others follow it); "
+                                 "views: how many of the block's photos see it; equal: the plain mean")
     lr_decay: float = field(1.0, "once consensus starts, every lr shrinks to this fraction by the end (1: kept; "
                             "a shrink to 0.3 cost 1.1 dB held out on benchmarks.blocks' strip)", gt=0, le=1)
 
@@ -90,7 +108,7 @@ class BlockDual:
     ids: torch.Tensor  # [S_k] global shared id of those rows
     z: torch.Tensor | None = None  # [S_k, P] consensus value (None before the first round)
     u: torch.Tensor | None = None  # [S_k, P] scaled dual
-    weight: torch.Tensor | None = None  # [S_k] this block's weight of each copy in z (None: 1)
+    weight: torch.Tensor | None = None  # [S_k] averaging: this block's weight of each copy in z (None: 1)
 
     def penalty(self, params, rho: float) -> torch.Tensor:
         """ρ/2 ‖x_k − z + u_k‖² summed over the block's shared Gaussians."""
@@ -129,13 +147,12 @@ class Consensus:
             zp = self.z_prev[d.ids] if self.z_prev is not None else x
             xhat[b] = (alpha * x + (1 - alpha) * zp, x)
             u = d.u.double() if d.u is not None else torch.zeros_like(x)
-            w = d.weight.double() if d.weight is not None else torch.ones(len(d.ids), dtype=torch.float64)
-            total.index_add_(0, d.ids, w[:, None] * (xhat[b][0] + u))
-            count.index_add_(0, d.ids, w)
+            total.index_add_(0, d.ids, xhat[b][0] + u)
+            count.index_add_(0, d.ids, torch.ones(len(d.ids), dtype=torch.float64))
         t0 = time.perf_counter()
         self._reduce(total, count)
         reduce_s = time.perf_counter() - t0  # the all-reduce of S × P values (benchmarks.blocks' projection)
-        z = total / count.clamp(min=1e-12)[:, None]
+        z = total / count.clamp(min=1)[:, None]
         sq = torch.zeros(2, dtype=torch.float64)  # Σ_k ‖x_k − z‖², Σ_k ‖z − z_prev‖² over copies
         for b, d in duals.items():
             xh, x = xhat[b]

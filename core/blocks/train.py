@@ -2,8 +2,8 @@
 
 The scene is split into K overlapping blocks (``partition``); Gaussians initialised from
 points inside two or more enlarged boxes are *shared*: every block containing them holds
-a copy, frozen against densification, made one value by ``consensus`` (weighted
-averaging, or ADMM) once densification has stopped. Blocks are dealt round-robin to N worker processes (spawned
+a copy, frozen against densification, made one value by ``consensus`` (ADMM, or
+weighted averaging) once densification has stopped. Blocks are dealt round-robin to N worker processes (spawned
 here for one machine; under ``torchrun`` the same ``worker`` runs in each launched
 process). At the end each block is cropped to its original box, shared Gaussians are
 taken from the consensus z, and one ``gaussians.ply`` is written and evaluated.
@@ -39,9 +39,10 @@ from ..splat.choices import Device
 from ..splat.snapshots import Snapshots
 from ..splat.trainer import StepRecord, Trainer, TrainHooks, background_of
 from .config import BlockwiseConfig
-from .consensus import BlockDual, Consensus, shared_width
+from .consensus import BlockDual, Consensus, Weighting, shared_width
 from .partition import Block, Partition, partition
 from .poses import PoseAgreement
+from .regions import block_tiles, pixel_mask
 
 
 @dataclass
@@ -52,6 +53,7 @@ class Plan:
     blocks: list[Block]
     shared_of_point: np.ndarray  # [P] global shared id of each sparse point, −1 if not shared
     n_shared: int
+    owner_of_shared: np.ndarray  # [S] the block whose own box holds each shared point, −1 if none
 
 
 def make_plan(cfg: BlockwiseConfig, scene, train_frames) -> Plan:
@@ -60,7 +62,7 @@ def make_plan(cfg: BlockwiseConfig, scene, train_frames) -> Plan:
     n_pts = len(scene.points)
     if cfg.blocks == 1:
         blk = Block(0, None, None, None, None, np.arange(n_pts), np.arange(len(train_frames)))
-        return Plan(None, [blk], np.full(n_pts, -1), 0)
+        return Plan(None, [blk], np.full(n_pts, -1), 0, np.zeros(0, int))
     part = partition([f.camera for f in train_frames], scene.points, cfg.blocks, cfg.overlap, cfg.view_share)
     members = np.zeros(n_pts, int)
     for b in part.blocks:
@@ -69,7 +71,10 @@ def make_plan(cfg: BlockwiseConfig, scene, train_frames) -> Plan:
             raise TesseraError(f"block {b.index} is seen by no camera; use fewer blocks")
     shared = np.full(n_pts, -1)
     shared[members >= 2] = np.arange(int((members >= 2).sum()))
-    return Plan(part, part.blocks, shared, int((members >= 2).sum()))
+    owner = np.full(n_pts, -1)
+    for b in range(len(part.blocks)):  # the original boxes do not overlap
+        owner[part.inside(scene.points, b, enlarged=False)] = b
+    return Plan(part, part.blocks, shared, int((members >= 2).sum()), owner[members >= 2])
 
 
 def block_trainer(cfg: BlockwiseConfig, scene, train_frames, plan: Plan, b: int,
@@ -77,6 +82,10 @@ def block_trainer(cfg: BlockwiseConfig, scene, train_frames, plan: Plan, b: int,
     blk = plan.blocks[b]
     bg = background_of(cfg.train.background).rgb
     views = load_views(scene, cfg.train.downscale, bg, [train_frames[i] for i in blk.cameras])
+    if cfg.own_pixels and plan.part is not None:
+        own = plan.part.inside(scene.points, b, enlarged=False)
+        views = [dataclasses.replace(v, mask=pixel_mask(v.camera, block_tiles(v.camera, scene.points, own)))
+                 for v in views]
     g = init_from_points(scene.points[blk.points], scene.colors[blk.points])
     tags = torch.from_numpy(plan.shared_of_point[blk.points]).long()
     bcfg = dataclasses.replace(cfg.train, out=Path(cfg.train.out) / "blocks" / f"block_{b}")
@@ -184,7 +193,7 @@ def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> Non
         if cfg.train.snapshot_every and step % cfg.train.snapshot_every == 0:
             _snapshot(cfg, plan, trainers, consensus, rank, snaps, step, _gauge_now(train_frames, agreement))
 
-    _train_loop(cfg, trainers, duals, consensus, state_path, rank, agreement, snapshot)
+    _train_loop(cfg, plan, trainers, duals, consensus, state_path, rank, agreement, snapshot)
     gauge = None if agreement is None else _refined_cameras(cfg, scene, train_frames, test_frames, agreement, rank)
     _write_block_parts(cfg, plan, trainers, consensus, rank, gauge)
     if distributed:
@@ -234,7 +243,7 @@ def _snapshot(cfg, plan: Plan, trainers, consensus: Consensus, rank: int, snaps:
         snaps.record(step, wall)
 
 
-def _train_loop(cfg, trainers, duals, consensus, state_path, rank, agreement=None, snapshot=None):
+def _train_loop(cfg, plan, trainers, duals, consensus, state_path, rank, agreement=None, snapshot=None):
     start = consensus_start(cfg)
     step = min(t.step_count for t in trainers.values())
     with stop_requests() as stopped:
@@ -246,7 +255,7 @@ def _train_loop(cfg, trainers, duals, consensus, state_path, rank, agreement=Non
             if agreement is not None and step >= cfg.train.pose.start and (
                     step % cfg.consensus.interval == 0 or step == cfg.train.steps):
                 agreement.agree()  # cameras shared by blocks: one pose
-            _after_step(cfg, trainers, duals, consensus, state_path, rank, step, start)
+            _after_step(cfg, plan, trainers, duals, consensus, state_path, rank, step, start)
             if snapshot is not None:
                 snapshot(step)
             if step < cfg.train.steps and _any_rank(stopped(), consensus.distributed):
@@ -266,13 +275,13 @@ def _any_rank(flag: bool, distributed: bool) -> bool:
     return bool(t.item())
 
 
-def _after_step(cfg, trainers, duals, consensus, state_path, rank, step, start):
+def _after_step(cfg, plan, trainers, duals, consensus, state_path, rank, step, start):
     """Consensus round, checkpoint and progress on their schedules."""
     if plan_has_consensus(consensus) and step >= start and (step - start) % cfg.consensus.interval == 0:
         for b, t in trainers.items():
             _dual(t, duals[b])
-            if cfg.consensus.weighted:
-                duals[b].weight = _views_seeing(t, duals[b].rows)
+            if cfg.consensus.averaging:
+                duals[b].weight = _copy_weights(cfg.consensus.weighting, plan, b, t, duals[b])
         rec = consensus.round(step, duals, {b: t.params for b, t in trainers.items()})
         if rank == 0 and cfg.train.progress_json:
             print(json.dumps(dict(consensus=rec)), flush=True)
@@ -283,6 +292,18 @@ def _after_step(cfg, trainers, duals, consensus, state_path, rank, step, start):
         print(json.dumps(dict(step=step, total=cfg.train.steps, loss=float(np.mean([r.loss for r in recs])),
                               psnr=float(np.mean([r.psnr for r in recs])),
                               gaussians=int(sum(r.gaussians for r in recs)))), flush=True)
+
+
+def _copy_weights(weighting: Weighting, plan: Plan, b: int, trainer: Trainer, dual: BlockDual) -> torch.Tensor | None:
+    """``[S_k]`` weights of block ``b``'s copies in the averaged z (None: equal). ``owner``:
+    1 where ``b``'s own box holds the Gaussian's initial point, else 0 (1 where no block's
+    does: those are averaged)."""
+    if weighting is Weighting.VIEWS:
+        return _views_seeing(trainer, dual.rows)
+    if weighting is Weighting.OWNER:
+        owner = torch.from_numpy(plan.owner_of_shared)[dual.ids]
+        return ((owner == b) | (owner < 0)).double()
+    return None
 
 
 def _views_seeing(trainer: Trainer, rows: torch.Tensor) -> torch.Tensor:

@@ -20,6 +20,7 @@ class View:
     image: torch.Tensor  # [H, W, 3] float32 in [0, 1], composited on the background
     alpha: torch.Tensor | None  # [H, W] when the image had an alpha channel
     frame: Frame | None = None  # the scene's frame (full-resolution camera, image path)
+    mask: torch.Tensor | None = None  # [H, W] bool: the pixels the loss reads (None: all)
 
     @property
     def K(self) -> torch.Tensor:

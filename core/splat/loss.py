@@ -60,8 +60,9 @@ def blur(maps: torch.Tensor, size: int = 11, sigma: float = 1.5, compiled: bool 
 
 
 def ssim(a: torch.Tensor, b: torch.Tensor, size: int = 11, sigma: float = 1.5,
-         compiled: bool | None = None) -> torch.Tensor:
-    """Mean SSIM of images ``[H, W, 3]`` in [0, 1] (zero padding, as the 3DGS reference)."""
+         compiled: bool | None = None, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean SSIM of images ``[H, W, 3]`` in [0, 1] (zero padding, as the 3DGS reference);
+    with ``mask [H, W]`` (bool) the mean over the masked pixels' SSIM map."""
     x, y = a.permute(2, 0, 1), b.permute(2, 0, 1)  # [3, H, W]
     # maps of the render (differentiated) and of the target apart: the target's need no backward
     mu_x, exx, exy = blur(torch.cat([x, x * x, x * y]), size, sigma, compiled).chunk(3)
@@ -71,7 +72,7 @@ def ssim(a: torch.Tensor, b: torch.Tensor, size: int = 11, sigma: float = 1.5,
     sxy = exy - mu_x * mu_y
     c1, c2 = 0.01**2, 0.03**2
     s = ((2 * mu_x * mu_y + c1) * (2 * sxy + c2)) / ((mu_x**2 + mu_y**2 + c1) * (sxx + syy + c2))
-    return s.mean()
+    return s.mean() if mask is None else s[:, mask].mean()
 
 
 def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -79,7 +80,11 @@ def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
     return float("inf") if mse == 0 else -10.0 * math.log10(mse)
 
 
-def photometric_loss(render: torch.Tensor, target: torch.Tensor, ssim_weight: float = 0.2) -> torch.Tensor:
-    """The reference loss: (1 − λ)·L1 + λ·(1 − SSIM), λ = 0.2."""
-    l1 = (render - target).abs().mean()
-    return (1 - ssim_weight) * l1 + ssim_weight * (1 - ssim(render, target))
+def photometric_loss(render: torch.Tensor, target: torch.Tensor, ssim_weight: float = 0.2,
+                     mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The reference loss: (1 − λ)·L1 + λ·(1 − SSIM), λ = 0.2; with ``mask [H, W]`` (bool)
+    both terms are means over the masked pixels only (SSIM windows still read the pixels
+    around them)."""
+    diff = (render - target).abs()
+    l1 = diff.mean() if mask is None else diff[mask].mean()
+    return (1 - ssim_weight) * l1 + ssim_weight * (1 - ssim(render, target, mask=mask))

@@ -119,7 +119,8 @@ class StepRecord:
 
 def _view_on(view: View, device: torch.device) -> View:
     alpha = None if view.alpha is None else view.alpha.to(device)
-    return replace(view, image=view.image.to(device), alpha=alpha)
+    mask = None if view.mask is None else view.mask.to(device)
+    return replace(view, image=view.image.to(device), alpha=alpha, mask=mask)
 
 
 class Trainer:
@@ -231,17 +232,20 @@ class Trainer:
         hold = self.cfg.pose.sh_hold if self.poses is not None else 0
         return 0 if step < hold else min((step - hold) // self.cfg.sh_every, self.cfg.sh_degree)
 
-    def image_loss(self, rgb: torch.Tensor, target: torch.Tensor, step: int) -> torch.Tensor:
-        """Photometric loss; coarse to fine (pose refinement): both images blurred early."""
+    def image_loss(self, rgb: torch.Tensor, target: torch.Tensor, step: int,
+                   mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Photometric loss (over ``mask [H, W]`` when given); coarse to fine (pose
+        refinement): both images blurred early."""
         pc = self.cfg.pose
         if self.poses is not None and step < pc.blur_steps:
             sigma = pc.blur_sigma * (1 - step / pc.blur_steps)
             rgb, target = blur(rgb, sigma), blur(target, sigma)
-        return photometric_loss(rgb, target, self.cfg.ssim_weight)
+        return photometric_loss(rgb, target, self.cfg.ssim_weight, mask)
 
-    def loss(self, rgb: torch.Tensor, target: torch.Tensor, step: int) -> torch.Tensor:
+    def loss(self, rgb: torch.Tensor, target: torch.Tensor, step: int,
+             mask: torch.Tensor | None = None) -> torch.Tensor:
         """``image_loss`` + the hooks' extra term."""
-        loss = self.image_loss(rgb, target, step)
+        loss = self.image_loss(rgb, target, step, mask)
         if self.hooks.extra_loss is not None:
             loss = loss + self.hooks.extra_loss(self.params)
         return loss
@@ -257,7 +261,7 @@ class Trainer:
         self._set_lrs(s)
         out = self.render(view, self.sh_degree_at(s), index)
         self.strategy.pre_backward(out)
-        loss = self.loss(out.rgb, view.image, s)
+        loss = self.loss(out.rgb, view.image, s, view.mask)
         loss.backward()
         for opt in self.optimizers.values():
             opt.step()
@@ -268,7 +272,10 @@ class Trainer:
             self.pose_sweep()
         refined = self.strategy.post_backward(self.step_count, self.params, self.optimizers, out,
                                               view.camera.width, view.camera.height)
-        rec = StepRecord(self.step_count, loss.item(), psnr(out.rgb.detach(), view.image),
+        rgb, image = out.rgb.detach(), view.image
+        if view.mask is not None:  # the pixels it learnt from
+            rgb, image = rgb[view.mask], image[view.mask]
+        rec = StepRecord(self.step_count, loss.item(), psnr(rgb, image),
                          len(self.params["means"]), **refined, seconds=time.perf_counter() - t0)
         self.log.append(rec)
         return rec

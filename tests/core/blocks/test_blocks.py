@@ -32,11 +32,11 @@ def scene(tmp_path_factory):
     return make_scene(tmp_path_factory.mktemp("bscene"), n_views=15, size=32, points=True, layout="strip")
 
 
-def config(scene, out, blocks=1, workers=1, consensus=None, **kw):
+def config(scene, out, blocks=1, workers=1, consensus=None, own_pixels=False, **kw):
     base = dict(scene=scene, out=out, steps=120, sh_degree=1, sh_every=40, checkpoint_every=40,
                 densify=DensifyConfig(refine_start=10, refine_every=10, refine_stop=60, reset_every=10**6))
     base.update(kw)
-    return BlockwiseConfig(TrainConfig(**base), blocks=blocks, workers=workers,
+    return BlockwiseConfig(TrainConfig(**base), blocks=blocks, workers=workers, own_pixels=own_pixels,
                            consensus=consensus or ConsensusConfig(interval=10, rho=0.05))
 
 
@@ -104,9 +104,11 @@ def shared_copies(out: Path, blocks: int) -> list[torch.Tensor]:
 
 
 def test_two_workers_gloo_averaging_leaves_one_value_per_shared_gaussian(scene, tmp_path):
-    # the default consensus (weighted averaging) over gloo: when training ends, the two
+    # consensus by averaging (--consensus-averaging) over gloo: when training ends, the two
     # workers' copies of every Gaussian both blocks hold are one value, and it is the merged one
-    cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2, consensus=ConsensusConfig(interval=10))
+    # (with --own-pixels: each block learns from the pixels of its own box)
+    avg = ConsensusConfig(interval=10, averaging=True)
+    cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2, consensus=avg, own_pixels=True)
     train_blocks(cfg)
     (ids0, x0), (ids1, x1) = shared_copies(tmp_path / "two", 2)
     both, i0, i1 = np.intersect1d(ids0.numpy(), ids1.numpy(), return_indices=True)
@@ -124,9 +126,9 @@ def test_two_workers_gloo_averaging_leaves_one_value_per_shared_gaussian(scene, 
 
 
 def test_two_workers_gloo_admm_pulls_the_copies_together(scene, tmp_path):
-    # ADMM's penalty (--no-consensus-averaging) with shrinking local steps (its convergence
+    # ADMM's penalty (the default) with shrinking local steps (its convergence
     # condition; off by default, it costs PSNR): the two workers' copies are pulled together
-    admm = ConsensusConfig(interval=10, rho=0.05, lr_decay=0.3, averaging=False, weighted=False)
+    admm = ConsensusConfig(interval=10, rho=0.05, lr_decay=0.3)
     cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2, consensus=admm)
     train_blocks(cfg)
     hist = torch.load(tmp_path / "two" / "blocks" / "consensus_rank0.pt", weights_only=False)["consensus"]["history"]

@@ -1,5 +1,5 @@
-"""The consensus round on its own: weighted averaging against a brute-force mean, and the
-visibility weights against a direct count."""
+"""The consensus round on its own: weighted averaging against a brute-force mean, the
+owner weights, and the visibility weights against a direct count."""
 
 from types import SimpleNamespace
 
@@ -7,7 +7,8 @@ import numpy as np
 import torch
 
 from core.blocks.consensus import BlockDual, Consensus, ConsensusConfig, flat_shared, shared_width
-from core.blocks.train import _views_seeing
+from core.blocks.train import Plan, _copy_weights, _views_seeing
+from core.blocks.consensus import Weighting
 from core.cameras import Camera, intrinsics
 from tests.helpers.scenes import look_at
 
@@ -17,7 +18,7 @@ def random_params(n: int, gen: torch.Generator) -> dict[str, torch.nn.Parameter]
     return {k: torch.nn.Parameter(torch.randn((n,) + s, generator=gen)) for k, s in shapes.items()}
 
 
-def test_averaging_sets_every_copy_to_the_visibility_weighted_mean():
+def test_averaging_sets_every_copy_to_the_weighted_mean():
     gen = torch.Generator().manual_seed(0)
     # block 0: 6 Gaussians, rows 1, 3, 4 shared (ids 0, 1, 2); block 1: 5, rows 0, 2 (ids 2, 0)
     params = {0: random_params(6, gen), 1: random_params(5, gen)}
@@ -26,7 +27,7 @@ def test_averaging_sets_every_copy_to_the_visibility_weighted_mean():
              1: BlockDual(torch.tensor([0, 2]), torch.tensor([2, 0]), weight=torch.tensor([5.0, 0.5]))}
     before = {b: flat_shared(params[b], d.rows).detach().double().numpy() for b, d in duals.items()}
     width = shared_width(params[0])
-    cons = Consensus(ConsensusConfig(averaging=True, weighted=True), n_shared=3, width=width, distributed=False)
+    cons = Consensus(ConsensusConfig(averaging=True), n_shared=3, width=width, distributed=False)
     cons.round(100, duals, params)
     # brute force, per shared id: Σ w x / Σ w over the blocks holding it
     want = {0: (1.0 * before[0][0] + 0.5 * before[1][1]) / 1.5,
@@ -56,3 +57,13 @@ def test_views_seeing_counts_the_photos_that_hold_a_mean():
     trainer = SimpleNamespace(params=dict(means=means), train_views=views)
     seen = _views_seeing(trainer, torch.tensor([0, 1, 2]))
     np.testing.assert_allclose(seen.numpy(), [2.1, 0.1, 1.1])
+
+
+def test_owner_weights_pick_the_copy_of_the_block_whose_box_holds_the_gaussian():
+    # shared ids 0..3 owned by blocks 1, 0, none, 1
+    plan = Plan(None, [], np.zeros(0, int), 4, np.array([1, 0, -1, 1]))
+    dual = BlockDual(torch.tensor([5, 6, 7]), torch.tensor([0, 2, 3]))
+    w0 = _copy_weights(Weighting.OWNER, plan, 0, None, dual)
+    w1 = _copy_weights(Weighting.OWNER, plan, 1, None, dual)
+    assert w0.tolist() == [0.0, 1.0, 0.0] and w1.tolist() == [1.0, 1.0, 1.0]  # id 2: no owner, averaged
+    assert _copy_weights(Weighting.EQUAL, plan, 0, None, dual) is None

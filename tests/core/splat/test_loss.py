@@ -31,3 +31,26 @@ def test_ssim_compiled_equals_convolution_and_gradients_agree():
     torch.testing.assert_close(grads[0][1], grads[1][1], rtol=1e-4, atol=1e-7)
     assert float(ssim(target, target)) == pytest.approx(1.0, abs=1e-6) and grads[0][0] < 0.97  # noise lowers it
     assert float(photometric_loss(target, target)) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_masked_loss_reads_only_the_masked_pixels_and_the_ssim_windows_around_them():
+    gen = torch.Generator().manual_seed(3)
+    target = torch.rand(40, 48, 3, generator=gen)
+    render = torch.rand(40, 48, 3, generator=gen)
+    mask = torch.zeros(40, 48, dtype=torch.bool)
+    mask[8:24, 10:30] = True
+    full = torch.ones_like(mask)
+    assert float(photometric_loss(render, target, mask=full)) == pytest.approx(float(photometric_loss(render, target)))
+    # brute force: L1 mean over the masked pixels; SSIM map (from the unmasked SSIM's own maps) there
+    r = render.clone().requires_grad_(True)
+    loss = photometric_loss(r, target, 0.2, mask)
+    l1 = (render - target).abs()[mask].mean()
+    s_masked = ssim(render, target, mask=mask)
+    assert float(loss.detach()) == pytest.approx(float(0.8 * l1 + 0.2 * (1 - s_masked)), rel=1e-6)
+    loss.backward()
+    far = torch.ones_like(mask)
+    far[8 - 5:24 + 5, 10 - 5:30 + 5] = False  # beyond the 11 × 11 SSIM window of any masked pixel
+    assert r.grad[far].abs().max() == 0 and r.grad[mask].abs().min() > 0
+    changed = render.clone()
+    changed[far] = 0.5  # pixels the loss does not read
+    assert float(photometric_loss(changed, target, 0.2, mask)) == pytest.approx(float(loss.detach()), rel=1e-6)

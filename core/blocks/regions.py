@@ -1,0 +1,57 @@
+"""Where a block's own content is in each of its photos: the pixels a block learns from.
+
+A photo of an oblique survey shows more than the block it trains. Learnt whole, the block
+also fits its neighbours' content, and where consensus gives the shared Gaussians the
+neighbour's values, the block bends its own Gaussians to make up for them (measured on a
+200-photo town: the merged model lost 1.3-1.9 dB against no consensus). Here each photo's
+16×16 tiles are labelled from the sparse points: a tile is the block's when one of the
+points nearest the camera in it (within ``DEPTH_BAND`` of the nearest) lies in the block's
+own box; a tile without points takes its neighbours' label (and is kept when none has
+points). Everything is still rendered, so the neighbours' Gaussians occlude as they should;
+the loss reads the block's tiles only. Shapes: ``tiles [tiles_y, tiles_x]`` bool.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..cameras import Camera
+
+TILE = 16  # pixels per tile side
+DEPTH_BAND = 0.2  # a point is "in front" in its tile within this fraction of the nearest depth
+
+
+def _dilate(tiles: np.ndarray) -> np.ndarray:
+    """``tiles [H, W]`` bool grown by one tile in the 8 directions."""
+    padded = np.pad(tiles, 1)
+    h, w = tiles.shape
+    return np.any([padded[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)], axis=0)
+
+
+def block_tiles(camera: Camera, points: np.ndarray, in_block: np.ndarray, tile: int = TILE) -> np.ndarray:
+    """``[tiles_y, tiles_x]`` bool: the tiles of ``camera`` that show the block's content
+    (``points [P, 3]`` world, ``in_block [P]`` bool: inside the block's own box)."""
+    tiles_x, tiles_y = -(-camera.width // tile), -(-camera.height // tile)
+    uv, z = camera.project(points)
+    seen = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+    uv, z, mine = uv[seen], z[seen], in_block[seen]
+    t = (uv[:, 1] // tile).astype(np.int64) * tiles_x + (uv[:, 0] // tile).astype(np.int64)
+    nearest = np.full(tiles_x * tiles_y, np.inf)
+    np.minimum.at(nearest, t, z)
+    front = z <= nearest[t] * (1 + DEPTH_BAND)
+    has = np.zeros(tiles_x * tiles_y, bool)
+    has[t] = True
+    ours = np.zeros(tiles_x * tiles_y, bool)
+    ours[t[front & mine]] = True
+    has, ours = has.reshape(tiles_y, tiles_x), ours.reshape(tiles_y, tiles_x)
+    unknown = ~has & ~_dilate(has)  # no points in the tile nor around it
+    return ours | (~has & _dilate(ours)) | unknown
+
+
+def pixel_mask(camera: Camera, tiles: np.ndarray, tile: int = TILE) -> torch.Tensor | None:
+    """``[H, W]`` bool of the block's ``tiles`` (None: every tile is the block's)."""
+    if tiles.all():
+        return None
+    pixels = np.repeat(np.repeat(tiles, tile, axis=0), tile, axis=1)[:camera.height, :camera.width]
+    return torch.from_numpy(np.ascontiguousarray(pixels))

@@ -1,0 +1,52 @@
+"""The pixels a block learns from (``--own-pixels``): tiles labelled from the sparse points
+seen nearest the camera, against a hand-built nadir view."""
+
+import numpy as np
+
+from core.blocks.regions import block_tiles, pixel_mask
+from core.cameras import Camera, intrinsics
+from tests.helpers.scenes import look_at
+
+
+def nadir_camera() -> Camera:
+    """64 × 32 px (4 × 2 tiles), 10 m above the ground plane z = 0, 1 px = 0.1 m on it."""
+    K = intrinsics(100.0, 100.0, 32.0, 16.0)
+    return Camera(64, 32, K, look_at(np.array([0.0, 0.0, 10.0]), np.zeros(3), up=(0.0, 1.0, 0.0)))
+
+
+def ground_points(camera: Camera, columns) -> np.ndarray:
+    """One ground point at the centre of each tile of the given tile columns (both rows)."""
+    pts = []
+    for tx in columns:
+        for ty in range(2):
+            u, v = 16 * tx + 8, 16 * ty + 8
+            ray = np.linalg.inv(camera.K) @ np.array([u, v, 1.0])
+            world_from_cam = np.linalg.inv(camera.cam_from_world)
+            pts.append(world_from_cam[:3, :3] @ (ray * 10.0) + world_from_cam[:3, 3])
+    return np.array(pts)
+
+
+def test_tiles_follow_the_nearest_points_and_gaps_take_their_neighbours_label():
+    cam = nadir_camera()
+    ground = ground_points(cam, [0, 1, 3])  # tile column 2 has no point
+    mine = np.array([True, True, False, False, False, False])  # column 0 is the block's
+    tiles = block_tiles(cam, ground, mine)
+    assert tiles[:, 0].all() and not tiles[:, 1].any() and not tiles[:, 3].any()
+    assert not tiles[:, 2].any()  # empty, beside tiles of others only
+    # an empty column beside the block's tiles is the block's
+    tiles = block_tiles(cam, ground_points(cam, [0, 3]), np.array([True, True, False, False]))
+    assert tiles[:, :2].all() and not tiles[:, 3].any()
+    # a roof of another block in front of the block's ground hides it in that tile
+    centre = np.array([0.0, 0.0, 10.0])
+    roof = centre + 0.5 * (ground_points(cam, [0])[:1] - centre)  # on the ray of tile (0, 0), 5 m up
+    pts = np.vstack([ground_points(cam, [0, 1, 3]), roof])
+    tiles = block_tiles(cam, pts, np.array([True, True, False, False, False, False, False]))
+    assert tiles[1, 0] and not tiles[0, 0]  # the roof's tile (row 0) is no longer the block's
+
+
+def test_pixel_mask_covers_the_tiles_and_is_none_for_the_whole_view():
+    cam = nadir_camera()
+    tiles = np.array([[True, False, False, True], [False, False, False, False]])
+    mask = pixel_mask(cam, tiles).numpy()
+    assert mask.shape == (32, 64) and mask[:16, :16].all() and mask[:16, 48:].all() and mask.sum() == 2 * 256
+    assert pixel_mask(cam, np.ones((2, 4), bool)) is None
