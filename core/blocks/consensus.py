@@ -29,10 +29,11 @@ photos show its neighbours' boxes; given the neighbour's values for the shared G
 a block bends its own Gaussians to make up for them in its own photos (the merged model's
 loss sat in one block's box: that block's part alone, swapped into the no-consensus merge,
 took it from 28.69 to 26.78 dB). With ``--own-pixels`` (a block's loss reads only the
-pixels that show its own box) averaging by owner came to 28.13 dB against 28.16 without
-consensus, and on the strip to +0.02 to +0.05 dB (+0.04 to +0.09) above no consensus with
-own pixels — but own pixels cost the town 0.53 dB against whole photos. ADMM stays the
-default: the least loss on the town.
+pixels that show its own box) averaging by owner came to 28.13 dB and ADMM to 28.35 against
+28.16 without consensus; on the strip, against own pixels without consensus, averaging by
+owner +0.02 to +0.05 dB (+0.04 to +0.09), ADMM −0.16 to −0.21. Own pixels cost the town
+0.53 dB against whole photos. ADMM on whole photos stays the default: of the consensus
+modes on whole photos, the least loss on the town.
 
 The global step is one all-reduce of [S, P] sums and [S] counts over ``torch.distributed``
 (gloo on CPU, nccl on GPU); with one process the same code runs without it.
