@@ -188,7 +188,8 @@ def projection(step_s: float, steps: int, rounds: int, payload: float, reduce_s:
     return wall
 
 
-CONFIGS = ("p1t2", "p2t1", "nocons", "average", "average_views", "nocons_own", "average_own", "single", "single4")
+CONFIGS = ("p1t2", "p2t1", "nocons", "average", "average_views", "nocons_own", "average_own", "admm_own", "single",
+           "single4")
 
 
 def main():
@@ -208,6 +209,8 @@ def main():
     args = ap.parse_args()
     scene_dir = args.scene or synthetic_strip(ROOT / "out" / "bench_blocks" / "strip")
     out, single_steps = args.out, args.single_steps or 4 * args.steps
+    if args.seed:  # each seed's runs in their own folders
+        out = out / f"seed_{args.seed}"
     chosen = [c.strip() for c in args.configs.split(",") if c.strip()]
     if unknown := set(chosen) - set(CONFIGS):
         ap.error(f"unknown --configs {sorted(unknown)}: choose from {', '.join(CONFIGS)}")
@@ -233,6 +236,7 @@ def main():
             interval=20, averaging=True, weighting=Weighting.VIEWS))),
         "nocons_own": ("2 processes, own pixels, no consensus", blockwise(out / "nocons_own", 2, 1, none, True)),
         "average_own": ("2 processes, own pixels, averaging", blockwise(out / "average_own", 2, 1, average, True)),
+        "admm_own": ("2 processes, own pixels, ADMM", blockwise(out / "admm_own", 2, 1, own_pixels=True)),
         "single": (f"single trainer, {args.steps} steps", TrainConfig(out=out / "single", threads=2,
                                                                       **schedule(args.steps))),
         "single4": (f"single trainer, {single_steps} steps", TrainConfig(out=out / "single4", threads=2,

@@ -11,8 +11,8 @@ ADMM (the default), with scaled duals u_k and penalty ρ:
     ρ ← τ ρ, u ← u / τ; if s > μ r then ρ ← ρ / τ, u ← τ u.
 
 Averaging (``averaging``): z = Σ_k w_k x_k / Σ_k w_k, then every x_k ← z; between rounds
-each copy follows its block's photometric gradient alone, and when training ends every copy
-is z, the value written. ``weighting``: w_k = 1 for the block whose own box holds the
+each copy follows its block's photometric gradient alone; the last step is always a round,
+so when training ends every copy is z, the value written. ``weighting``: w_k = 1 for the block whose own box holds the
 Gaussian and 0 for the others (owner: the others follow it), or how many of block k's
 photos see it (views), or 1 (equal).
 
@@ -189,7 +189,7 @@ class Consensus:
         for b, d in duals.items():
             sq[0] += ((xs[b] - z[d.ids]) ** 2).sum()
             set_shared(params[b], d.rows, z[d.ids])
-            d.z = z[d.ids].float()
+            d.z, d.u = z[d.ids].float(), None  # no penalty (also after a resume from an ADMM checkpoint)
         self._reduce(sq)
         self.z_prev = z
         rec = dict(step=step, primal=float(sq[0].sqrt()), dual=0.0, rho=0.0, reduce_s=reduce_s)

@@ -3,7 +3,8 @@
 A photo of an oblique survey shows more than the block it trains. Learnt whole, the block
 also fits its neighbours' content, and where consensus gives the shared Gaussians the
 neighbour's values, the block bends its own Gaussians to make up for them (measured on a
-200-photo town: the merged model lost 1.3-1.9 dB against no consensus). Here each photo's
+200-photo town: with averaging the merged model lost 1.3-1.9 dB against no consensus, with
+ADMM 0.4 dB). Here each photo's
 16×16 tiles are labelled from the sparse points: a tile is the block's when one of the
 points nearest the camera in it (within ``DEPTH_BAND`` of the nearest) lies in the block's
 own box; a tile without points takes its neighbours' label (and is kept when none has
@@ -46,7 +47,7 @@ def block_tiles(camera: Camera, points: np.ndarray, in_block: np.ndarray, tile: 
     ours[t[front & mine]] = True
     has, ours = has.reshape(tiles_y, tiles_x), ours.reshape(tiles_y, tiles_x)
     unknown = ~has & ~_dilate(has)  # no points in the tile nor around it
-    return ours | (~has & _dilate(ours)) | unknown
+    return _dilate(ours) & ~has | ours | unknown  # a tile without points: its neighbours' label
 
 
 def pixel_mask(camera: Camera, tiles: np.ndarray, tile: int = TILE) -> torch.Tensor | None:

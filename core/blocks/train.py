@@ -72,7 +72,7 @@ def make_plan(cfg: BlockwiseConfig, scene, train_frames) -> Plan:
     shared = np.full(n_pts, -1)
     shared[members >= 2] = np.arange(int((members >= 2).sum()))
     owner = np.full(n_pts, -1)
-    for b in range(len(part.blocks)):  # the original boxes do not overlap
+    for b in reversed(range(len(part.blocks))):  # a point on a cut goes to the first block, as in partition
         owner[part.inside(scene.points, b, enlarged=False)] = b
     return Plan(part, part.blocks, shared, int((members >= 2).sum()), owner[members >= 2])
 
@@ -277,7 +277,8 @@ def _any_rank(flag: bool, distributed: bool) -> bool:
 
 def _after_step(cfg, plan, trainers, duals, consensus, state_path, rank, step, start):
     """Consensus round, checkpoint and progress on their schedules."""
-    if plan_has_consensus(consensus) and step >= start and (step - start) % cfg.consensus.interval == 0:
+    last = step == cfg.train.steps  # a round at the last step too: the merge writes z
+    if plan_has_consensus(consensus) and step >= start and ((step - start) % cfg.consensus.interval == 0 or last):
         for b, t in trainers.items():
             _dual(t, duals[b])
             if cfg.consensus.averaging:
@@ -298,6 +299,7 @@ def _copy_weights(weighting: Weighting, plan: Plan, b: int, trainer: Trainer, du
     """``[S_k]`` weights of block ``b``'s copies in the averaged z (None: equal). ``owner``:
     1 where ``b``'s own box holds the Gaussian's initial point, else 0 (1 where no block's
     does: those are averaged)."""
+    weighting = Weighting(weighting)
     if weighting is Weighting.VIEWS:
         return _views_seeing(trainer, dual.rows)
     if weighting is Weighting.OWNER:
@@ -460,6 +462,9 @@ def train_blocks(cfg: BlockwiseConfig) -> Path:
     if Device(cfg.train.device) is not Device.CPU:
         raise TesseraError(f"blockwise training (--blocks/--workers > 1) runs on the CPU only, "
                            f"not --device {cfg.train.device}: use --device cpu")
+    if cfg.own_pixels and cfg.train.refine_poses:
+        raise TesseraError("--own-pixels with --refine-poses is not supported: the pose steps read whole photos, "
+                           "the Gaussians only the block's own pixels; drop one of them")
     launch = torchrun()
     if launch is not None:
         worker(*launch, cfg, "env://", claim=True)

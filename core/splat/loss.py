@@ -85,6 +85,8 @@ def photometric_loss(render: torch.Tensor, target: torch.Tensor, ssim_weight: fl
     """The reference loss: (1 − λ)·L1 + λ·(1 − SSIM), λ = 0.2; with ``mask [H, W]`` (bool)
     both terms are means over the masked pixels only (SSIM windows still read the pixels
     around them)."""
+    if mask is not None and not bool(mask.any()):
+        return (render * 0).sum()  # nothing to learn from (keeps the graph)
     diff = (render - target).abs()
     l1 = diff.mean() if mask is None else diff[mask].mean()
     return (1 - ssim_weight) * l1 + ssim_weight * (1 - ssim(render, target, mask=mask))

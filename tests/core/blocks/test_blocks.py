@@ -15,9 +15,11 @@ import torch
 from core.blocks.config import BlockwiseConfig
 from core.blocks.consensus import ConsensusConfig
 from core.blocks.partition import partition
-from core.blocks.train import train_blocks
+from core.blocks.train import block_trainer, make_plan, train_blocks
 from core.cameras import Camera, intrinsics
 from core.io.ply import read_ply
+from core.io.scene import read_scene
+from core.splat.data import split_train_test
 from core.splat.evaluate import EvalConfig, evaluate_file
 from core.splat.strategy import DensifyConfig
 from core.splat.trainer import TrainConfig, train
@@ -109,6 +111,11 @@ def test_two_workers_gloo_averaging_leaves_one_value_per_shared_gaussian(scene, 
     # (with --own-pixels: each block learns from the pixels of its own box)
     avg = ConsensusConfig(interval=10, averaging=True)
     cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2, consensus=avg, own_pixels=True)
+    sc = read_scene(scene)
+    train_f = split_train_test(sc, cfg.train.test_every)[0]
+    plan = make_plan(cfg, sc, train_f)
+    masks = [v.mask for b in range(2) for v in block_trainer(cfg, sc, train_f, plan, b).train_views]
+    assert any(m is not None and 0 < m.float().mean() < 1 for m in masks)  # some photos show other content
     train_blocks(cfg)
     (ids0, x0), (ids1, x1) = shared_copies(tmp_path / "two", 2)
     both, i0, i1 = np.intersect1d(ids0.numpy(), ids1.numpy(), return_indices=True)
@@ -134,7 +141,11 @@ def test_two_workers_gloo_admm_pulls_the_copies_together(scene, tmp_path):
     hist = torch.load(tmp_path / "two" / "blocks" / "consensus_rank0.pt", weights_only=False)["consensus"]["history"]
     primal = [h["primal"] for h in hist]
     assert len(primal) >= 10 and primal[-1] < 0.5 * max(primal[:3]), primal
-    assert held_out_psnr(scene, tmp_path / "two" / "gaussians.ply") > 20.0
+    single = train(config(scene, tmp_path / "one", steps=240).train)
+    p_blocks = held_out_psnr(scene, tmp_path / "two" / "gaussians.ply")
+    p_single = held_out_psnr(scene, tmp_path / "one" / "gaussians.ply")
+    assert p_blocks > p_single - 0.5, (p_blocks, p_single)
+    assert single.step_count == 240
 
 
 def _children(pid):

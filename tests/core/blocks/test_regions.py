@@ -50,3 +50,18 @@ def test_pixel_mask_covers_the_tiles_and_is_none_for_the_whole_view():
     mask = pixel_mask(cam, tiles).numpy()
     assert mask.shape == (32, 64) and mask[:16, :16].all() and mask[:16, 48:].all() and mask.sum() == 2 * 256
     assert pixel_mask(cam, np.ones((2, 4), bool)) is None
+
+
+def test_own_pixels_with_pose_refinement_is_refused(tmp_path):
+    import pytest
+
+    from core.blocks.config import BlockwiseConfig
+    from core.blocks.train import train_blocks
+    from core.errors import TesseraError
+    from core.splat.trainer import TrainConfig
+
+    cfg = BlockwiseConfig(TrainConfig(scene=tmp_path / "scene", out=tmp_path / "out", refine_poses=True),
+                          blocks=2, workers=2, own_pixels=True)
+    with pytest.raises(TesseraError, match="--own-pixels with --refine-poses"):
+        train_blocks(cfg)
+    assert not (tmp_path / "out").exists()
