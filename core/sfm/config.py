@@ -100,7 +100,8 @@ class SfmConfig:
     exhaustive_max: int = field(50, help="match every pair up to this many images; above, neighbours only", ge=0)
     knn: int = field(12, help="pairs with each image's nearest neighbours by prior position", ge=0)
     retrieval: int = field(15, help="pairs with each image's most similar images by appearance (VLAD of its "
-                           "SIFT features; large sets, with or without priors; 0: off)", ge=0)
+                           "SIFT features, re-ranked by the coverage of their matches; large sets, with or "
+                           "without priors; 0: off)", ge=0)
     sequential: int = field(4, help="pairs with this many next images in file order (large sets)", ge=0)
     max_pair_distance: float = field(0.0, help="drop pairs farther apart (prior positions, metres; 0: auto)", ge=0)
     min_inliers: int = field(15, help="verified matches for a pair to count", ge=1)

@@ -12,8 +12,21 @@ shipped or fetched. numpy only; the database is read through pycolmap.
 Measured on 180 datagen aerial photos at 256 x 192 (recall at 20 of the photos sharing >= 30 %
 of the view, ``benchmarks.datasets.retrieval_recall``): 64 words 0.79, 256 words 0.86, 512
 words 0.89, with the expansion 0.90; matching every pair's descriptors (mutual nearest
-neighbours, ratio 0.8) and ranking by match count, the ceiling of appearance, gives 0.92.
+neighbours, ratio 0.8) and ranking by match count gives 0.92 (not a ceiling: ranking by what
+the matches cover, below, does better).
 Memory: one ``WORDS x 128`` float32 vector per photo (256 KB; 1000 photos 256 MB).
+
+Then spatial re-ranking (in the spirit of Philbin et al., CVPR 2007): each photo's
+``SHORTLIST x k`` most similar by VLAD are matched on their ``RERANK_FEATURES`` largest-scale
+features (mutual nearest neighbours passing Lowe's ratio test) and re-ranked by how much of
+both photos the matches cover (distinct cells of a ``GRID x GRID`` grid, summed over the two
+photos). A global descriptor scores what two photos have in common against everything else
+in them; the coverage of their matches measures the shared part of the view itself, which is
+what "overlap" means. Measured on two 64-photo datagen towns (seeds 0 and 1) at k = 20:
+VLAD with expansion 0.773 / 0.846, ranking the shortlist by match count 0.876 / 0.908, by
+coverage 0.909 / 0.936 (see ``tests/core/sfm/test_retrieval.py``); on 180 photos of a 3 x 3
+town (4 render samples, seed 0) VLAD 0.844, re-ranked 0.921; about 0.8 ms a candidate pair.
+Memory: ``RERANK_FEATURES x 128`` float16 per photo (100 KB).
 """
 
 from __future__ import annotations
@@ -27,6 +40,10 @@ EXPANSION = 2  # query expansion: each vector averaged with its 2 most similar
 SAMPLE_PER_IMAGE = 200  # descriptors per photo for the vocabulary
 SAMPLE_MAX = 40_000  # descriptors in all for the vocabulary
 KMEANS_ITERATIONS = 12
+SHORTLIST = 2  # VLAD candidates per photo re-ranked by matching, in multiples of k
+RERANK_FEATURES = 400  # largest-scale features per photo matched in re-ranking
+RATIO = 0.8  # Lowe's ratio test for the re-ranking matches
+GRID = 6  # cells per image side counted by the coverage score
 
 
 def root_sift(desc: np.ndarray) -> np.ndarray:
@@ -115,24 +132,108 @@ def expanded(vectors: np.ndarray, n: int = EXPANSION) -> np.ndarray:
     return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
 
 
+def keypoint_scale(keypoints: np.ndarray) -> np.ndarray:
+    """Scale ``[K]`` of COLMAP keypoints ``[K, 6]`` (x, y, affine a11 a12 a21 a22: the root of
+    the affine determinant) or ``[K, 4]`` (x, y, scale, orientation)."""
+    k = np.asarray(keypoints, np.float64)
+    if k.shape[1] >= 6:
+        return np.sqrt(np.abs(k[:, 2] * k[:, 5] - k[:, 3] * k[:, 4]))
+    return k[:, 2] if k.shape[1] >= 3 else np.ones(len(k))
+
+
+def rerank_features(desc: np.ndarray, keypoints: np.ndarray, size: tuple[int, int],
+                    count: int = RERANK_FEATURES) -> tuple[np.ndarray, np.ndarray]:
+    """The ``count`` largest-scale features of one photo: RootSIFT ``[F, 128]`` float16 and
+    positions ``[F, 2]`` as fractions of the image (x / width, y / height), for re-ranking."""
+    keep = np.argsort(-keypoint_scale(keypoints), kind="stable")[:count]
+    xy = np.asarray(keypoints, np.float64)[keep, :2] / np.array(size, np.float64)
+    return desc[keep].astype(np.float16), xy
+
+
+def mutual_matches(a: np.ndarray, b: np.ndarray, ratio: float = RATIO) -> tuple[np.ndarray, np.ndarray]:
+    """Matches between unit descriptors ``a [Fa, D]`` and ``b [Fb, D]``: indices ``(ia, ib)``
+    of mutual nearest neighbours whose distance is below ``ratio`` times the distance from
+    ``a``'s feature to its second nearest in ``b``."""
+    if len(a) == 0 or len(b) < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    sim = a.astype(np.float32) @ b.astype(np.float32).T  # [Fa, Fb] cosines
+    best = sim.argmax(1)
+    ia = np.nonzero(sim.argmax(0)[best] == np.arange(len(a)))[0]
+    top2 = -np.partition(-sim[ia], 1, axis=1)[:, :2]  # [M, 2] best, second best
+    dist = np.sqrt(np.maximum(2.0 - 2.0 * top2, 0.0))
+    ia = ia[dist[:, 0] < ratio * dist[:, 1]]
+    return ia, best[ia]
+
+
+def covered_cells(xy: np.ndarray, grid: int = GRID) -> int:
+    """Distinct cells of a ``grid x grid`` partition of the image holding positions ``xy [M, 2]``
+    (fractions of the image)."""
+    cell = np.clip((np.asarray(xy) * grid).astype(np.int64), 0, grid - 1)
+    return len(np.unique(cell[:, 0] * grid + cell[:, 1]))
+
+
+def match_coverage(fa: tuple[np.ndarray, np.ndarray], fb: tuple[np.ndarray, np.ndarray]) -> float:
+    """Re-ranking score of two photos' ``rerank_features``: the grid cells their matches cover
+    in both photos, the match count (/ 1000) breaking ties."""
+    ia, ib = mutual_matches(fa[0], fb[0])
+    return covered_cells(fa[1][ia]) + covered_cells(fb[1][ib]) + 1e-3 * len(ia)
+
+
+def spatial_rerank(vectors: np.ndarray, features: list, k: int, shortlist: int) -> np.ndarray:
+    """Pairs ``[N * k', 2]``: each photo with the ``k`` of its candidates (its ``shortlist``
+    most similar by ``vectors [N, D]``, and the photos that have it in theirs) whose matches
+    cover most of both photos (``match_coverage`` of ``features``, one per photo)."""
+    n = len(vectors)
+    candidates = most_similar(vectors, shortlist)
+    candidates = np.unique(np.sort(candidates, axis=1), axis=0)  # [P, 2] i < j
+    score = np.full((n, n), -np.inf)
+    for i, j in candidates:
+        score[i, j] = score[j, i] = match_coverage(features[i], features[j])
+    k = min(k, n - 1)
+    out = []
+    for i in range(n):
+        known = np.nonzero(np.isfinite(score[i]))[0]
+        best = known[np.argsort(-score[i, known], kind="stable")[:k]]
+        out.append(np.stack([np.full(len(best), i), best], axis=1))
+    return np.concatenate(out).astype(np.int64) if out else np.zeros((0, 2), np.int64)
+
+
 def read_descriptors(db_path: Path, names: list[str]):
     """RootSIFT descriptors ``[K_i, 128]`` of each photo of ``names``, read from the database
     one photo at a time (a generator: all of them would not fit in memory for large sets)."""
+    for desc, _, _ in read_features(db_path, names):
+        yield desc
+
+
+def read_features(db_path: Path, names: list[str]):
+    """Per photo of ``names``, read one at a time: RootSIFT ``[K, 128]``, COLMAP keypoints
+    ``[K, 6]`` (or ``[K, 4]``) and the image size ``(width, height)``."""
     import pycolmap
 
     db = pycolmap.Database.open(str(db_path))
     try:
         for name in names:
             image = db.read_image_with_name(name)
-            yield root_sift(np.asarray(db.read_descriptors(image.image_id).data))
+            camera = db.read_camera(image.camera_id)
+            yield (root_sift(np.asarray(db.read_descriptors(image.image_id).data)),
+                   np.asarray(db.read_keypoints(image.image_id)), (camera.width, camera.height))
     finally:
         db.close()
 
 
-def retrieval_pairs(db_path: Path, names: list[str], k: int, seed: int = 0) -> np.ndarray:
-    """Each photo of ``names`` with its ``k`` most similar by VLAD: pairs ``[M, 2]`` of indices
-    into ``names`` (not deduplicated). Two passes over the database: the vocabulary from a
-    sample, then one VLAD vector per photo; ranked after query expansion."""
+def retrieval_pairs(db_path: Path, names: list[str], k: int, seed: int = 0,
+                    shortlist: int = SHORTLIST) -> np.ndarray:
+    """Each photo of ``names`` with its ``k`` most similar: pairs ``[M, 2]`` of indices into
+    ``names`` (not deduplicated). Two passes over the database: the vocabulary from a sample,
+    then one VLAD vector and the re-ranking features per photo; VLAD after query expansion
+    proposes ``shortlist x k`` candidates per photo, ``spatial_rerank`` keeps ``k`` (with
+    ``shortlist`` 0, VLAD's ``k`` most similar are kept as they are)."""
     words = vocabulary(read_descriptors(db_path, names), seed, count=len(names))
-    vectors = np.array([vlad(d, words) for d in read_descriptors(db_path, names)], np.float32)
-    return most_similar(expanded(vectors), k)
+    vectors, features = [], []
+    for desc, keypoints, size in read_features(db_path, names):
+        vectors.append(vlad(desc, words))
+        features.append(rerank_features(desc, keypoints, size))
+    vectors = expanded(np.array(vectors, np.float32))
+    if shortlist <= 0:
+        return most_similar(vectors, k)
+    return spatial_rerank(vectors, features, k, shortlist * k)

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.sfm.retrieval import expanded, kmeans, most_similar, nearest_word, retrieval_pairs, root_sift, vlad, vocabulary
+from core.sfm.retrieval import (covered_cells, expanded, kmeans, match_coverage, most_similar, mutual_matches, nearest_word,
+                                rerank_features, retrieval_pairs, root_sift, spatial_rerank, vlad, vocabulary)
 
 
 def _places(n_places=6, photos_per_place=5, seed=0):
@@ -77,6 +78,59 @@ def test_vlad_retrieves_the_photos_of_the_same_place():
     assert np.array_equal(v, np.array([vlad(d, vocabulary(desc, seed=0, words=32)) for d in desc]))  # seeded
 
 
+def _unit(rng, n, d=16):
+    x = rng.normal(size=(n, d))
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+def test_mutual_matches_equal_brute_force_nearest_neighbours_with_ratio_test():
+    rng = np.random.default_rng(4)
+    a, b = _unit(rng, 40), _unit(rng, 50)
+    b[:25] = a[:25] + rng.normal(0, 0.05, size=(25, 16))  # 25 true matches, the rest random
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    ia, ib = mutual_matches(a, b, ratio=0.8)
+    want = []
+    for i in range(40):
+        d = np.linalg.norm(b - a[i], axis=1)
+        j = int(np.argmin(d))
+        mutual = int(np.argmin(np.linalg.norm(a - b[j], axis=1))) == i
+        if mutual and d[j] < 0.8 * np.sort(d)[1]:
+            want.append((i, j))
+    assert sorted(zip(ia.tolist(), ib.tolist())) == want
+    assert sum(i == j for i, j in want) >= 23  # the true matches survive the noise
+    assert len(mutual_matches(a, b[:1])[0]) == 0  # no second neighbour, no ratio test: nothing
+
+
+def test_covered_cells_and_rerank_features_keep_the_largest_features_in_image_fractions():
+    assert covered_cells(np.array([[0.01, 0.01], [0.1, 0.1], [0.99, 0.5], [1.0, 0.99]]), grid=6) == 3
+    keypoints = np.array([[10.0, 20.0, 1, 0, 0, 1], [100.0, 50.0, 3, 0, 0, 3], [5.0, 5.0, 2, 0, 0, 2]])
+    desc = np.eye(3, 128, dtype=np.float32)
+    got_desc, xy = rerank_features(desc, keypoints, (200, 100), count=2)
+    np.testing.assert_allclose(xy, [[0.5, 0.5], [0.025, 0.05]])  # scales 3 and 2, in that order
+    np.testing.assert_array_equal(got_desc, desc[[1, 2]].astype(np.float16))
+
+
+def test_spatial_rerank_prefers_matches_spread_over_the_view_to_more_matches_in_one_corner():
+    """Photo 0 shares 40 features with photo 1, all in one corner of both, and 20 with photo 2
+    spread over both views: by match count photo 1 comes first, by coverage photo 2. Photo 3
+    shares nothing and stays last although VLAD lists it."""
+    rng = np.random.default_rng(5)
+    base = _unit(rng, 200, 32)
+    corner = rng.uniform(0, 0.15, size=(40, 2))
+    spread = rng.uniform(0, 1, size=(20, 2))
+    f0 = (np.vstack([base[:40], base[40:60]]), np.vstack([corner, spread]))
+    f1 = (np.vstack([base[:40], base[100:130]]), np.vstack([corner, rng.uniform(0, 1, size=(30, 2))]))
+    f2 = (np.vstack([base[40:60], base[130:160]]), np.vstack([spread, rng.uniform(0, 1, size=(30, 2))]))
+    f3 = (base[160:200], rng.uniform(0, 1, size=(40, 2)))
+    features = [f0, f1, f2, f3]
+    assert len(mutual_matches(f0[0], f1[0])[0]) == 40 and len(mutual_matches(f0[0], f2[0])[0]) == 20
+    assert match_coverage(f0, f2) > match_coverage(f0, f1) > match_coverage(f0, f3)
+    vectors = np.eye(4)  # VLAD says nothing: every photo is a candidate of every other
+    pairs = spatial_rerank(vectors, features, k=2, shortlist=3)
+    assert pairs[pairs[:, 0] == 0, 1].tolist() == [2, 1]
+    assert len(pairs) == 4 * 2
+
+
 def test_retrieval_pairs_of_real_photos_are_neighbours(herz_db):
     """Herz-Jesus-P8 is a strip of 8 photos: the 2 most similar of each photo are its
     neighbours along the strip (within two places) for nearly all of them."""
@@ -133,11 +187,11 @@ def town(tmp_path_factory):
 
 
 def test_retrieval_recalls_the_photos_that_truly_overlap_in_a_rendered_town(town, tmp_path):
-    """#15: the 20 most similar photos by VLAD contain the photos that share at least 30 % of
-    the view with it (from the renderer's cameras and depth). #15 asks for recall >= 0.9; on
-    this small town (every photo has a median 27 such photos) it is 0.77, where matching every
-    pair's descriptors and ranking by match count reaches 0.85 and 64 words without query
-    expansion 0.70: the floor below guards that, the target stays open."""
+    """#15: the 20 photos retrieved for each photo contain the photos that share at least 30 %
+    of the view with it (from the renderer's cameras and depth) with recall >= 0.9. On this
+    small town (every photo has a median 27 such photos, so recall at 20 is nearly precision)
+    VLAD alone gives 0.77; re-ranking its 40 most similar by the coverage of their matches
+    gives 0.91 (a second town, seed 1: 0.85 and 0.94)."""
     from benchmarks.datasets import retrieval_recall, view_overlap
     from core.io.transforms import read_transforms
     from core.sfm.config import SfmConfig
@@ -150,11 +204,13 @@ def test_retrieval_recalls_the_photos_that_truly_overlap_in_a_rendered_town(town
     by_name = {f.image_path.name: f for f in frames}
     extract(tmp_path / "database.db", photos, SfmConfig(images=photos.root, out=tmp_path / "unused", threads=2))
     pairs = retrieval_pairs(tmp_path / "database.db", photos.names, 20, seed=0)
+    vlad_only = retrieval_pairs(tmp_path / "database.db", photos.names, 20, seed=0, shortlist=0)
     cams = [by_name[n].camera for n in photos.names]
     depths = np.array([read_depth(town / "depth" / f"{Path(n).stem}.exr") for n in photos.names])
     overlap = view_overlap(cams, depths)
     recall = retrieval_recall(pairs, overlap, 20, 0.3)
+    before = retrieval_recall(vlad_only, overlap, 20, 0.3)
     guess = pairs.copy()  # the same number of pairs, partners at random: what the test must beat
     guess[:, 1] = np.random.default_rng(0).integers(len(cams), size=len(pairs))
     chance = retrieval_recall(guess, overlap, 20, 0.3)
-    assert recall >= 0.75 and chance < 0.45, (recall, chance)
+    assert recall >= 0.9 and recall > before + 0.05 and chance < 0.45, (recall, before, chance)
