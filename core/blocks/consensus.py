@@ -90,15 +90,23 @@ def flat_shared(params: dict[str, torch.Tensor], rows: torch.Tensor) -> torch.Te
                       for n in PARAM_NAMES], dim=1)
 
 
+def unflatten(flat: torch.Tensor, like: dict) -> dict[str, torch.Tensor]:
+    """``flat [S, P]`` (as ``flat_shared`` lays it out) split back into parameters shaped as
+    ``like``'s (``{name: [*, ...]}``): ``{name: [S, ...]}``, views of ``flat``."""
+    cols, out = 0, {}
+    for n in PARAM_NAMES:
+        shape = tuple(like[n].shape[1:])
+        k = int(torch.tensor(shape).prod())
+        out[n] = flat[:, cols:cols + k].reshape((len(flat),) + shape)
+        cols += k
+    return out
+
+
 @torch.no_grad()
 def set_shared(params: dict[str, torch.Tensor], rows: torch.Tensor, flat: torch.Tensor) -> None:
     """Write ``flat [S_k, P]`` (as ``flat_shared`` lays it out) into the Gaussians at ``rows``."""
-    cols = 0
-    for n in PARAM_NAMES:
-        shape = params[n].shape[1:]
-        k = int(torch.tensor(shape).prod())
-        params[n].data[rows] = flat[:, cols:cols + k].reshape((len(rows),) + tuple(shape)).to(params[n].dtype)
-        cols += k
+    for n, value in unflatten(flat, params).items():
+        params[n].data[rows] = value.to(params[n].dtype)
 
 
 @dataclass

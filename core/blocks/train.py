@@ -39,7 +39,7 @@ from ..splat.choices import Device
 from ..splat.snapshots import Snapshots
 from ..splat.trainer import StepRecord, Trainer, TrainHooks, background_of
 from .config import BlockwiseConfig
-from .consensus import BlockDual, Consensus, Weighting, shared_width
+from .consensus import BlockDual, Consensus, Weighting, shared_width, unflatten
 from .partition import Block, Partition, partition
 from .poses import PoseAgreement
 from .regions import block_tiles, pixel_mask
@@ -426,13 +426,7 @@ def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: in
 
 def _unflatten(z: torch.Tensor, like: dict) -> Gaussians:
     """Shared Gaussians ``[S, P]`` back to parameters shaped as ``like``'s."""
-    cols, out = 0, {}
-    for n in PARAM_NAMES:
-        shape = like[n].shape[1:]
-        k = int(np.prod(shape)) if len(shape) else 1
-        out[n] = z[:, cols:cols + k].reshape((len(z),) + tuple(shape))
-        cols += k
-    return gaussians_from_params(out)
+    return gaussians_from_params(unflatten(z, like))
 
 
 def merge(cfg: BlockwiseConfig, plan: Plan, prefix: str = "", dest: Path | None = None) -> Path:
