@@ -25,8 +25,8 @@ in them; the coverage of their matches measures the shared part of the view itse
 what "overlap" means. Measured on two 64-photo datagen towns (seeds 0 and 1) at k = 20:
 VLAD with expansion 0.773 / 0.846, ranking the shortlist by match count 0.876 / 0.908, by
 coverage 0.909 / 0.936 (see ``tests/core/sfm/test_retrieval.py``); on 180 photos of a 3 x 3
-town (4 render samples, seed 0) VLAD 0.844, re-ranked 0.921; about 0.8 ms a candidate pair.
-Memory: ``RERANK_FEATURES x 128`` float16 per photo (100 KB).
+town (4 render samples, seed 0) VLAD 0.844, re-ranked 0.921; about 0.6 ms a candidate pair.
+Memory: ``RERANK_FEATURES x 128`` float32 per photo (200 KB; 1000 photos 200 MB).
 """
 
 from __future__ import annotations
@@ -143,11 +143,11 @@ def keypoint_scale(keypoints: np.ndarray) -> np.ndarray:
 
 def rerank_features(desc: np.ndarray, keypoints: np.ndarray, size: tuple[int, int],
                     count: int = RERANK_FEATURES) -> tuple[np.ndarray, np.ndarray]:
-    """The ``count`` largest-scale features of one photo: RootSIFT ``[F, 128]`` float16 and
+    """The ``count`` largest-scale features of one photo: RootSIFT ``[F, 128]`` float32 and
     positions ``[F, 2]`` as fractions of the image (x / width, y / height), for re-ranking."""
     keep = np.argsort(-keypoint_scale(keypoints), kind="stable")[:count]
     xy = np.asarray(keypoints, np.float64)[keep, :2] / np.array(size, np.float64)
-    return desc[keep].astype(np.float16), xy
+    return np.ascontiguousarray(desc[keep], np.float32), xy
 
 
 def mutual_matches(a: np.ndarray, b: np.ndarray, ratio: float = RATIO) -> tuple[np.ndarray, np.ndarray]:
@@ -156,11 +156,13 @@ def mutual_matches(a: np.ndarray, b: np.ndarray, ratio: float = RATIO) -> tuple[
     ``a``'s feature to its second nearest in ``b``."""
     if len(a) == 0 or len(b) < 2:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    sim = a.astype(np.float32) @ b.astype(np.float32).T  # [Fa, Fb] cosines
+    sim = a @ b.T  # [Fa, Fb] cosines
     best = sim.argmax(1)
     ia = np.nonzero(sim.argmax(0)[best] == np.arange(len(a)))[0]
-    top2 = -np.partition(-sim[ia], 1, axis=1)[:, :2]  # [M, 2] best, second best
-    dist = np.sqrt(np.maximum(2.0 - 2.0 * top2, 0.0))
+    rows = sim[ia]  # [M, Fb] the mutual ones
+    first = rows[np.arange(len(ia)), best[ia]]
+    rows[np.arange(len(ia)), best[ia]] = -np.inf
+    dist = np.sqrt(np.maximum(2.0 - 2.0 * np.stack([first, rows.max(1)], axis=1), 0.0))  # [M, 2]
     ia = ia[dist[:, 0] < ratio * dist[:, 1]]
     return ia, best[ia]
 

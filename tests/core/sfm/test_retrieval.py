@@ -107,7 +107,7 @@ def test_covered_cells_and_rerank_features_keep_the_largest_features_in_image_fr
     desc = np.eye(3, 128, dtype=np.float32)
     got_desc, xy = rerank_features(desc, keypoints, (200, 100), count=2)
     np.testing.assert_allclose(xy, [[0.5, 0.5], [0.025, 0.05]])  # scales 3 and 2, in that order
-    np.testing.assert_array_equal(got_desc, desc[[1, 2]].astype(np.float16))
+    np.testing.assert_array_equal(got_desc, desc[[1, 2]])
 
 
 def test_spatial_rerank_prefers_matches_spread_over_the_view_to_more_matches_in_one_corner():
