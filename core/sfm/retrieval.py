@@ -145,6 +145,8 @@ def rerank_features(desc: np.ndarray, keypoints: np.ndarray, size: tuple[int, in
                     count: int = RERANK_FEATURES) -> tuple[np.ndarray, np.ndarray]:
     """The ``count`` largest-scale features of one photo: RootSIFT ``[F, 128]`` float32 and
     positions ``[F, 2]`` as fractions of the image (x / width, y / height), for re-ranking."""
+    if len(desc) == 0:  # a photo without features matches nothing
+        return np.zeros((0, desc.shape[-1] if desc.ndim == 2 else 128), np.float32), np.zeros((0, 2))
     keep = np.argsort(-keypoint_scale(keypoints), kind="stable")[:count]
     xy = np.asarray(keypoints, np.float64)[keep, :2] / np.array(size, np.float64)
     return np.ascontiguousarray(desc[keep], np.float32), xy

@@ -108,6 +108,9 @@ def test_covered_cells_and_rerank_features_keep_the_largest_features_in_image_fr
     got_desc, xy = rerank_features(desc, keypoints, (200, 100), count=2)
     np.testing.assert_allclose(xy, [[0.5, 0.5], [0.025, 0.05]])  # scales 3 and 2, in that order
     np.testing.assert_array_equal(got_desc, desc[[1, 2]])
+    none = rerank_features(np.zeros((0, 128), np.float32), np.zeros((0,)), (200, 100))  # no features
+    assert none[0].shape == (0, 128) and none[1].shape == (0, 2)
+    assert match_coverage(none, (got_desc, xy)) == 0.0
 
 
 def test_spatial_rerank_prefers_matches_spread_over_the_view_to_more_matches_in_one_corner():
