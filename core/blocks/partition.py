@@ -58,6 +58,14 @@ class Partition:
         q = self.plane_coords(points)
         return np.all((q >= lo) & (q <= hi), axis=1)
 
+    def owner(self, points: np.ndarray) -> np.ndarray:
+        """[N] the block whose original box holds each point (a point on a cut goes to the
+        first block; −1 outside every box)."""
+        owner = np.full(len(points), -1)
+        for blk in reversed(self.blocks):
+            owner[self.inside(points, blk.index, enlarged=False)] = blk.index
+        return owner
+
 
 def ground_frame(cameras: list[Camera], points: np.ndarray):
     """(plane_from_world [2, 3], up [3], origin [3]) from camera up vectors and points."""
@@ -111,13 +119,11 @@ def partition(cameras: list[Camera], points: np.ndarray, k: int, overlap: float 
         lo_big, hi_big = b_lo - pad, b_hi + pad
         pts = np.nonzero(np.all((q >= lo_big) & (q <= hi_big), axis=1))[0]
         blocks.append(Block(i, b_lo, b_hi, lo_big, hi_big, pts, np.zeros(0, np.int64)))
-    owner = np.full(len(points), -1)
-    for blk in reversed(blocks):  # a point on a cut goes to the first block
-        owner[np.all((q >= blk.lo) & (q <= blk.hi), axis=1)] = blk.index
-    assign = _assign_cameras(cameras, points, owner, len(blocks), min_view_share)
+    part = Partition(plane, up, origin, blocks)
+    assign = _assign_cameras(cameras, points, part.owner(points), len(blocks), min_view_share)
     for blk in blocks:
         blk.cameras = np.nonzero(assign[:, blk.index])[0]
-    return Partition(plane, up, origin, blocks)
+    return part
 
 
 def _grid(lo, hi, mx: int, my: int):

@@ -71,10 +71,7 @@ def make_plan(cfg: BlockwiseConfig, scene, train_frames) -> Plan:
             raise TesseraError(f"block {b.index} is seen by no camera; use fewer blocks")
     shared = np.full(n_pts, -1)
     shared[members >= 2] = np.arange(int((members >= 2).sum()))
-    owner = np.full(n_pts, -1)
-    for b in reversed(range(len(part.blocks))):  # a point on a cut goes to the first block, as in partition
-        owner[part.inside(scene.points, b, enlarged=False)] = b
-    return Plan(part, part.blocks, shared, int((members >= 2).sum()), owner[members >= 2])
+    return Plan(part, part.blocks, shared, int((members >= 2).sum()), part.owner(scene.points)[members >= 2])
 
 
 def block_trainer(cfg: BlockwiseConfig, scene, train_frames, plan: Plan, b: int,

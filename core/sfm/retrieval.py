@@ -205,22 +205,26 @@ def spatial_rerank(vectors: np.ndarray, features: list, k: int, shortlist: int) 
 def read_descriptors(db_path: Path, names: list[str]):
     """RootSIFT descriptors ``[K_i, 128]`` of each photo of ``names``, read from the database
     one photo at a time (a generator: all of them would not fit in memory for large sets)."""
-    for desc, _, _ in read_features(db_path, names):
+    for desc, _, _ in read_features(db_path, names, keypoints=False):
         yield desc
 
 
-def read_features(db_path: Path, names: list[str]):
+def read_features(db_path: Path, names: list[str], keypoints: bool = True):
     """Per photo of ``names``, read one at a time: RootSIFT ``[K, 128]``, COLMAP keypoints
-    ``[K, 6]`` (or ``[K, 4]``) and the image size ``(width, height)``."""
+    ``[K, 6]`` (or ``[K, 4]``) and the image size ``(width, height)`` (both None without
+    ``keypoints``)."""
     import pycolmap
 
     db = pycolmap.Database.open(str(db_path))
     try:
         for name in names:
             image = db.read_image_with_name(name)
+            desc = root_sift(np.asarray(db.read_descriptors(image.image_id).data))
+            if not keypoints:
+                yield desc, None, None
+                continue
             camera = db.read_camera(image.camera_id)
-            yield (root_sift(np.asarray(db.read_descriptors(image.image_id).data)),
-                   np.asarray(db.read_keypoints(image.image_id)), (camera.width, camera.height))
+            yield desc, np.asarray(db.read_keypoints(image.image_id)), (camera.width, camera.height)
     finally:
         db.close()
 
