@@ -3,11 +3,14 @@ scored against the truth and against training on the true poses (same process, s
 
     .venv/bin/python -m benchmarks.poses [--steps 3000] [--downscale 4] [--tiers a,b]
 
-Tiers: ``a`` every training camera rotated by 3° and moved by 3 % of the extent (SfM-like;
+Tiers: ``zero`` the true poses themselves refined (how far refinement drifts from the truth);
+``a`` every training camera rotated by 3° and moved by 3 % of the extent (SfM-like;
 ``a6``, ``a10``: 6° / 6 % and 10° / 10 %, the basin between a and b);
 ``b`` BARF's protocol (se(3) noise, σ 0.15 per rotation component, 0.15 × extent per
 translation component: about 15° RMS). Every 8th view is held out; held-out PSNR is given
 with the test poses as they are and after test-time pose fitting (BARF's protocol).
+The true-pose run also prints its localization floor: every 4th training camera fitted
+alone from its true pose against the model trained on the true poses (``localization_floor``).
 Needs ../shared/data/lego beside the checkout.
 
 ``--town DIR`` adds the aerial tier: a datagen town (``python -m datagen scene --layout
@@ -26,12 +29,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from core.io.scene import read_scene
 from core.io.transforms import write_transforms
 from core.sfm.poses import compare_poses
 from core.splat.data import scene_extent, split_train_test
-from core.splat.poses import PoseConfig, perturb
+from core.splat.poses import (PoseConfig, align_camera, gauge_to_initial, perturb, se3_exp, se3_log,
+                              twist_scale)
 from core.splat.strategy import DensifyConfig
 from core.splat.trainer import TrainConfig, Trainer
 
@@ -100,7 +105,19 @@ def run(scene: Path, out: Path, args, refine: bool) -> tuple[Trainer, float]:
 def errors(cams: dict, truth: dict, extent: float) -> dict:
     e = compare_poses(cams, truth)
     return dict(rot_median=float(np.median(e["rotation_deg"])), rot_mean=float(np.mean(e["rotation_deg"])),
-                trans_median_pct=float(100 * np.median(e["center"]) / extent))
+                trans_median_pct=float(100 * np.median(e["center"]) / extent),
+                rot_shared_cam_deg=shared_rotation(cams, truth).tolist())
+
+
+def shared_rotation(cams: dict, truth: dict) -> np.ndarray:
+    """``[3]`` degrees: the mean rotation error in the cameras' own frames (x right, y down, z
+    forward), after the Sim3 that takes ``cams`` onto ``truth`` (``gauge_to_initial``). A
+    similarity turns every camera in the world frame, so it cannot remove an error all
+    cameras share in their own frames (every camera pitched down alike)."""
+    names = sorted(set(cams) & set(truth))
+    est, true = np.stack([cams[n] for n in names]), np.stack([truth[n] for n in names])
+    aligned, _ = gauge_to_initial(est, true)
+    return np.rad2deg(se3_log(aligned @ np.linalg.inv(true))[:, :3].mean(0))
 
 
 def refined_cams(trainer: Trainer) -> dict:
@@ -115,7 +132,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--downscale", type=float, default=4)
-    ap.add_argument("--tiers", default="a,b")
+    ap.add_argument("--tiers", default="zero,a,b")
     ap.add_argument("--init-points", type=int, default=20_000)
     for name in POSE_ARGS:  # PoseConfig's defaults unless given
         typ = type(getattr(PoseConfig(), name))
@@ -139,7 +156,7 @@ def lego_rows(args, tiers: list[str]) -> list[dict]:
         raise SystemExit(f"{args.data} is absent: this benchmark needs the reference data")
     rows = []
     gt, secs = run(args.data, args.out / "true", args, refine=False)
-    rows.append(dict(run="true poses", time_s=secs, **score(gt, args)))
+    rows.append(dict(run="true poses", time_s=secs, **score(gt, args), floor=localization_floor(gt)))
     print_row(rows[-1])
     for tier in tiers:
         folder = args.out / f"noisy_{tier}"
@@ -171,6 +188,29 @@ def town_rows(args) -> list[dict]:
     return rows
 
 
+def localization_floor(trainer: Trainer, every: int = 4, iters: int = 4) -> dict:
+    """Every ``every``-th training camera fitted alone (``align_camera``: Levenberg–Marquardt,
+    blur 2 px then none, the Gaussians frozen) from its true pose against ``trainer``'s model,
+    trained on the true poses: how far from the truth the best pose for such a model lies,
+    which no refinement that trains a model like it can beat. Returns the median rotation
+    (degrees) and centre shift (% of the extent), and the mean of the fitted rotations in the
+    cameras' own frames (x right, y down, z forward; degrees): the part all cameras share."""
+    render = trainer.frozen_render()
+    scale = twist_scale(trainer.extent)
+    rot, shift, omega = [], [], []
+    for view in trainer.train_views[::every]:
+        w, h, V = view.camera.width, view.camera.height, view.cam_from_world
+        x = align_camera(lambda K, V, w=w, h=h: render(K, V, w, h), view.K, V, view.image,
+                         torch.zeros(6, dtype=torch.float64), trainer.extent, iters)
+        fitted = se3_exp(x * scale).numpy() @ V.double().numpy()
+        omega.append(np.rad2deg(x[:3].numpy()))
+        rot.append(float(np.linalg.norm(omega[-1])))
+        shift.append(float(np.linalg.norm(np.linalg.inv(fitted)[:3, 3] - np.linalg.inv(V.double().numpy())[:3, 3])))
+    return dict(cameras=len(rot), rot_median=float(np.median(rot)),
+                shift_median_pct=float(100 * np.median(shift) / trainer.extent),
+                mean_rotation_cam_deg=np.mean(omega, 0).tolist())
+
+
 def score(trainer: Trainer, args) -> dict:
     plain = trainer.evaluate()
     fitted = trainer.evaluate(test_pose_iters=args.test_pose_iters)
@@ -182,7 +222,13 @@ def print_row(r: dict) -> None:
     if "after" in r:
         b, a = r["before"], r["after"]
         err = (f"  rotation median {b['rot_median']:.3f}° -> {a['rot_median']:.3f}° (mean {a['rot_mean']:.3f}°)"
-               f"  translation median {b['trans_median_pct']:.2f} % -> {a['trans_median_pct']:.3f} % of extent")
+               f"  translation median {b['trans_median_pct']:.2f} % -> {a['trans_median_pct']:.3f} % of extent"
+               f"  shared rotation (camera frame) ({', '.join(f'{v:+.3f}' for v in a['rot_shared_cam_deg'])})°")
+    if "floor" in r:
+        f = r["floor"]
+        err = (f"  floor: {f['cameras']} cameras fitted from the truth to this model move {f['rot_median']:.3f}° / "
+               f"{f['shift_median_pct']:.3f} % (median); mean rotation in the camera frame "
+               f"({', '.join(f'{v:+.3f}' for v in f['mean_rotation_cam_deg'])})°")
     print(f"{r['run']:>10}: held-out PSNR {r['psnr']:.2f} dB, with test-time poses {r['psnr_test_pose']:.2f} dB, "
           f"{r['time_s']:.0f} s{err}", flush=True)
 

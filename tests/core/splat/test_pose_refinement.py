@@ -9,6 +9,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from core.cli import main
 from core.io.scene import read_scene
@@ -67,6 +68,50 @@ def test_gauge_of_cameras_on_a_line_keeps_their_roll():
     turned = np.rad2deg(np.arccos(np.clip((np.trace(cams[:, :3, :3] @ np.swapaxes(initial[:, :3, :3], 1, 2),
                                                      axis1=1, axis2=2) - 1) / 2, -1, 1)))
     assert np.median(turned) < 0.3, turned
+
+
+def hemisphere_cameras(n: int = 24) -> np.ndarray:
+    """``[n, 4, 4]`` cam_from_world on a hemisphere of radius 4 (OpenCV axes), each looking at
+    the origin with its x axis horizontal, as lego's cameras are."""
+    rng = np.random.default_rng(7)
+    cams = []
+    for az, el in zip(rng.uniform(0, 2 * np.pi, n), rng.uniform(0.2, 1.3, n)):
+        c = 4 * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        z = -c / np.linalg.norm(c)
+        x = np.cross(z, [0, 0, 1.0])
+        x /= np.linalg.norm(x)
+        R = np.stack([x, np.cross(z, x), z])  # rows: the camera axes in the world
+        V = np.eye(4)
+        V[:3, :3], V[:3, 3] = R, -R @ c
+        cams.append(V)
+    return np.stack(cams)
+
+
+def test_shared_rotation_sees_a_pitch_every_camera_shares_and_no_similarity():
+    """The benchmark's shared error: every camera pitched down 0.3° in its own frame reads as
+    (0.3, 0, 0)° though a world-frame mean of the same errors (the cameras face every way) is
+    near 0; a similarity of the whole set, or zero-mean jitter, reads as near 0."""
+    from benchmarks.poses import shared_rotation
+
+    truth = hemisphere_cameras()
+    names = [f"c{i}" for i in range(len(truth))]
+    pitch = se3_exp(torch.tensor([np.deg2rad(0.3), 0, 0, 0, 0, 0], dtype=torch.float64)).numpy()
+    pitched = pitch @ truth
+    np.testing.assert_allclose(shared_rotation(dict(zip(names, pitched)), dict(zip(names, truth))),
+                               [0.3, 0, 0], atol=0.01)
+    world = np.rad2deg(np.mean([Rotation.from_matrix(np.swapaxes(V[:3, :3], 0, 1) @ pitch[:3, :3] @ V[:3, :3])
+                                .as_rotvec() for V in truth], 0))
+    assert np.linalg.norm(world) < 0.2, world  # the world frame would miss most of it
+    S = np.eye(4)
+    S[:3, :3] = 2.0 * se3_exp(torch.tensor([0.4, 0.1, -0.3, 0, 0, 0], dtype=torch.float64)).numpy()[:3, :3]
+    S[:3, 3] = [1.0, -2.0, 0.5]
+    moved = truth @ np.linalg.inv(S)
+    moved[:, :3, :] *= 2.0
+    np.testing.assert_allclose(shared_rotation(dict(zip(names, moved)), dict(zip(names, truth))), 0, atol=1e-6)
+    jitter = perturb(truth, 1.0, 0.0, seed=4)
+    jitter_mean = np.rad2deg(np.mean(se3_log(jitter @ np.linalg.inv(truth))[:, :3], 0))
+    np.testing.assert_allclose(shared_rotation(dict(zip(names, jitter)), dict(zip(names, truth))),
+                               jitter_mean, atol=0.05)
 
 
 @pytest.fixture(scope="module")
