@@ -1,7 +1,7 @@
 """Pose refinement on NeRF-synthetic lego: cameras perturbed, refined while training,
 scored against the truth and against training on the true poses (same process, same steps).
 
-    .venv/bin/python -m benchmarks.poses [--steps 3000] [--downscale 4] [--tiers a,b]
+    .venv/bin/python -m benchmarks.poses [--steps 3000] [--downscale 4] [--tiers zero,a,b]
 
 Tiers: ``zero`` the true poses themselves refined (how far refinement drifts from the truth);
 ``a`` every training camera rotated by 3° and moved by 3 % of the extent (SfM-like;
