@@ -29,14 +29,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from core.io.scene import read_scene
 from core.io.transforms import write_transforms
 from core.sfm.poses import compare_poses
 from core.splat.data import scene_extent, split_train_test
-from core.splat.poses import (PoseConfig, align_camera, gauge_to_initial, perturb, se3_exp, se3_log,
-                              twist_scale)
+from core.splat.poses import PoseConfig, fit_pose, gauge_to_initial, perturb, pose_corrections, se3_log
 from core.splat.strategy import DensifyConfig
 from core.splat.trainer import TrainConfig, Trainer
 
@@ -117,7 +115,13 @@ def shared_rotation(cams: dict, truth: dict) -> np.ndarray:
     names = sorted(set(cams) & set(truth))
     est, true = np.stack([cams[n] for n in names]), np.stack([truth[n] for n in names])
     aligned, _ = gauge_to_initial(est, true)
-    return np.rad2deg(se3_log(aligned @ np.linalg.inv(true))[:, :3].mean(0))
+    return camera_frame_rotations(aligned, true).mean(0)
+
+
+def camera_frame_rotations(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``[C, 3]`` degrees: the rotation vector ω of each ``est = exp(ω, ν) · ref`` (cam_from_world
+    ``[C, 4, 4]``), in the camera's own frame."""
+    return np.rad2deg(se3_log(est @ np.linalg.inv(ref))[:, :3])
 
 
 def refined_cams(trainer: Trainer) -> dict:
@@ -189,26 +193,21 @@ def town_rows(args) -> list[dict]:
 
 
 def localization_floor(trainer: Trainer, every: int = 4, iters: int = 4) -> dict:
-    """Every ``every``-th training camera fitted alone (``align_camera``: Levenberg–Marquardt,
+    """Every ``every``-th training camera fitted alone (``fit_pose``: Levenberg–Marquardt,
     blur 2 px then none, the Gaussians frozen) from its true pose against ``trainer``'s model,
     trained on the true poses: how far from the truth the best pose for such a model lies,
     which no refinement that trains a model like it can beat. Returns the median rotation
     (degrees) and centre shift (% of the extent), and the mean of the fitted rotations in the
     cameras' own frames (x right, y down, z forward; degrees): the part all cameras share."""
     render = trainer.frozen_render()
-    scale = twist_scale(trainer.extent)
-    rot, shift, omega = [], [], []
-    for view in trainer.train_views[::every]:
-        w, h, V = view.camera.width, view.camera.height, view.cam_from_world
-        x = align_camera(lambda K, V, w=w, h=h: render(K, V, w, h), view.K, V, view.image,
-                         torch.zeros(6, dtype=torch.float64), trainer.extent, iters)
-        fitted = se3_exp(x * scale).numpy() @ V.double().numpy()
-        omega.append(np.rad2deg(x[:3].numpy()))
-        rot.append(float(np.linalg.norm(omega[-1])))
-        shift.append(float(np.linalg.norm(np.linalg.inv(fitted)[:3, 3] - np.linalg.inv(V.double().numpy())[:3, 3])))
-    return dict(cameras=len(rot), rot_median=float(np.median(rot)),
-                shift_median_pct=float(100 * np.median(shift) / trainer.extent),
-                mean_rotation_cam_deg=np.mean(omega, 0).tolist())
+    views = trainer.train_views[::every]
+    fitted = np.stack([fit_pose(lambda K, V, v=v: render(K, V, v.camera.width, v.camera.height), v.K,
+                                v.cam_from_world, v.image, trainer.extent, iters).double().numpy() for v in views])
+    true = np.stack([v.cam_from_world.double().numpy() for v in views])
+    moved = pose_corrections(fitted, true, trainer.extent)
+    return dict(cameras=len(views), rot_median=float(np.median(moved["rotation_deg"])),
+                shift_median_pct=float(np.median(moved["center_pct_extent"])),
+                mean_rotation_cam_deg=camera_frame_rotations(fitted, true).mean(0).tolist())
 
 
 def score(trainer: Trainer, args) -> dict:
