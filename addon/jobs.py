@@ -212,6 +212,7 @@ class TrainRequest:
     workers: int = 1  # N worker processes of blockwise training; passed as --workers only when > 1
     extra: tuple[str, ...] = ()  # further ``python -m core train`` options, e.g. ("--init-points", "5000")
     refine_poses: bool = False  # --refine-poses: the cameras optimised too (OUT/cameras)
+    random_background: bool = False  # --random-background: photos with alpha leave no background haze
 
     def argv(self, python: Path | str) -> list[str]:
         cmd = [str(python), "-m", "core", "train", "--scene", str(self.scene_dir), "--out", str(self.out_dir),
@@ -222,6 +223,8 @@ class TrainRequest:
             cmd += ["--workers", str(self.workers)]
         if self.refine_poses:
             cmd += ["--refine-poses"]
+        if self.random_background:
+            cmd += ["--random-background"]
         return cmd + list(self.extra)
 
     @property

@@ -65,6 +65,7 @@ class TESSERA_PT_train(SidebarPanel, bpy.types.Panel):
         row.prop(settings, "blocks")
         row.prop(settings, "workers")
         col.prop(settings, "refine_cameras")
+        col.prop(settings, "random_background")
         col.prop(settings, "extra_args")
         draw_job(layout, job, "tessera.train_gaussians", "PLAY")
 

@@ -41,6 +41,11 @@ class TESSERA_PG_train(bpy.types.PropertyGroup):
         name="Refine Cameras", default=False,
         description="Optimise the camera poses with the Gaussians; when training ends, the scene's cameras "
                     "of the training photos move to the refined poses (the originals kept on the camera)")
+    random_background: bpy.props.BoolProperty(
+        name="Random Background", default=False,
+        description="For photos with alpha (objects on transparent backgrounds): train on a random "
+                    "background colour each step, so that the splats hold no haze of the background "
+                    "colour where the photos are transparent")
     extra_args: bpy.props.StringProperty(
         name="Options", description="More options for 'python -m core train', e.g. --init-points 5000")
 
@@ -56,7 +61,8 @@ class TESSERA_PG_train(bpy.types.PropertyGroup):
             extra = tuple(shlex.split(self.extra_args))
         except ValueError as e:
             raise TesseraError(f"cannot read the training options {self.extra_args!r}: {e}") from None
-        return TrainRequest(scene, out, self.steps, self.blocks, self.workers, extra, self.refine_cameras)
+        return TrainRequest(scene, out, self.steps, self.blocks, self.workers, extra, self.refine_cameras,
+                            self.random_background)
 
 
 # core's SfM methods for the menu, the default first

@@ -51,6 +51,10 @@ class TrainConfig:
     steps: int = field(30_000, "training steps", ge=1)
     downscale: float = field(1.0, "divide image width and height by this", gt=0)
     background: Background = field(Background.WHITE, "background colour")
+    random_background: bool = field(False, "photos with alpha: train on a random background colour each step "
+                                           "(the photo recomposited from its alpha), so that no background-"
+                                           "coloured haze is learnt where the photos are transparent; "
+                                           "evaluation and outputs stay on --background")
     seed: int = field(0, "seed of view order, initialisation and splits")
     sh_degree: int = field(3, "final SH degree", ge=0, le=3)
     sh_every: int = field(1000, "steps between SH degree increases", ge=1)
@@ -123,6 +127,15 @@ def _view_on(view: View, device: torch.device) -> View:
     return replace(view, image=view.image.to(device), alpha=alpha, mask=mask)
 
 
+def _require_alpha(views: list[View]) -> None:
+    """``TesseraError`` naming the first photo without an alpha channel (random background)."""
+    for v in views:
+        if v.alpha is None:
+            where = v.frame.image_path if v.frame is not None else v.name
+            raise TesseraError("--random-background needs photos with an alpha channel; this one has none",
+                               where)
+
+
 class Trainer:
     def __init__(self, cfg: TrainConfig, train_views: list[View] | None = None,
                  test_views: list[View] | None = None, init=None, tags: torch.Tensor | None = None,
@@ -140,6 +153,8 @@ class Trainer:
             test_views = load_views(scene, cfg.downscale, bg, test_f)
         if not train_views:
             raise TesseraError("no training views", cfg.scene)
+        if cfg.random_background:
+            _require_alpha(train_views)
         self.train_views = [_view_on(v, self.device) for v in train_views]
         self.test_views = [_view_on(v, self.device) for v in test_views or []]
         self.extent = scene_extent([v.camera for v in train_views])
@@ -221,12 +236,24 @@ class Trainer:
                 return self.poses.camera(index, K, V)
         return K, V
 
-    def render(self, view: View, sh_degree: int | None = None, index: int | None = None):
+    def render(self, view: View, sh_degree: int | None = None, index: int | None = None,
+               background: torch.Tensor | None = None):
         p = self.params
         degree = self.cfg.sh_degree if sh_degree is None else sh_degree
         K, V = self.camera(view, index)
+        bg = self.bg if background is None else background
         return rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
-                         K, V, view.camera.width, view.camera.height, background=self.bg, sh_degree=degree)
+                         K, V, view.camera.width, view.camera.height, background=bg, sh_degree=degree)
+
+    def step_background(self, step: int, view: View) -> tuple[torch.Tensor, torch.Tensor]:
+        """(background ``[3]``, target ``[H, W, 3]``) of a training step: ``--background``
+        and the photo as loaded, or with ``random_background`` a colour drawn from (seed, step)
+        (the same after a resume) and the photo recomposited on it from its alpha."""
+        if not self.cfg.random_background:
+            return self.bg, view.image
+        gen = torch.Generator().manual_seed(self.cfg.seed * 1_000_003 + step)
+        bg = torch.rand(3, generator=gen).to(self.device)
+        return bg, view.image + (bg - self.bg) * (1.0 - view.alpha)[..., None]
 
     def sh_degree_at(self, step: int) -> int:
         hold = self.cfg.pose.sh_hold if self.poses is not None else 0
@@ -259,20 +286,21 @@ class Trainer:
         for opt in self._all_optimizers():
             opt.zero_grad(set_to_none=True)
         self._set_lrs(s)
-        out = self.render(view, self.sh_degree_at(s), index)
+        bg, target = self.step_background(s, view)
+        out = self.render(view, self.sh_degree_at(s), index, bg)
         self.strategy.pre_backward(out)
-        loss = self.loss(out.rgb, view.image, s, view.mask)
+        loss = self.loss(out.rgb, target, s, view.mask)
         loss.backward()
         for opt in self.optimizers.values():
             opt.step()
         if self.poses is not None:
-            self._pose_update(index, view, out, s)
+            self._pose_update(index, view, out, s, target)
         self.step_count = s + 1
         if self.poses is not None and self.step_count in self.sweep_steps():
             self.pose_sweep()
         refined = self.strategy.post_backward(self.step_count, self.params, self.optimizers, out,
                                               view.camera.width, view.camera.height)
-        rgb, image = out.rgb.detach(), view.image
+        rgb, image = out.rgb.detach(), target
         if view.mask is not None:  # the pixels it learnt from
             rgb, image = rgb[view.mask], image[view.mask]
         rec = StepRecord(self.step_count, loss.item(), psnr(rgb, image),
@@ -280,10 +308,10 @@ class Trainer:
         self.log.append(rec)
         return rec
 
-    def _pose_update(self, index: int, view: View, out, step: int) -> None:
+    def _pose_update(self, index: int, view: View, out, step: int, target: torch.Tensor) -> None:
         if self.pose_solver is PoseSolver.DIRECT:
             K = self.camera(view, index)[0].detach()
-            self.poses.direct_update(index, out, view.image, K, step)
+            self.poses.direct_update(index, out, target, K, step)
         else:
             self.poses.step(step)
 
@@ -394,7 +422,8 @@ class Trainer:
         if self.poses is not None and state.get("poses") is not None:
             self.poses.load_state_dict(state["poses"])
 
-    RESUME_KEYS = ("scene", "downscale", "sh_degree", "seed", "background", "test_every", "refine_poses")
+    RESUME_KEYS = ("scene", "downscale", "sh_degree", "seed", "background", "random_background", "test_every",
+                   "refine_poses")
 
     def _check_resumable(self, state: dict, path: Path) -> None:
         """The checkpoint was written by this scene and these settings, at or before --steps."""

@@ -98,6 +98,8 @@ def test_train_request_command_line(jobs, tmp_path):
     assert argv[argv.index("--steps") + 1] == "20" and "--progress-json" in argv and "--resume" in argv
     assert argv[argv.index("--blocks") + 1] == "4" and argv[argv.index("--workers") + 1] == "2"
     assert argv[-2:] == ["--seed", "3"]
-    assert "--blocks" not in jobs.TrainRequest(tmp_path, tmp_path).argv("py")
+    plain = jobs.TrainRequest(tmp_path, tmp_path).argv("py")
+    assert "--blocks" not in plain and "--random-background" not in plain
+    assert "--random-background" in jobs.TrainRequest(tmp_path, tmp_path, random_background=True).argv("py")
     assert req.result == tmp_path / "o" / "gaussians.ply"
     json.dumps(argv)  # plain strings

@@ -172,3 +172,13 @@ def test_refine_cameras_moves_the_scene_cameras_and_keeps_the_originals(tessera,
     finally:
         bpy.context.scene.tessera_train.refine_cameras = False
         remove_objects(object_names() - before_names)
+
+
+def test_random_background_checkbox_reaches_the_training_command(tessera, scene_dir, tmp_path):
+    configure(scene_dir, tmp_path / "out", steps=5, random_background=True)
+    try:
+        req = bpy.context.scene.tessera_train.request()
+        assert "--random-background" in req.argv("py")
+    finally:
+        bpy.context.scene.tessera_train.random_background = False
+    assert "--random-background" not in bpy.context.scene.tessera_train.request().argv("py")

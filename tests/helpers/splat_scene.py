@@ -43,9 +43,10 @@ def nadir_cameras(n_views: int, size: int) -> list[Camera]:
 
 
 def make_scene(root: Path, n_views: int = 10, size: int = 32, seed: int = 0, points: bool = False,
-               layout: str = "object") -> Path:
+               layout: str = "object", alpha: bool = False) -> Path:
     """``root`` with images/ and transforms.json (every 5th view in the test split); with
-    ``points``, a sparse/0 COLMAP model whose points are the true means plus noise."""
+    ``points``, a sparse/0 COLMAP model whose points are the true means plus noise; with
+    ``alpha``, RGBA photos (transparent where no Gaussian is) instead of RGB on white."""
     from PIL import Image
 
     g = ground_truth(seed=seed) if layout == "object" else strip_ground_truth(seed=seed)
@@ -60,10 +61,14 @@ def make_scene(root: Path, n_views: int = 10, size: int = 32, seed: int = 0, poi
         out = rasterize(t["means"], t["quats"], t["log_scales"], t["opacity_logits"], t["sh"],
                         torch.tensor(cam.K, dtype=torch.float32),
                         torch.tensor(cam.cam_from_world, dtype=torch.float32), size, size,
-                        background=torch.ones(3))
+                        background=torch.zeros(3) if alpha else torch.ones(3))
         path = root / "images" / f"{i:03d}.png"
         path.parent.mkdir(parents=True, exist_ok=True)
-        Image.fromarray((out.rgb.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8)).save(path)
+        pixels = out.rgb.clamp(0, 1).numpy()
+        if alpha:  # straight (unpremultiplied) colour beside its alpha
+            a = out.alpha.reshape(size, size, 1).clamp(0, 1).numpy()
+            pixels = np.concatenate([np.where(a > 1e-3, pixels / np.maximum(a, 1e-3), 0).clip(0, 1), a], -1)
+        Image.fromarray((pixels * 255 + 0.5).astype(np.uint8)).save(path)
         frames.append(Frame(path, cam, "test" if i % 5 == 0 else "train"))
     write_transforms(root / "transforms.json", frames)
     if points:

@@ -11,6 +11,7 @@ import torch
 
 from core.io.ply import read_ply
 from core.splat.evaluate import EvalConfig, evaluate_file
+from core.splat.render import rasterize
 from core.splat.strategy import DefaultStrategy, DensifyConfig
 from core.splat.trainer import TrainConfig, Trainer, train
 from tests.conftest import ROOT
@@ -39,6 +40,44 @@ def test_training_improves_held_out_psnr(scene, tmp_path):
     after = trainer.evaluate()
     assert after["views"] == 2
     assert after["psnr"] > before + 3.0, (before, after)
+
+
+def background_haze(trainer) -> float:
+    """Mean rendered alpha over the training photos' pixels 3 px or more from anything
+    opaque (photo alpha, dilated by 3 px, below 0.02)."""
+    p = {n: t.detach() for n, t in trainer.params.items()}
+    haze = []
+    for v in trainer.train_views:
+        out = rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
+                        v.K, v.cam_from_world, v.camera.width, v.camera.height, background=trainer.bg, sh_degree=1)
+        far = torch.nn.functional.max_pool2d(v.alpha[None, None], 7, 1, 3)[0, 0] < 0.02
+        haze.append(out.alpha.reshape(v.alpha.shape)[far])
+    return float(torch.cat(haze).mean())
+
+
+def test_random_background_learns_no_haze_where_the_photos_are_transparent(tmp_path):
+    scene = make_scene(tmp_path / "scene", alpha=True)
+    haze, psnr = {}, {}
+    for flag in (False, True):  # many random initial points, no opacity reset: haze to remove
+        cfg = config(scene, tmp_path / str(flag), steps=400, init_points=2000, random_background=flag,
+                     densify=DensifyConfig(refine_start=10, refine_every=10, reset_every=10_000, refine_stop=200))
+        trainer = Trainer(cfg)
+        assert trainer.train_views[0].alpha is not None
+        while trainer.step_count < cfg.steps:
+            trainer.step()
+        haze[flag], psnr[flag] = background_haze(trainer), trainer.evaluate()["psnr"]
+    assert haze[False] > 0.15, haze  # on white, white haze costs nothing: it stays
+    assert haze[True] < 0.3 * haze[False], haze
+    assert psnr[True] > psnr[False] - 2.0, psnr  # scored on white, where the other was trained
+
+
+def test_random_background_on_photos_without_alpha_is_one_line_exit_2(scene, tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "core", "train", "--scene", str(scene), "--out", str(out),
+                        "--steps", "5", "--random-background"], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 2, r.stderr
+    assert "alpha channel" in r.stderr and ".png" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
 
 
 def test_resume_is_exact(scene, tmp_path):
