@@ -95,8 +95,8 @@ def train_field(scene: Path, out: Path, args, steps: int | None = None, init: Pa
                if init is None else
                DensifyConfig(refine_start=10 ** 9, refine_stop=0, reset_every=10 ** 9))  # fine-tune: no growth
     cfg = TrainConfig(scene=scene, out=out, steps=steps, downscale=downscale or args.downscale, background="white",
-                      init_points=args.init_points, checkpoint_every=10 ** 9, init=init,
-                      densify=densify)
+                      random_background=getattr(args, "random_background", False), init_points=args.init_points,
+                      checkpoint_every=10 ** 9, init=init, densify=densify)
     t0 = time.perf_counter()
     train(cfg)
     return out / "gaussians.ply", time.perf_counter() - t0
@@ -284,6 +284,8 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--finetune-steps", type=int, default=1000)
     ap.add_argument("--cases", default="lego,lego_scale,pairs")
+    ap.add_argument("--random-background", action="store_true",
+                    help="train every field with --random-background (no white haze where photos are transparent)")
     ap.add_argument("--pairs", type=int, default=30, help="datagen objects (test split, held-out categories)")
     ap.add_argument("--pair-views", type=int, default=40)
     ap.add_argument("--pair-resolution", type=int, default=96)

@@ -1,6 +1,7 @@
 """3DGS training on NeRF-synthetic lego at 200×200 (white background, every 8th view held
 out): held-out PSNR/SSIM during training, seconds per step, and the background haze: the
-mean rendered alpha over the held-out photos' pixels 3 px or more from anything opaque.
+mean rendered alpha over the held-out photos' pixels more than 3 px from any pixel the
+photo does not show as transparent (``core.splat.evaluate.background_haze``).
 
     .venv/bin/python -m benchmarks.train_lego [--steps 5000] [--out out/bench_lego]
         [--downscale 4] [--backgrounds white,random]
@@ -19,27 +20,16 @@ import json
 import time
 from pathlib import Path
 
-import torch
-
 from core.splat.strategy import DensifyConfig
-from core.splat.render import rasterize
+from core.splat.evaluate import background_haze
 from core.splat.trainer import TrainConfig, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def haze(trainer: Trainer) -> float:
-    """Mean rendered alpha over the held-out photos' pixels whose alpha, dilated by 3 px, is
-    below 0.02: background haze the photos do not hold."""
-    p = {n: t.detach() for n, t in trainer.params.items()}
-    vals = []
-    with torch.no_grad():
-        for v in trainer.in_training_frame(trainer.test_views):
-            out = rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
-                            v.K, v.cam_from_world, v.camera.width, v.camera.height, background=trainer.bg)
-            far = torch.nn.functional.max_pool2d(v.alpha[None, None], 7, 1, 3)[0, 0] < 0.02
-            vals.append(out.alpha.reshape(v.alpha.shape)[far])
-    return float(torch.cat(vals).mean())
+    """``background_haze`` of the model on the held-out photos."""
+    return background_haze(trainer.params, trainer.in_training_frame(trainer.test_views), trainer.bg)
 
 
 def run(args, background: str) -> list[dict]:

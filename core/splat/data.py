@@ -31,6 +31,22 @@ class View:
         return torch.tensor(self.camera.cam_from_world, dtype=torch.float32)
 
 
+def has_alpha_mode(im) -> bool:
+    """Whether a PIL image carries transparency: an alpha band, or a palette with one."""
+    return im.mode in ("RGBA", "LA") or (im.mode == "P" and "transparency" in im.info)
+
+
+def photo_has_alpha(path) -> bool:
+    """``has_alpha_mode`` of the photo at ``path``, reading its header only."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            return has_alpha_mode(im)
+    except (OSError, UnidentifiedImageError) as e:
+        raise TesseraError(f"cannot read image: {e}", path) from None
+
+
 def load_image(path, size: tuple[int, int], background: np.ndarray,
                declared: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """RGB float [H, W, 3] resized to ``size`` (W, H), RGBA composited on ``background``;
@@ -45,7 +61,7 @@ def load_image(path, size: tuple[int, int], background: np.ndarray,
     if declared is not None and im.size != tuple(declared):
         raise TesseraError(f"image is {im.size[0]}x{im.size[1]} but its camera declares "
                            f"{declared[0]}x{declared[1]} (it would be stretched)", path)
-    im = im.convert("RGBA") if im.mode in ("RGBA", "LA", "P") else im.convert("RGB")
+    im = im.convert("RGBA") if has_alpha_mode(im) else im.convert("RGB")
     if im.size != tuple(size):
         im = im.resize(size, Image.LANCZOS)
     a = np.asarray(im, dtype=np.float32) / 255.0

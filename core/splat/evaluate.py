@@ -69,6 +69,22 @@ def plot_curve(log: list[dict], path: Path) -> None:
 
 
 @torch.no_grad()
+def background_haze(params: dict, views, background: torch.Tensor, margin: int = 3) -> float:
+    """Mean rendered alpha of the Gaussians ``params`` (trainer names) over the pixels of
+    ``views`` (photos with alpha) that lie more than ``margin`` px (Chebyshev) from every pixel
+    whose photo alpha is 0.02 or more: haze where the photos show only background."""
+    p = {n: t.detach() for n, t in params.items()}
+    vals = []
+    for v in views:
+        out = rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
+                        v.K, v.cam_from_world, v.camera.width, v.camera.height, background=background)
+        k = 2 * margin + 1
+        far = torch.nn.functional.max_pool2d(v.alpha[None, None], k, 1, margin)[0, 0] < 0.02  # [H, W]
+        vals.append(out.alpha.reshape(v.alpha.shape)[far])
+    return float(torch.cat(vals).mean())
+
+
+@torch.no_grad()
 def evaluate_file(cfg: EvalConfig) -> dict:
     validate(cfg)
     background = background_of(cfg.background)

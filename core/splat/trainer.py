@@ -26,7 +26,7 @@ from ..io.outdir import claim_output
 from ..io.ply import read_ply, write_ply
 from ..io.scene import read_scene
 from .choices import Background, Device, PoseSolver
-from .data import View, load_views, scene_extent, split_train_test
+from .data import View, load_views, photo_has_alpha, scene_extent, split_train_test
 from .loss import photometric_loss, psnr, ssim
 from .model import gaussians_from_params, init_from_points, params_from_gaussians, random_points_in_view
 from .poses import CameraPoses, PoseConfig, align_camera, blur
@@ -127,13 +127,26 @@ def _view_on(view: View, device: torch.device) -> View:
     return replace(view, image=view.image.to(device), alpha=alpha, mask=mask)
 
 
+NO_ALPHA = ("--random-background needs photos with an alpha channel and this one has none: "
+            "drop --random-background or give photos with alpha")
+
+
 def _require_alpha(views: list[View]) -> None:
     """``TesseraError`` naming the first photo without an alpha channel (random background)."""
     for v in views:
         if v.alpha is None:
-            where = v.frame.image_path if v.frame is not None else v.name
-            raise TesseraError("--random-background needs photos with an alpha channel; this one has none",
-                               where)
+            raise TesseraError(NO_ALPHA, v.frame.image_path if v.frame is not None else v.name)
+
+
+def check_random_background(cfg: TrainConfig) -> None:
+    """With ``random_background``: every training photo of the scene has alpha (headers only),
+    checked before anything is written or spawned; ``TesseraError`` naming the first that has not."""
+    if not cfg.random_background:
+        return
+    train_frames, _ = split_train_test(read_scene(cfg.scene, load_points=False), cfg.test_every)
+    for f in train_frames:
+        if not photo_has_alpha(f.image_path):
+            raise TesseraError(NO_ALPHA, f.image_path)
 
 
 class Trainer:
@@ -238,6 +251,8 @@ class Trainer:
 
     def render(self, view: View, sh_degree: int | None = None, index: int | None = None,
                background: torch.Tensor | None = None):
+        """The view rendered (training view ``index`` at its refined pose) on ``background``
+        ``[3]`` (default: ``--background``)."""
         p = self.params
         degree = self.cfg.sh_degree if sh_degree is None else sh_degree
         K, V = self.camera(view, index)
@@ -248,11 +263,12 @@ class Trainer:
     def step_background(self, step: int, view: View) -> tuple[torch.Tensor, torch.Tensor]:
         """(background ``[3]``, target ``[H, W, 3]``) of a training step: ``--background``
         and the photo as loaded, or with ``random_background`` a colour drawn from (seed, step)
-        (the same after a resume) and the photo recomposited on it from its alpha."""
+        (the same after a resume) and the photo recomposited on it from its alpha ``[H, W]``:
+        photo = C + bg₀(1 − α) as loaded, so C + bg(1 − α) = photo + (bg − bg₀)(1 − α)."""
         if not self.cfg.random_background:
             return self.bg, view.image
-        gen = torch.Generator().manual_seed(self.cfg.seed * 1_000_003 + step)
-        bg = torch.rand(3, generator=gen).to(self.device)
+        colour = np.random.default_rng((self.cfg.seed, step)).random(3, dtype=np.float32)
+        bg = torch.from_numpy(colour).to(self.device)
         return bg, view.image + (bg - self.bg) * (1.0 - view.alpha)[..., None]
 
     def sh_degree_at(self, step: int) -> int:
@@ -427,7 +443,8 @@ class Trainer:
 
     def _check_resumable(self, state: dict, path: Path) -> None:
         """The checkpoint was written by this scene and these settings, at or before --steps."""
-        saved, now = state.get("config") or {}, to_jsonable(self.cfg)
+        saved, now = dict(state.get("config") or {}), to_jsonable(self.cfg)
+        saved.setdefault("random_background", False)  # checkpoints from before the option
         same = lambda k: (str(Path(saved[k]).resolve()) == str(Path(now[k]).resolve()) if k == "scene"  # noqa: E731
                           else saved[k] == now[k])
         diff = [f"--{k.replace('_', '-')} {saved[k]} (now {now[k]})" for k in self.RESUME_KEYS
@@ -472,6 +489,7 @@ def train(cfg: TrainConfig) -> Trainer:
         from .kernels import set_threads
 
         set_threads(cfg.threads)
+    check_random_background(cfg)
     with claim_output(cfg.out, "train", [cfg.scene] + ([cfg.init] if cfg.init else [])):
         return _train(cfg)
 

@@ -66,8 +66,9 @@ def make_scene(root: Path, n_views: int = 10, size: int = 32, seed: int = 0, poi
         path.parent.mkdir(parents=True, exist_ok=True)
         pixels = out.rgb.clamp(0, 1).numpy()
         if alpha:  # straight (unpremultiplied) colour beside its alpha
-            a = out.alpha.reshape(size, size, 1).clamp(0, 1).numpy()
-            pixels = np.concatenate([np.where(a > 1e-3, pixels / np.maximum(a, 1e-3), 0).clip(0, 1), a], -1)
+            opacity = out.alpha.reshape(size, size, 1).clamp(0, 1).numpy()
+            straight = np.where(opacity > 1e-3, pixels / np.maximum(opacity, 1e-3), 0).clip(0, 1)
+            pixels = np.concatenate([straight, opacity], -1)
         Image.fromarray((pixels * 255 + 0.5).astype(np.uint8)).save(path)
         frames.append(Frame(path, cam, "test" if i % 5 == 0 else "train"))
     write_transforms(root / "transforms.json", frames)

@@ -10,8 +10,7 @@ import pytest
 import torch
 
 from core.io.ply import read_ply
-from core.splat.evaluate import EvalConfig, evaluate_file
-from core.splat.render import rasterize
+from core.splat.evaluate import EvalConfig, background_haze, evaluate_file
 from core.splat.strategy import DefaultStrategy, DensifyConfig
 from core.splat.trainer import TrainConfig, Trainer, train
 from tests.conftest import ROOT
@@ -21,6 +20,11 @@ from tests.helpers.splat_scene import make_scene
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     return make_scene(tmp_path_factory.mktemp("scene"))
+
+
+@pytest.fixture(scope="module")
+def alpha_scene(tmp_path_factory):
+    return make_scene(tmp_path_factory.mktemp("alpha_scene"), alpha=True)
 
 
 def config(scene, out, **kw):
@@ -42,21 +46,22 @@ def test_training_improves_held_out_psnr(scene, tmp_path):
     assert after["psnr"] > before + 3.0, (before, after)
 
 
-def background_haze(trainer) -> float:
-    """Mean rendered alpha over the training photos' pixels 3 px or more from anything
-    opaque (photo alpha, dilated by 3 px, below 0.02)."""
-    p = {n: t.detach() for n, t in trainer.params.items()}
-    haze = []
-    for v in trainer.train_views:
-        out = rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
-                        v.K, v.cam_from_world, v.camera.width, v.camera.height, background=trainer.bg, sh_degree=1)
-        far = torch.nn.functional.max_pool2d(v.alpha[None, None], 7, 1, 3)[0, 0] < 0.02
-        haze.append(out.alpha.reshape(v.alpha.shape)[far])
-    return float(torch.cat(haze).mean())
+def test_step_background_recomposites_the_photo_on_a_colour_fixed_by_seed_and_step(alpha_scene, tmp_path):
+    scene = alpha_scene
+    trainer = Trainer(config(scene, tmp_path / "out", random_background=True))
+    view = trainer.train_views[0]
+    bg, target = trainer.step_background(7, view)
+    assert torch.equal(bg, trainer.step_background(7, view)[0]) and not torch.equal(bg, trainer.step_background(8, view)[0])
+    clear, solid = view.alpha < 1e-6, view.alpha > 1 - 1e-6
+    assert clear.any() and solid.any()
+    torch.testing.assert_close(target[clear], bg.expand(int(clear.sum()), 3))  # transparent: the colour
+    torch.testing.assert_close(target[solid], view.image[solid])  # opaque: the photo
+    plain = Trainer(config(scene, tmp_path / "plain"))
+    assert plain.step_background(7, plain.train_views[0])[1] is plain.train_views[0].image
 
 
-def test_random_background_learns_no_haze_where_the_photos_are_transparent(tmp_path):
-    scene = make_scene(tmp_path / "scene", alpha=True)
+def test_random_background_learns_no_haze_where_the_photos_are_transparent(alpha_scene, tmp_path):
+    scene = alpha_scene
     haze, psnr = {}, {}
     for flag in (False, True):  # many random initial points, no opacity reset: haze to remove
         cfg = config(scene, tmp_path / str(flag), steps=400, init_points=2000, random_background=flag,
@@ -65,23 +70,27 @@ def test_random_background_learns_no_haze_where_the_photos_are_transparent(tmp_p
         assert trainer.train_views[0].alpha is not None
         while trainer.step_count < cfg.steps:
             trainer.step()
-        haze[flag], psnr[flag] = background_haze(trainer), trainer.evaluate()["psnr"]
+        haze[flag] = background_haze(trainer.params, trainer.train_views, trainer.bg)
+        psnr[flag] = trainer.evaluate()["psnr"]
     assert haze[False] > 0.15, haze  # on white, white haze costs nothing: it stays
     assert haze[True] < 0.3 * haze[False], haze
     assert psnr[True] > psnr[False] - 2.0, psnr  # scored on white, where the other was trained
 
 
-def test_random_background_on_photos_without_alpha_is_one_line_exit_2(scene, tmp_path):
+@pytest.mark.parametrize("extra", [[], ["--blocks", "2", "--workers", "2"]])
+def test_random_background_on_photos_without_alpha_is_one_line_exit_2(scene, tmp_path, extra):
     out = tmp_path / "run"
+    out.mkdir()  # an empty folder the user made: left as it was
     r = subprocess.run([sys.executable, "-m", "core", "train", "--scene", str(scene), "--out", str(out),
-                        "--steps", "5", "--random-background"], cwd=ROOT, capture_output=True, text=True)
+                        "--steps", "5", "--random-background", *extra], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 2, r.stderr
     assert "alpha channel" in r.stderr and ".png" in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    assert not out.exists()
+    assert list(out.iterdir()) == []
 
 
-def test_resume_is_exact(scene, tmp_path):
-    cfg = config(scene, tmp_path / "a")
+@pytest.mark.parametrize("random_background", [False, True])
+def test_resume_is_exact(scene, alpha_scene, tmp_path, random_background):
+    cfg = config(alpha_scene if random_background else scene, tmp_path / "a", random_background=random_background)
     straight = train(cfg)
     interrupted = Trainer(cfg)  # the same run, stopped at step 40 ...
     for _ in range(40):
