@@ -95,7 +95,7 @@ def train_field(scene: Path, out: Path, args, steps: int | None = None, init: Pa
                if init is None else
                DensifyConfig(refine_start=10 ** 9, refine_stop=0, reset_every=10 ** 9))  # fine-tune: no growth
     cfg = TrainConfig(scene=scene, out=out, steps=steps, downscale=downscale or args.downscale, background="white",
-                      random_background=getattr(args, "random_background", False), init_points=args.init_points,
+                      random_background=args.random_background, init_points=args.init_points,
                       checkpoint_every=10 ** 9, init=init, densify=densify)
     t0 = time.perf_counter()
     train(cfg)

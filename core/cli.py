@@ -30,11 +30,10 @@ def _demo(args) -> int:
 def _train(args) -> int:
     from .blocks.config import BlockwiseConfig
     from .config import dataclass_from_args, validate
-    from .splat.trainer import check_random_background, train, training_device
+    from .splat.trainer import train, training_device
 
     bcfg = dataclass_from_args(BlockwiseConfig, args)
     validate(bcfg)  # every option, the blockwise ones too, before any work
-    check_random_background(bcfg.train)  # photos without alpha fail now, before any output or worker
     if bcfg.blockwise:
         return _train_blocks(bcfg)
     cfg = bcfg.train

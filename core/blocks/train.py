@@ -37,7 +37,7 @@ from ..splat.data import load_views, split_train_test
 from ..splat.model import PARAM_NAMES, gaussians_from_params, init_from_points
 from ..splat.choices import Device
 from ..splat.snapshots import Snapshots
-from ..splat.trainer import StepRecord, Trainer, TrainHooks, background_of
+from ..splat.trainer import StepRecord, Trainer, TrainHooks, background_of, check_random_background
 from .config import BlockwiseConfig
 from .consensus import BlockDual, Consensus, Weighting, shared_width, unflatten
 from .partition import Block, Partition, partition
@@ -453,6 +453,7 @@ def train_blocks(cfg: BlockwiseConfig) -> Path:
     if Device(cfg.train.device) is not Device.CPU:
         raise TesseraError(f"blockwise training (--blocks/--workers > 1) runs on the CPU only, "
                            f"not --device {cfg.train.device}: use --device cpu")
+    check_random_background(cfg.train)  # photos without alpha fail before any output or worker
     if cfg.own_pixels and cfg.train.refine_poses:
         raise TesseraError("--own-pixels with --refine-poses is not supported: the pose steps read whole photos, "
                            "the Gaussians only the block's own pixels; drop one of them")

@@ -47,8 +47,7 @@ def test_training_improves_held_out_psnr(scene, tmp_path):
 
 
 def test_step_background_recomposites_the_photo_on_a_colour_fixed_by_seed_and_step(alpha_scene, tmp_path):
-    scene = alpha_scene
-    trainer = Trainer(config(scene, tmp_path / "out", random_background=True))
+    trainer = Trainer(config(alpha_scene, tmp_path / "out", random_background=True))
     view = trainer.train_views[0]
     bg, target = trainer.step_background(7, view)
     assert torch.equal(bg, trainer.step_background(7, view)[0]) and not torch.equal(bg, trainer.step_background(8, view)[0])
@@ -56,15 +55,14 @@ def test_step_background_recomposites_the_photo_on_a_colour_fixed_by_seed_and_st
     assert clear.any() and solid.any()
     torch.testing.assert_close(target[clear], bg.expand(int(clear.sum()), 3))  # transparent: the colour
     torch.testing.assert_close(target[solid], view.image[solid])  # opaque: the photo
-    plain = Trainer(config(scene, tmp_path / "plain"))
+    plain = Trainer(config(alpha_scene, tmp_path / "plain"))
     assert plain.step_background(7, plain.train_views[0])[1] is plain.train_views[0].image
 
 
 def test_random_background_learns_no_haze_where_the_photos_are_transparent(alpha_scene, tmp_path):
-    scene = alpha_scene
     haze, psnr = {}, {}
     for flag in (False, True):  # many random initial points, no opacity reset: haze to remove
-        cfg = config(scene, tmp_path / str(flag), steps=400, init_points=2000, random_background=flag,
+        cfg = config(alpha_scene, tmp_path / str(flag), steps=400, init_points=2000, random_background=flag,
                      densify=DensifyConfig(refine_start=10, refine_every=10, reset_every=10_000, refine_stop=200))
         trainer = Trainer(cfg)
         assert trainer.train_views[0].alpha is not None
