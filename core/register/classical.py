@@ -49,9 +49,10 @@ class Estimate:
     target_from_source: np.ndarray  # [4, 4]
     inliers: int  # RANSAC inlier correspondences
     correspondences: int
-    fitness: float  # fraction of fine source points within 0.4 v of the target after ICP
-    rmse: float  # of those
+    fitness: float  # fraction of fine source points within ``fitness_distance`` of the target after ICP
+    rmse: float  # of the ICP's last matches (within 0.4 v)
     overlap: float  # fraction of coarse source points within 1.5 v of the target
+    fitness_voxels: float = 0.4  # the distance fitness is measured at, in target voxels
 
 
 COLOR_WEIGHT = 50.0  # colour (0–1 per channel) against FPFH's three histograms of 100 each
@@ -102,6 +103,30 @@ def pick(candidates: list[np.ndarray], src: Cloud, tgt: Cloud, refine_best: int 
     return max(refined, key=score)
 
 
+def surface_thickness(points: np.ndarray, k: int = 16) -> float:
+    """The median distance of ``points [N, 3]`` to the plane of their ``k`` nearest
+    neighbours (RMS, from the smallest eigenvalue of the neighbourhood's covariance)."""
+    from scipy.spatial import cKDTree
+
+    if len(points) < k:
+        return 0.0
+    nb = points[cKDTree(points).query(points, k=k)[1]]
+    q = nb - nb.mean(1, keepdims=True)
+    smallest = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", q, q) / k)[:, 0]
+    return float(np.median(np.sqrt(np.maximum(smallest, 0))))
+
+
+def fitness_voxels(src: Cloud, tgt: Cloud) -> float:
+    """The distance, in target voxels, at which a registration's fitness is judged: three
+    times the thinner of the two surfaces' thickness, within 0.4–1 voxel. A sharp surface
+    is judged at 0.4 v (ICP's last distance); a small or short-trained field's surface is
+    a third of a voxel thick or more, and two such fields of one object, exactly aligned,
+    put only 10–25 % of their points within 0.4 v of each other (datagen pairs at 96 px)."""
+    v = tgt.voxel
+    thinner = min(surface_thickness(src.fine * (v / src.voxel)), surface_thickness(tgt.fine))
+    return float(np.clip(3 * thinner / v, 0.4, 1.0))
+
+
 def refine(src: Cloud, tgt: Cloud, coarse: np.ndarray, scale: bool, inliers: int, correspondences: int) -> Estimate:
     """ICP from a coarse ``target_from_source`` on the fine points, then the scores."""
     from scipy.spatial import cKDTree
@@ -110,6 +135,8 @@ def refine(src: Cloud, tgt: Cloud, coarse: np.ndarray, scale: bool, inliers: int
     fine = icp(src.fine, tgt.fine, coarse, [1.5 * v, 0.8 * v, 0.4 * v],
                tgt_normals=None if scale else tgt.fine_normals, scale=scale)
     T = fine.target_from_source
-    moved = src.coarse @ T[:3, :3].T + T[:3, 3]
-    d = cKDTree(tgt.coarse).query(moved, k=1)[0]
-    return Estimate(T, inliers, correspondences, fine.fitness, fine.rmse, float((d < 1.5 * v).mean()))
+    d = cKDTree(tgt.coarse).query(src.coarse @ T[:3, :3].T + T[:3, 3], k=1)[0]
+    at = fitness_voxels(src, tgt)
+    d_fine = cKDTree(tgt.fine).query(src.fine @ T[:3, :3].T + T[:3, 3], k=1)[0]
+    return Estimate(T, inliers, correspondences, float((d_fine < at * v).mean()), fine.rmse,
+                    float((d < 1.5 * v).mean()), at)

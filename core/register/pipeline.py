@@ -50,8 +50,9 @@ class RegisterConfig:
     scale: bool = field(False, "estimate a similarity (fields from separate SfM runs)")
     apply: bool = field(False, "also write source_in_target.ply and merged.ply (needs --out)")
     voxel: float = field(0.02, "voxel size as a fraction of each field's robust diagonal", gt=0, le=0.5)
-    min_fitness: float = field(0.2, "least fraction of the source surface within 0.4 voxel of the target "
-                               "after alignment to call it a success", ge=0, le=1)
+    min_fitness: float = field(0.2, "least fraction of the source surface within 0.4-1 voxel of the target "
+                               "(three times the thinner surface's thickness) after alignment to call it a "
+                               "success", ge=0, le=1)
     min_inliers: int = field(6, "least RANSAC inlier correspondences to call it a success", ge=3)
     seed: int = field(0, "RANSAC seed")
     weights: Path | None = field(None, "weights of --method learned (default: the shipped core/register/weights.pt)")
@@ -72,10 +73,12 @@ class Registration:
     correspondences: int
     voxel: float  # target voxel size (target units)
     seconds: dict  # load / sample / register
+    fitness_voxels: float = 0.4  # the distance fitness was judged at (target voxels)
 
     def to_json(self, cfg: RegisterConfig, src: Field, tgt: Field) -> dict:
         return {"target_from_source": self.target_from_source.tolist(), "method": str(self.method),
-                "scale": self.scale, "overlap": self.overlap, "fitness": self.fitness, "rmse": self.rmse,
+                "scale": self.scale, "overlap": self.overlap, "fitness": self.fitness,
+                "fitness_voxels": self.fitness_voxels, "rmse": self.rmse,
                 "inliers": self.inliers, "correspondences": self.correspondences, "voxel": self.voxel,
                 "seconds": self.seconds, "source": str(src.path), "target": str(tgt.path),
                 "cleaning": {"source": src.removed, "target": tgt.removed},
@@ -105,7 +108,7 @@ def register_fields(src: Field, tgt: Field, cfg: RegisterConfig, seconds: dict |
     seconds.update(sample=t1 - t0, register=time.perf_counter() - t1)
     reg = Registration(est.target_from_source, cfg.method, scale_of(est.target_from_source), est.overlap,
                        est.fitness, est.rmse, est.inliers, est.correspondences, v_t,
-                       {k: round(s, 3) for k, s in seconds.items()})
+                       {k: round(s, 3) for k, s in seconds.items()}, est.fitness_voxels)
     why = _failure(reg, cfg)
     if why:
         raise RegistrationFailed(f"registration failed: {why}; no transform was written "
@@ -117,8 +120,8 @@ def _failure(reg: Registration, cfg: RegisterConfig) -> str | None:
     if reg.inliers < cfg.min_inliers:
         return f"only {reg.inliers} of {reg.correspondences} feature matches agree (need {cfg.min_inliers})"
     if reg.fitness < cfg.min_fitness:
-        return (f"after alignment only {reg.fitness:.0%} of the source surface lies on the target "
-                f"(need {cfg.min_fitness:.0%})")
+        return (f"after alignment only {reg.fitness:.0%} of the source surface lies within "
+                f"{reg.fitness_voxels:.2f} voxel of the target (need {cfg.min_fitness:.0%})")
     return None
 
 

@@ -282,3 +282,44 @@ def test_colour_tells_the_flips_of_a_symmetric_shape_apart(tmp_path, seed):
     write_ply(tmp_path / "t.ply", g)
     reg = register(RegisterConfig(source=tmp_path / "s.ply", target=tmp_path / "t.ply"))
     check_inverse(reg.target_from_source, T, rot_deg=1.0, trans_frac=0.01)
+
+
+def test_surface_thickness_of_a_noisy_plane():
+    from core.register.classical import surface_thickness
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 1, (4000, 2))
+    for sigma in (0.0, 0.01, 0.02):
+        p = np.c_[xy, rng.normal(0, sigma, 4000)] if sigma else np.c_[xy, np.zeros(4000)]
+        assert 0.5 * sigma <= surface_thickness(p) <= 1.1 * sigma + 1e-9  # neighbours span ~2σ: a bit under σ
+
+
+def thick(g: Gaussians, sigma: float, seed: int) -> Gaussians:
+    """``g`` with its means scattered by ``sigma`` (a blurry trained surface)."""
+    out = cut(g, np.ones(len(g), bool))
+    out.means = (g.means + np.random.default_rng(seed).normal(0, sigma, g.means.shape)).astype(np.float32)
+    return out
+
+
+def test_thick_surfaces_are_judged_at_their_thickness(tmp_path):
+    """Two blurry fields of one object (as small, short trainings give), aligned, put few
+    points within 0.4 voxel of each other; the gate's distance follows their thickness, so
+    the pair passes a gate it fails at 0.4 voxel, while sharp fields keep the 0.4-voxel gate."""
+    from scipy.spatial import cKDTree
+
+    from core.register.classical import make_cloud
+
+    T = make_transform(rotation_from_quat([0.6, 0.2, -0.3, 0.7]), [0.3, 0.2, -0.5])
+    g = surface_field(6000)
+    v = 0.02 * DIAG
+    write_ply(tmp_path / "target.ply", thick(g, 0.6 * v, 1))
+    write_ply(tmp_path / "source.ply", thick(g, 0.6 * v, 2).transformed(T))
+    reg = register(RegisterConfig(source=tmp_path / "source.ply", target=tmp_path / "target.ply", min_fitness=0.6))
+    check_inverse(reg.target_from_source, T, rot_deg=1.5, trans_frac=0.01)
+    assert 0.6 < reg.fitness_voxels <= 1.0
+    cs, ct = (make_cloud(load_field(tmp_path / f"{n}.ply"), reg.voxel, 0.3) for n in ("source", "target"))
+    E = reg.target_from_source
+    d = cKDTree(ct.fine).query(cs.fine @ E[:3, :3].T + E[:3, 3])[0]
+    assert (d < 0.4 * reg.voxel).mean() < 0.6 <= reg.fitness  # refused at 0.4 voxel, accepted at its thickness
+    write_ply(tmp_path / "sharp.ply", g)
+    assert register(RegisterConfig(source=tmp_path / "sharp.ply", target=tmp_path / "sharp.ply")).fitness_voxels == 0.4
