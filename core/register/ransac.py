@@ -1,7 +1,6 @@
 """RANSAC over feature correspondences (the coarse stage of the classical registration).
 
-Correspondences are nearest neighbours in descriptor space (mutual ones when there are
-enough). Hypotheses are the Procrustes fits of random correspondence triplets, filtered by
+Correspondences are nearest neighbours in descriptor space, both ways. Hypotheses are the Procrustes fits of random correspondence triplets, filtered by
 the edge-length test (the three source edges and target edges agree to ``edge_ratio``, up
 to one common scale when ``scale``), scored by the number of correspondences they map
 within ``distance``; batches of hypotheses are evaluated at once (numpy), and sampling stops
@@ -27,15 +26,16 @@ class RansacResult:
     candidates: list  # the best hypotheses [4, 4], refitted, most inliers first
 
 
-def match_features(f_src: np.ndarray, f_tgt: np.ndarray, min_mutual: int = 30) -> np.ndarray:
-    """``[C, 2]`` (source, target) index pairs: nearest descriptors, mutual when at least
-    ``min_mutual`` are."""
+def match_features(f_src: np.ndarray, f_tgt: np.ndarray) -> np.ndarray:
+    """``[C, 2]`` (source, target) index pairs: each source point's nearest target
+    descriptor and each target point's nearest source descriptor, each pair once. Not
+    only the mutual ones: on fields trained from small photos (benchmarks.registration's
+    datagen pairs at 96 px) keeping only mutual matches left RANSAC without the true pose
+    on a third more pairs (47 % success against 67 %)."""
     s2t = cKDTree(f_tgt).query(f_src, k=1)[1]
     t2s = cKDTree(f_src).query(f_tgt, k=1)[1]
-    src = np.arange(len(f_src))
-    mutual = t2s[s2t] == src
-    keep = mutual if mutual.sum() >= min_mutual else np.ones_like(mutual)
-    return np.stack([src[keep], s2t[keep]], axis=1)
+    pairs = np.r_[np.c_[np.arange(len(f_src)), s2t], np.c_[t2s, np.arange(len(f_tgt))]]
+    return np.unique(pairs, axis=0)
 
 
 def _edges(p: np.ndarray) -> np.ndarray:
