@@ -68,3 +68,14 @@ def test_icp_recovers_a_transform_from_a_rough_start(scale):
     res = icp(pts, tgt, start, [0.2, 0.1, 0.05], tgt_normals=tgt_n, scale=scale, iterations=50, tol=1e-12)
     np.testing.assert_allclose(res.target_from_source, T, atol=1e-6)
     assert res.fitness == 1.0 and res.rmse < 1e-6
+
+
+def test_match_features_are_both_ways_nearest_neighbours():
+    from core.register.ransac import match_features
+
+    rng = np.random.default_rng(0)
+    fs, ft = rng.normal(size=(40, 5)), rng.normal(size=(30, 5))
+    d = ((fs[:, None] - ft[None]) ** 2).sum(2)  # brute force
+    expected = {(i, int(d[i].argmin())) for i in range(40)} | {(int(d[:, j].argmin()), j) for j in range(30)}
+    got = match_features(fs, ft)
+    assert {tuple(map(int, c)) for c in got} == expected and len(got) == len(expected)
