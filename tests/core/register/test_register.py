@@ -323,3 +323,22 @@ def test_thick_surfaces_are_judged_at_their_thickness(tmp_path):
     assert (d < 0.4 * reg.voxel).mean() < 0.6 <= reg.fitness  # refused at 0.4 voxel, accepted at its thickness
     write_ply(tmp_path / "sharp.ply", g)
     assert register(RegisterConfig(source=tmp_path / "sharp.ply", target=tmp_path / "sharp.ply")).fitness_voxels == 0.4
+
+
+def test_principal_flips_map_a_symmetric_box_onto_itself():
+    from scipy.spatial import cKDTree
+
+    from core.register.classical import principal_flips
+    from core.register.rigid import apply
+
+    rng = np.random.default_rng(0)
+    g = np.stack(np.meshgrid(*(np.linspace(-s, s, n) for s, n in ((1.0, 21), (0.5, 11), (0.2, 5))),
+                             indexing="ij"), -1).reshape(-1, 3)
+    R = rotation_from_quat(rng.normal(size=4))
+    box = g @ R.T + [3.0, -1.0, 2.0]  # a box grid, turned and moved
+    flips = principal_flips(box)
+    assert len(flips) == 3
+    for F in flips:
+        assert np.isclose(np.linalg.det(F[:3, :3]), 1.0) and np.allclose(F @ F, np.eye(4), atol=1e-9)
+        assert not np.allclose(F, np.eye(4))
+        assert cKDTree(box).query(apply(F, box))[0].max() < 1e-6
