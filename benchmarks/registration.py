@@ -43,6 +43,7 @@ import numpy as np
 
 from core.io.ply import read_ply, write_ply
 from core.io.scene import read_scene
+from core.register.corpus import pair_truth, trained_pair
 from core.register.merge import merge
 from core.io.transforms import write_transforms
 from core.register.pipeline import RegisterConfig, register
@@ -203,16 +204,7 @@ def render_corpus(folder: Path, args) -> list[Path]:
 def pair_fields(obj: Path, args) -> list[Path]:
     """The object's two blocks trained (kept between runs: the pairs' figures are
     registration's, not training's)."""
-    work = args.out / "pairs" / obj.name
-    fields = []
-    for b in range(2):
-        out = work / f"block_{b}"
-        if not (out / "gaussians.ply").is_file():
-            if out.exists():
-                shutil.rmtree(out)  # an interrupted training
-            train_field(obj / "blocks" / f"block_{b}", out, args, steps=args.pair_steps, downscale=1)
-        fields.append(out)
-    return fields
+    return list(trained_pair(obj, args.out / "pairs", args.pair_steps, args.random_background))
 
 
 def pair_overlap(src, tgt, truth: np.ndarray) -> float:
@@ -229,7 +221,7 @@ def pair_row(obj: Path, args, methods: list[str]) -> dict:
     from core.register.pipeline import Method, RegistrationFailed
 
     fields = pair_fields(obj, args)
-    truth = np.array(json.loads((obj / "registration.json").read_text())["block0_from_block1"])
+    truth = pair_truth(obj)
     verts = np.load(obj / "mesh.npz")["vertices"]
     diag = float(np.linalg.norm(verts.max(0) - verts.min(0)))
     row = dict(object=obj.name, overlap=pair_overlap(load_field(fields[1]), load_field(fields[0]), truth), diag=diag)

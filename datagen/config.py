@@ -42,6 +42,8 @@ class ObjectsConfig(RenderJob):
     resolution: int = field(800, help="image width and height, pixels")
     seed: int = field(0, help="corpus seed: same seed, same objects, cameras and splits")
     categories: str = field("", help="comma-separated categories to cycle through (default: all)")
+    exclude_held_out: bool = field(False, help="leave out the registration benchmark's held-out categories "
+                                   "(a training corpus for core register-train --corpus)")
     fov_deg: float = field(45.0, help="horizontal field of view, degrees")
     min_distance: float = field(1.2, help="closest view, in multiples of the distance that fits the object")
     max_distance: float = field(1.8, help="farthest view, in multiples of the distance that fits the object")

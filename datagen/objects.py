@@ -35,7 +35,7 @@ from core.io.atomic import atomic_dir, atomic_write_text
 from core.io.colmap import SparseModel, write_colmap
 from core.io.transforms import Frame, write_transforms
 
-from .categories import build_object, categories
+from .categories import build_object, categories, held_out_categories
 from .config import ObjectsConfig, config_json, worker_threads
 from .manifest import Manifest, clean_temporaries
 from .materials import MaterialSpec, random_materials
@@ -87,13 +87,17 @@ def split_of(cfg: ObjectsConfig, index: int) -> str:
 def plan(cfg: ObjectsConfig) -> list[ObjectItem]:
     """The corpus. Requested categories cycle in the order given; by default, every category
     once per round, each round in a seeded random order (so a small corpus is still varied)."""
-    names = [c.strip() for c in cfg.categories.split(",") if c.strip()]
+    banned = set(held_out_categories()) if cfg.exclude_held_out else set()
+    asked = [c.strip() for c in cfg.categories.split(",") if c.strip()]
+    names = [c for c in asked if c not in banned]
+    if asked and not names:
+        raise TesseraError("every category asked for is held out (--exclude-held-out)", cfg.categories)
+    every = [c for c in categories() if c not in banned]
     items = []
     for i in range(cfg.count):
         if names:
             cat = names[i % len(names)]
         else:
-            every = categories()
             rng = np.random.default_rng([cfg.seed, i // len(every), CATEGORY_STREAM])
             order = rng.permutation(len(every))
             cat = every[order[i % len(every)]]

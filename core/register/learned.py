@@ -4,21 +4,21 @@ Input per field: its coarse surface points ``[N, 3]`` with normals, FPFH descrip
 view-averaged colours (``classical.Cloud``). Each point's token is an MLP of features that
 no rigid motion changes — the FPFH histogram, the colour, and the point's distance to the
 cloud's centroid over the cloud's RMS radius — so the network needs no rotation
-augmentation to be equivariant: positions enter only as weighted averages. Then ``layers``
-blocks of self-attention (within a field) and cross-attention (between the fields); per
-point an overlap logit and a soft assignment over the other field's points — a prior from
-the distance between the classical descriptors (FPFH and colour) plus the attention's own
-scores, gated — whose weighted average is the point's predicted position in the other
-field. Both directions' predictions go, weighted by overlap × confidence, into one
-Procrustes fit and into RANSAC; the candidates are judged as the classical path judges
-its own (``classical.pick``), then ICP refines.
+augmentation to be equivariant. Then ``layers`` blocks of self-attention within a field,
+biased per head by the tokens' pairwise distances (radial basis functions of the
+distance over the RMS radius, as GeoTransformer's geometric structure embedding does with
+distances; also invariant), and cross-attention between the fields; per point an overlap
+logit and assignment logits over the other field's points — a prior from the distance
+between the classical descriptors (FPFH and colour) plus the attention's own scores,
+gated. Each point's most likely partner, both ways, weighted by overlap × assignment
+probability, are the matches: the better half go to RANSAC, whose candidates are judged
+as the classical path judges its own (``classical.pick``), then ICP refines.
 
 This replaces the 3D CNN over density grids that DReg-NeRF uses: a grid CNN has to learn
 SO(3) equivariance from augmentation, which a CPU training budget does not buy; the grid
 (``grid.py``) is kept for a later model. Weights: ``weights.pt`` beside this file, made by
-``python -m core register-train`` (see ``train_model``). None ship yet: trained for 9 CPU
-minutes the model scores below the classical path (README), so ``--method learned``
-names the command that makes them instead of registering badly.
+``python -m core register-train`` (see ``train_model``) from datagen meshes and a
+rendered, trained corpus of object pairs.
 """
 
 from __future__ import annotations
@@ -41,23 +41,42 @@ class ModelConfig:
     heads: int = 4
     layers: int = 3
     in_features: int = 33 + 3 + 1  # FPFH / 100, colour, radius ratio
+    geometric: bool = True  # self-attention biased by the tokens' pairwise distances
+
+
+RBF_CENTRES = torch.linspace(0.0, 2.0, 16)  # pairwise distances over the cloud's RMS radius
+RBF_WIDTH = 0.125
+
+
+def distance_rbf(p: torch.Tensor) -> torch.Tensor:
+    """``[N, N, 16]`` radial-basis encoding of the distances between points ``p [N, 3]``
+    (already divided by their cloud's RMS radius): what no rigid motion changes, so
+    self-attention can weigh a point's neighbours by where they are."""
+    d = torch.cdist(p, p)
+    return torch.exp(-(((d[..., None] - RBF_CENTRES) / RBF_WIDTH) ** 2))
 
 
 class Block(nn.Module):
-    """Self-attention in each field, then cross-attention to the other, then an MLP."""
+    """Self-attention in each field (biased per head by the pairwise distances when given),
+    then cross-attention to the other, then an MLP."""
 
     def __init__(self, dim: int, heads: int):
         super().__init__()
+        self.heads = heads
+        self.geo = nn.Linear(len(RBF_CENTRES), heads)
         self.self_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
         self.cross_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
         self.mlp = nn.Sequential(nn.Linear(dim, 2 * dim), nn.GELU(), nn.Linear(2 * dim, dim))
         self.norms = nn.ModuleList(nn.LayerNorm(dim) for _ in range(3))
 
-    def forward(self, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``a [1, Na, D]``, ``b [1, Nb, D]`` → updated pair."""
+    def forward(self, a: torch.Tensor, b: torch.Tensor, ra: torch.Tensor | None = None,
+                rb: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``a [1, Na, D]``, ``b [1, Nb, D]`` (and their ``distance_rbf`` ``[Na, Na, 16]``,
+        ``[Nb, Nb, 16]`` or None) → updated pair."""
         n0, n1, n2 = self.norms
-        a = a + self.self_attn(n0(a), n0(a), n0(a))[0]
-        b = b + self.self_attn(n0(b), n0(b), n0(b))[0]
+        bias = lambda r: None if r is None else self.geo(r).permute(2, 0, 1)  # noqa: E731  [heads, N, N]
+        a = a + self.self_attn(n0(a), n0(a), n0(a), attn_mask=bias(ra), need_weights=False)[0]
+        b = b + self.self_attn(n0(b), n0(b), n0(b), attn_mask=bias(rb), need_weights=False)[0]
         a2 = a + self.cross_attn(n1(a), n1(b), n1(b))[0]
         b2 = b + self.cross_attn(n1(b), n1(a), n1(a))[0]
         return a2 + self.mlp(n2(a2)), b2 + self.mlp(n2(b2))
@@ -76,16 +95,29 @@ class Matcher(nn.Module):
         self.log_beta = nn.Parameter(torch.tensor(3.0))  # sharpness of the descriptor prior
         self.gate = nn.Parameter(torch.tensor(0.1))  # weight of the learned scores over the prior
 
-    def forward(self, fa: torch.Tensor, fb: torch.Tensor):
-        """Features ``fa [Na, F]``, ``fb [Nb, F]`` → overlap logits ``[Na]``, ``[Nb]`` and
-        assignment logits ``[Na, Nb]`` (a → b; its transpose scores b → a)."""
+    def forward(self, fa: torch.Tensor, fb: torch.Tensor, pa: torch.Tensor | None = None,
+                pb: torch.Tensor | None = None):
+        """Features ``fa [Na, F]``, ``fb [Nb, F]`` (and, for a geometric model, the points
+        ``pa [Na, 3]``, ``pb [Nb, 3]`` in any frame and unit) → overlap logits ``[Na]``,
+        ``[Nb]`` and assignment logits ``[Na, Nb]`` (a → b; its transpose scores b → a)."""
+        ra = rb = None
+        if self.cfg.geometric:
+            if pa is None or pb is None:
+                raise ValueError("a geometric model needs the points: forward(fa, fb, pa, pb)")
+            ra, rb = distance_rbf(normalised(pa)), distance_rbf(normalised(pb))
         a, b = self.embed(fa)[None], self.embed(fb)[None]
         for blk in self.blocks:
-            a, b = blk(a, b)
+            a, b = blk(a, b, ra, rb)
         a, b = a[0], b[0]
         learned = self.key(a) @ self.key(b).T / (self.cfg.dim ** 0.5) * torch.exp(self.log_temperature)
         prior = -torch.cdist(descriptor(fa), descriptor(fb)) ** 2 * torch.exp(self.log_beta)
         return self.overlap(a)[:, 0], self.overlap(b)[:, 0], prior + self.gate * learned
+
+
+def normalised(p: torch.Tensor) -> torch.Tensor:
+    """``p [N, 3]`` centred and divided by its RMS radius (the frame and unit drop out)."""
+    q = p - p.mean(0)
+    return q / (q.square().sum(1).mean().sqrt() + 1e-12)
 
 
 def descriptor(tokens: torch.Tensor) -> torch.Tensor:
@@ -129,37 +161,41 @@ def load_model(path: Path | None = None) -> Matcher:
     return model.eval()
 
 
-def predicted_matches(model: Matcher, pa: np.ndarray, fa: np.ndarray, pb: np.ndarray, fb: np.ndarray):
-    """Both directions' predicted positions with weights: ``(src [M, 3], dst [M, 3], w [M])``
-    — a's points with their positions in b, and b's predicted positions in a with b's points."""
+def hard_matches(model: Matcher, pa: np.ndarray, fa: np.ndarray, pb: np.ndarray,
+                 fb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's most likely partner in the other field, both directions: ``corr [C, 2]``
+    (index into a, index into b; a pair found both ways once) and its confidence ``[C]``
+    (overlap probability × assignment probability, the larger of the two ways)."""
     with torch.no_grad():
-        oa, ob, s = model(torch.from_numpy(fa), torch.from_numpy(fb))
-        pa_t, pb_t = torch.from_numpy(pa).float(), torch.from_numpy(pb).float()
+        oa, ob, s = model(torch.from_numpy(fa), torch.from_numpy(fb), torch.from_numpy(pa).float(),
+                          torch.from_numpy(pb).float())
         sa, sb = torch.softmax(s, dim=1), torch.softmax(s.T, dim=1)
-        in_b, in_a = sa @ pb_t, sb @ pa_t  # [Na, 3], [Nb, 3]
-        wa = torch.sigmoid(oa) * sa.max(1).values
-        wb = torch.sigmoid(ob) * sb.max(1).values
-    src = np.r_[pa, in_a.numpy()]
-    dst = np.r_[in_b.numpy(), pb]
-    return src, dst, np.r_[wa.numpy(), wb.numpy()].astype(np.float64)
+        ca, ja = sa.max(1)
+        cb, ib = sb.max(1)
+        ca, cb = (ca * torch.sigmoid(oa)).numpy(), (cb * torch.sigmoid(ob)).numpy()
+    pairs = np.r_[np.c_[np.arange(len(fa)), ja.numpy()], np.c_[ib.numpy(), np.arange(len(fb))]]
+    conf = np.r_[ca, cb].astype(np.float64)
+    order = np.argsort(-conf, kind="stable")
+    _, first = np.unique(pairs[order], axis=0, return_index=True)
+    keep = np.sort(order[first])
+    return pairs[keep], conf[keep]
 
 
 def register_learned(model: Matcher, src, tgt, scale: bool, rng: np.random.Generator):
-    """``classical.Estimate`` of two ``classical.Cloud``s through the model, then ICP."""
+    """``classical.Estimate`` of two ``classical.Cloud``s through the model, then ICP: the
+    model's confident matches (the better half) go to RANSAC, whose candidates are judged
+    as the classical path judges its own."""
     from .classical import pick, refine
     from .ransac import ransac
-    from .rigid import procrustes
 
     i, j = subset(len(src.coarse)), subset(len(tgt.coarse), 1)
     pa, pb = src.coarse[i], tgt.coarse[j]
-    a, b, w = predicted_matches(model, pa, point_features(pa, src.features[i], src.colors[i]),
-                                pb, point_features(pb, tgt.features[j], tgt.colors[j]))
-    v = tgt.voxel
-    candidates = [procrustes(a, b, w, scale)]
-    top = np.flatnonzero(w >= np.quantile(w, 0.5))
-    inliers = 0
-    if len(top) >= 3:
-        res = ransac(a, b, np.stack([top, top], axis=1), 1.5 * v, rng, scale=scale)
-        candidates += res.candidates
-        inliers = len(res.inliers)
-    return refine(src, tgt, pick(candidates, src, tgt), scale, inliers, len(top))
+    corr, conf = hard_matches(model, pa, point_features(pa, src.features[i], src.colors[i]),
+                              pb, point_features(pb, tgt.features[j], tgt.colors[j]))
+    top = corr[conf >= np.quantile(conf, 0.5)]
+    if len(top) < 3:
+        from .classical import Estimate
+
+        return Estimate(np.eye(4), 0, len(top), 0.0, float("inf"), 0.0)
+    res = ransac(pa, pb, top, 1.5 * tgt.voxel, rng, scale=scale)
+    return refine(src, tgt, pick(res.candidates, src, tgt), scale, len(res.inliers), len(top))

@@ -15,6 +15,10 @@ class RegisterTrainConfig:
     """Training the learned registration."""
 
     meshes: Path = field(help="folder of mesh .npz files (python -m datagen meshes --out DIR)")
+    corpus: Path | None = field(None, "also learn from trained fields: a rendered object corpus (python -m datagen "
+                                "objects --exclude-held-out ...) whose pairs' blocks are trained into --work")
+    work: Path | None = field(None, "folder the corpus's trained fields are kept in (reused by later runs)")
+    real_repeats: int = field(4, "times each trained pair is read, the voxel size jittered", ge=1)
     out: Path = field(WEIGHTS, "weights file to write")
     seed: int = field(0, "seed of the pairs, the initialisation and the order")
     pairs: int = field(400, "synthetic training pairs", ge=2)

@@ -8,9 +8,14 @@ a slab of random width), loses a few random balls (holes) and gains a few floate
 colours get noise and a brightness change; the source side is moved by a uniform random
 rotation and a translation up to the object's radius. Then both sides go through the same
 sampling as real fields (voxel down-sampling, normals, FPFH at the classical recipe's
-radii). Loss per pair and direction: cross-entropy of each overlapping point's
-assignment against its true nearest neighbour in the other field, binary cross-entropy
-of the overlap logits, and a small L1 term on the predicted positions (in voxels).
+radii). With ``--corpus`` (a rendered object corpus, ``python -m datagen objects
+--exclude-held-out``), its pairs' blocks are also trained as the benchmark trains its own
+(``corpus.trained_pair``, kept in ``--work``) and read as ``register`` reads fields, each
+``--real-repeats`` times with the voxel size jittered: trained fields are sparser and
+blobbier than any noise model of mesh samples. Loss per pair and direction:
+cross-entropy of each overlapping point's assignment against its true nearest neighbour
+in the other field, binary cross-entropy of the overlap logits, and a small L1 term on
+the predicted positions (in voxels).
 """
 
 from __future__ import annotations
@@ -102,6 +107,27 @@ def make_pair(mesh, rng, cfg: RegisterTrainConfig) -> Pair | None:
     return Pair(clouds[0], clouds[1], np.linalg.inv(T))
 
 
+def real_pairs(cfg: RegisterTrainConfig) -> list[Pair]:
+    """The corpus's pairs as trained fields (trained into ``cfg.work`` when not there yet),
+    each read as ``register`` reads them, ``cfg.real_repeats`` times with the voxel size
+    jittered by up to ±20 % (other points, other features): block 1 the source, block 0 the target."""
+    from .classical import make_cloud
+    from .corpus import corpus_objects, pair_truth, trained_pair
+    from .field import CleanConfig, load_field
+
+    rng = np.random.default_rng([cfg.seed, 7])
+    pairs = []
+    for obj in corpus_objects(cfg.corpus):
+        tgt_dir, src_dir = trained_pair(obj, cfg.work)
+        src, tgt = load_field(src_dir), load_field(tgt_dir)
+        for _ in range(cfg.real_repeats):
+            v = cfg.voxel * tgt.diagonal * rng.uniform(0.8, 1.2)
+            cs, ct = make_cloud(src, v, CleanConfig.surface_opacity), make_cloud(tgt, v, CleanConfig.surface_opacity)
+            if min(len(cs.coarse), len(ct.coarse)) >= 20:
+                pairs.append(Pair(cs, ct, pair_truth(obj)))
+    return pairs
+
+
 def make_pairs(cfg: RegisterTrainConfig) -> list[Pair]:
     files = sorted(Path(cfg.meshes).glob("*.npz"))
     if not files:
@@ -115,9 +141,9 @@ def make_pairs(cfg: RegisterTrainConfig) -> list[Pair]:
     return pairs
 
 
-def tensors(pair: Pair):
+def tensors(pair: Pair, seed: int = 0):
     """Token features, positions and targets of a pair (both directions)."""
-    i, j = subset(len(pair.src.coarse)), subset(len(pair.tgt.coarse), 1)
+    i, j = subset(len(pair.src.coarse), 2 * seed), subset(len(pair.tgt.coarse), 2 * seed + 1)
     pa, pb = pair.src.coarse[i], pair.tgt.coarse[j]
     fa = point_features(pa, pair.src.features[i], pair.src.colors[i])
     fb = point_features(pb, pair.tgt.features[j], pair.tgt.colors[j])
@@ -135,7 +161,7 @@ def tensors(pair: Pair):
 
 def pair_loss(model: Matcher, batch) -> torch.Tensor:
     fa, fb, pa, pb, a_true, b_true, na, nb, oa, ob = batch
-    la, lb, s = model(fa, fb)
+    la, lb, s = model(fa, fb, pa, pb)
     loss = (torch.nn.functional.binary_cross_entropy_with_logits(la, oa.float())
             + torch.nn.functional.binary_cross_entropy_with_logits(lb, ob.float()))
     for logits, nearest, over, other, true in ((s, na, oa, pb, a_true), (s.T, nb, ob, pa, b_true)):
@@ -169,8 +195,12 @@ def train(cfg: RegisterTrainConfig) -> dict:
     validate(cfg)
     check_weights_path(Path(cfg.out))
     t0 = time.perf_counter()
-    pairs = make_pairs(cfg)
-    batches = [tensors(p) for p in pairs]
+    if (cfg.corpus is None) != (cfg.work is None):
+        raise TesseraError("--corpus and --work go together (the corpus's fields are trained into --work)",
+                           cfg.corpus or cfg.work)
+    real = real_pairs(cfg) if cfg.corpus is not None else []
+    pairs = make_pairs(cfg) + real
+    batches = [tensors(p, k) for k, p in enumerate(pairs)]
     torch.manual_seed(cfg.seed)
     model = Matcher(ModelConfig())
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
@@ -188,7 +218,7 @@ def train(cfg: RegisterTrainConfig) -> dict:
             total += loss.item()
         history.append(total / len(batches))
         print(json.dumps({"epoch": epoch + 1, "epochs": cfg.epochs, "loss": round(history[-1], 4)}), flush=True)
-    meta = {"seed": cfg.seed, "pairs": cfg.pairs, "epochs": cfg.epochs, "loss": history,
+    meta = {"seed": cfg.seed, "pairs": cfg.pairs, "real_pairs": len(real), "epochs": cfg.epochs, "loss": history,
             "meshes": sorted(p.stem for p in Path(cfg.meshes).glob("*.npz"))[:3] + ["..."],
             "seconds": round(time.perf_counter() - t0, 1)}
     tmp = Path(cfg.out).with_suffix(".tmp")

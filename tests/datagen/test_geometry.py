@@ -167,6 +167,15 @@ def test_plan_is_deterministic_and_splits_follow_the_seed(tmp_path):
     assert [it.seed for it in other] != [it.seed for it in a]
     given = plan(dataclasses.replace(cfg, count=5, categories="mug, vase"))
     assert [it.name for it in given] == ["00000_mug", "00001_vase", "00002_mug", "00003_vase", "00004_mug"]
+    from datagen.categories import held_out_categories
+
+    held = set(held_out_categories())
+    training = plan(dataclasses.replace(cfg, exclude_held_out=True))
+    assert {it.category for it in training} == set(categories()) - held
+    named = plan(dataclasses.replace(cfg, count=4, exclude_held_out=True, categories=f"mug,{sorted(held)[0]}"))
+    assert {it.category for it in named} == {"mug"}
+    with pytest.raises(TesseraError, match="held out"):
+        plan(dataclasses.replace(cfg, exclude_held_out=True, categories=sorted(held)[0]))
 
 
 def test_content_is_deterministic_and_views_do_not_change_the_mesh(tmp_path):

@@ -7,7 +7,7 @@ import torch
 from core.cli import main
 from core.register.classical import cloud_from_points
 from core.register.fpfh import voxel_downsample
-from core.register.learned import Matcher, ModelConfig, load_model, point_features, predicted_matches
+from core.register.learned import Matcher, ModelConfig, hard_matches, load_model, point_features
 from core.register.rigid import apply, make_transform
 from core.gaussians import rotation_from_quat
 from tests.helpers.fields import surface_samples
@@ -29,6 +29,12 @@ def features(c):
     return point_features(c.coarse, c.features, c.colors)
 
 
+def inputs(a, b):
+    """The model's arguments for clouds ``a``, ``b``: features, then points."""
+    t = lambda x: torch.from_numpy(np.ascontiguousarray(x)).float()  # noqa: E731
+    return t(features(a)), t(features(b)), t(a.coarse), t(b.coarse)
+
+
 def test_forward_is_deterministic_for_a_seed(pair):
     a, b = pair
     outs = []
@@ -36,27 +42,26 @@ def test_forward_is_deterministic_for_a_seed(pair):
         torch.manual_seed(3)
         model = Matcher(ModelConfig()).eval()
         with torch.no_grad():
-            outs.append(model(torch.from_numpy(features(a)), torch.from_numpy(features(b))))
+            outs.append(model(*inputs(a, b)))
     for x, y in zip(*outs):
         assert torch.equal(x, y)
     torch.manual_seed(4)
     other = Matcher(ModelConfig()).eval()
     with torch.no_grad():
-        assert not torch.equal(other(torch.from_numpy(features(a)), torch.from_numpy(features(b)))[2], outs[0][2])
+        assert not torch.equal(other(*inputs(a, b))[2], outs[0][2])
 
 
-def test_tokens_are_invariant_and_predictions_equivariant(pair):
+def test_tokens_are_invariant_and_matches_do_not_depend_on_the_frame(pair):
     a, b = pair
-    T = make_transform(rotation_from_quat([0.3, -0.7, 0.2, 0.6]), [2.0, -1.0, 0.5])
+    T = make_transform(rotation_from_quat([0.3, -0.7, 0.2, 0.6]), [2.0, -1.0, 0.5], 1.7)
     torch.manual_seed(0)
     model = Matcher(ModelConfig()).eval()
-    np.testing.assert_allclose(point_features(apply(T, a.coarse), a.features, a.colors), features(a), atol=1e-5)
-    src, dst, w = predicted_matches(model, a.coarse, features(a), b.coarse, features(b))
-    src2, dst2, w2 = predicted_matches(model, apply(T, a.coarse), features(a), b.coarse, features(b))
-    n = len(a.coarse)
-    np.testing.assert_allclose(dst2[:n], dst[:n], atol=1e-4)  # a's points land at the same places in b
-    np.testing.assert_allclose(src2[n:], apply(T, src[n:]), atol=1e-4)  # b's predictions in a move with a
-    np.testing.assert_allclose(w2, w, atol=1e-5)
+    moved = apply(T, a.coarse)
+    np.testing.assert_allclose(point_features(moved, a.features, a.colors), features(a), atol=1e-5)
+    corr, conf = hard_matches(model, a.coarse, features(a), b.coarse, features(b))
+    corr2, conf2 = hard_matches(model, moved, features(a), b.coarse, features(b))
+    np.testing.assert_array_equal(corr2, corr)  # the same partners whatever a's frame and scale
+    np.testing.assert_allclose(conf2, conf, rtol=1e-4, atol=1e-6)
 
 
 def test_training_is_reproducible_and_weights_load_safely(tmp_path):
@@ -95,3 +100,78 @@ def test_register_train_never_overwrites_a_file_of_the_user(tmp_path, capsys):
         assert main(["register-train", "--meshes", str(tmp_path), "--out", str(out)]) == 2
         assert why in capsys.readouterr().err
     assert mine.read_bytes() == b"my own file"
+
+
+def test_hard_matches_pick_each_points_best_partner_once(pair):
+    a, b = pair
+    torch.manual_seed(0)
+    model = Matcher(ModelConfig()).eval()
+    fa, fb = features(a), features(b)
+    corr, conf = hard_matches(model, a.coarse, fa, b.coarse, fb)
+    with torch.no_grad():
+        oa, ob, s = model(*inputs(a, b))
+    best_b, best_a = s.argmax(1).numpy(), s.argmax(0).numpy()  # brute force, both ways
+    expected = {(i, int(best_b[i])) for i in range(len(fa))} | {(int(best_a[j]), j) for j in range(len(fb))}
+    assert {tuple(map(int, c)) for c in corr} == expected and len(corr) == len(expected)
+    sa = (torch.softmax(s, 1) * torch.sigmoid(oa)[:, None]).numpy()
+    sb = (torch.softmax(s, 0) * torch.sigmoid(ob)[None, :]).numpy()
+    for (i, j), c in zip(corr, conf):  # the larger confidence of the ways the pair was found
+        ways = [sa[i, j]] * int(best_b[i] == j) + [sb[i, j]] * int(best_a[j] == i)
+        assert c == pytest.approx(max(ways), rel=1e-5)
+
+def test_learned_path_registers_a_moved_cloud(pair):
+    """Even untrained (the descriptor prior dominates a fresh model) the learned path —
+    matches, RANSAC, the classical judging and ICP — brings a moved cloud back."""
+    from core.register.learned import register_learned
+    from core.register.rigid import rotation_error_deg
+
+    a, b = pair
+    T = make_transform(rotation_from_quat([0.3, -0.7, 0.2, 0.6]), [0.4, -0.3, 0.2])  # source_from_target
+    rng = np.random.default_rng(0)
+    p, _, c = surface_samples(4000, rng)
+    src = cloud(apply(T, p[p[:, 0] < 0.2]), c[p[:, 0] < 0.2])
+    torch.manual_seed(0)
+    est = register_learned(Matcher(ModelConfig()).eval(), src, b, False, np.random.default_rng(0))
+    truth = np.linalg.inv(T)
+    assert rotation_error_deg(est.target_from_source, truth) < 1.0
+    assert np.linalg.norm(est.target_from_source[:3, 3] - truth[:3, 3]) < 0.02
+    assert est.fitness > 0.5
+
+
+def test_register_train_reads_a_corpus_of_trained_pairs(tmp_path):
+    """Trained pairs (here: a known field and its moved copy, as if trained) are read as
+    register reads them — block 1 the source, block 0 the target, the corpus's truth
+    mapping one onto the other — and join the synthetic pairs."""
+    import json
+
+    from core.io.ply import write_ply
+    from core.register.train_config import RegisterTrainConfig
+    from core.register.train_model import real_pairs
+    from datagen.config import MeshesConfig
+    from datagen.meshes import main as meshes
+    from scipy.spatial import cKDTree
+    from tests.helpers.fields import surface_field
+
+    T = make_transform(rotation_from_quat([0.2, 0.9, -0.3, 0.1]), [1.0, 0.5, -2.0])  # block0_from_block1
+    obj = tmp_path / "corpus" / "objects" / "00000_thing"
+    obj.mkdir(parents=True)
+    (obj / "registration.json").write_text(json.dumps({"block0_from_block1": T.tolist()}))
+    g = surface_field(3000)
+    for b, field in enumerate((g, g.transformed(np.linalg.inv(T)))):
+        (tmp_path / "work" / obj.name / f"block_{b}").mkdir(parents=True)
+        write_ply(tmp_path / "work" / obj.name / f"block_{b}" / "gaussians.ply", field)
+    cfg = RegisterTrainConfig(meshes=tmp_path / "meshes", corpus=tmp_path / "corpus", work=tmp_path / "work",
+                              real_repeats=2)
+    pairs = real_pairs(cfg)
+    assert len(pairs) == 2 and pairs[0].tgt.voxel != pairs[1].tgt.voxel  # the voxel size jittered
+    for p in pairs:
+        d = cKDTree(p.tgt.coarse).query(apply(p.target_from_source, p.src.coarse))[0]
+        assert np.mean(d < 1.5 * p.tgt.voxel) > 0.9
+    meshes(MeshesConfig(out=tmp_path / "meshes", count=2, seed=0))
+    out = tmp_path / "w.pt"
+    assert main(["register-train", "--meshes", str(tmp_path / "meshes"), "--corpus", str(tmp_path / "corpus"),
+                 "--work", str(tmp_path / "work"), "--real-repeats", "2", "--out", str(out), "--pairs", "2",
+                 "--epochs", "1", "--samples", "1500"]) == 0
+    assert torch.load(out, weights_only=True)["meta"]["real_pairs"] == 2
+    assert main(["register-train", "--meshes", str(tmp_path / "meshes"), "--corpus", str(tmp_path / "corpus"),
+                 "--out", str(out)]) == 2
