@@ -90,6 +90,8 @@ class SceneConfig(RenderJob):
 
 # fields that may change between runs into the same folder without changing any item
 RUN_ONLY_FIELDS = ("out", "count", "workers", "threads")
+# options added after datasets were made: a manifest without one was made as with this value
+ADDED_LATER = {"exclude_held_out": False}
 
 
 def config_json(cfg) -> dict:

@@ -13,7 +13,7 @@ from pathlib import Path
 from core.errors import TesseraError
 from core.io.atomic import atomic_write_text
 
-from .config import RUN_ONLY_FIELDS
+from .config import ADDED_LATER, RUN_ONLY_FIELDS
 
 MANIFEST = "manifest.json"
 VERSION = 1
@@ -56,8 +56,9 @@ class Manifest:
         if old.get("kind") != self.kind:
             raise TesseraError(f"holds a {old.get('kind')!r} dataset, not {self.kind!r}; use another --out",
                                self.path.parent)
-        changed = sorted(k for k in set(old.get("config", {})) | set(self.config)
-                         if k not in RUN_ONLY_FIELDS and old["config"].get(k) != self.config.get(k))
+        before = {**{k: v for k, v in ADDED_LATER.items() if k in self.config}, **old.get("config", {})}
+        changed = sorted(k for k in set(before) | set(self.config)
+                         if k not in RUN_ONLY_FIELDS and before.get(k) != self.config.get(k))
         if changed:
             raise TesseraError(f"was made with other settings ({', '.join(changed)}); rerun with the same "
                                "settings to resume, or use another --out", self.path.parent)

@@ -49,7 +49,7 @@ class Estimate:
     target_from_source: np.ndarray  # [4, 4]
     inliers: int  # RANSAC inlier correspondences
     correspondences: int
-    fitness: float  # fraction of fine source points within ``fitness_distance`` of the target after ICP
+    fitness: float  # fraction of fine source points within ``fitness_voxels`` v of the target after ICP
     rmse: float  # of the ICP's last matches (within 0.4 v)
     overlap: float  # fraction of coarse source points within 1.5 v of the target
     fitness_voxels: float = 0.4  # the distance fitness is measured at, in target voxels
@@ -92,6 +92,8 @@ def principal_flips(points: np.ndarray) -> list[np.ndarray]:
     """``[4, 4]`` half turns of ``points [N, 3]`` about each of their principal axes
     through their centroid: the moves that map a nearly symmetric object (a car's front
     and back, a tent's two sides) onto itself."""
+    if len(points) < 3:
+        return []
     c = points.mean(0)
     axes = np.linalg.eigh(np.cov((points - c).T))[1]
     flips = []
@@ -114,26 +116,33 @@ def pick(candidates: list[np.ndarray], src: Cloud, tgt: Cloud, refine_best: int 
 
     tree = cKDTree(tgt.coarse)
     score = lambda T: agreement(T, src, tgt, tree=tree)  # noqa: E731
-    ranked = sorted(candidates, key=lambda T: -score(T))
-    flipped = [F @ T for T in ranked[:flip_best] for F in principal_flips(tgt.coarse)]
-    ranked = sorted(ranked[:refine_best] + flipped, key=lambda T: -score(T))[:refine_best]
+    scored = sorted(((score(T), k, T) for k, T in enumerate(candidates)), key=lambda x: (-x[0], x[1]))
+    flips = principal_flips(tgt.coarse)
+    flipped = [F @ T for _, _, T in scored[:flip_best] for F in flips]
+    pool = scored[:refine_best] + [(score(T), len(candidates) + k, T) for k, T in enumerate(flipped)]
+    ranked = [T for _, _, T in sorted(pool, key=lambda x: (-x[0], x[1]))[:refine_best]]
     v = tgt.voxel
     refined = [icp(src.coarse, tgt.coarse, T, [1.5 * v], tgt_normals=tgt.normals, iterations=10).target_from_source
                for T in ranked]
     return max(refined, key=score)
 
 
-def surface_thickness(points: np.ndarray, k: int = 16) -> float:
+def surface_thickness(points: np.ndarray, k: int = 16) -> tuple[float, float]:
     """The median distance of ``points [N, 3]`` to the plane of their ``k`` nearest
-    neighbours (RMS, from the smallest eigenvalue of the neighbourhood's covariance)."""
+    neighbours (RMS, from the smallest eigenvalue σ₀² of the neighbourhood's covariance),
+    and the median flatness σ₀ / σ₁ (small on a surface, near 1 in a cloud that fills a
+    volume); ``(0, 0)`` for fewer than ``k`` points."""
     from scipy.spatial import cKDTree
 
     if len(points) < k:
-        return 0.0
+        return 0.0, 0.0
     nb = points[cKDTree(points).query(points, k=k)[1]]
     q = nb - nb.mean(1, keepdims=True)
-    smallest = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", q, q) / k)[:, 0]
-    return float(np.median(np.sqrt(np.maximum(smallest, 0))))
+    ev = np.maximum(np.linalg.eigvalsh(np.einsum("nki,nkj->nij", q, q) / k), 0)
+    return float(np.median(np.sqrt(ev[:, 0]))), float(np.median(np.sqrt(ev[:, 0] / np.maximum(ev[:, 1], 1e-30))))
+
+
+MAX_FLATNESS = 0.65  # a cloud less flat than this is no surface: its fitness is judged at 0.4 v
 
 
 def fitness_voxels(src: Cloud, tgt: Cloud) -> float:
@@ -141,10 +150,14 @@ def fitness_voxels(src: Cloud, tgt: Cloud) -> float:
     times the thinner of the two surfaces' thickness, within 0.4–1 voxel. A sharp surface
     is judged at 0.4 v (ICP's last distance); a small or short-trained field's surface is
     a third of a voxel thick or more, and two such fields of one object, exactly aligned,
-    put only 10–25 % of their points within 0.4 v of each other (datagen pairs at 96 px)."""
+    put only 11–25 % of their points within 0.4 v of each other (datagen pairs at 96 px,
+    flatness 0.25–0.58). Clouds that fill a volume (flatness ≥ ``MAX_FLATNESS``; random
+    points: 0.74) keep 0.4 v, where chance puts few of them near anything."""
     v = tgt.voxel
-    thinner = min(surface_thickness(src.fine * (v / src.voxel)), surface_thickness(tgt.fine))
-    return float(np.clip(3 * thinner / v, 0.4, 1.0))
+    (ts, fs), (tt, ft) = surface_thickness(src.fine * (v / src.voxel)), surface_thickness(tgt.fine)
+    if max(fs, ft) >= MAX_FLATNESS:
+        return 0.4
+    return float(np.clip(3 * min(ts, tt) / v, 0.4, 1.0))
 
 
 def refine(src: Cloud, tgt: Cloud, coarse: np.ndarray, scale: bool, inliers: int, correspondences: int) -> Estimate:

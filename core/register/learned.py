@@ -60,10 +60,9 @@ class Block(nn.Module):
     """Self-attention in each field (biased per head by the pairwise distances when given),
     then cross-attention to the other, then an MLP."""
 
-    def __init__(self, dim: int, heads: int):
+    def __init__(self, dim: int, heads: int, geometric: bool):
         super().__init__()
-        self.heads = heads
-        self.geo = nn.Linear(len(RBF_CENTRES), heads)
+        self.geo = nn.Linear(len(RBF_CENTRES), heads) if geometric else None
         self.self_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
         self.cross_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
         self.mlp = nn.Sequential(nn.Linear(dim, 2 * dim), nn.GELU(), nn.Linear(2 * dim, dim))
@@ -88,7 +87,7 @@ class Matcher(nn.Module):
         self.cfg = cfg
         d = cfg.dim
         self.embed = nn.Sequential(nn.Linear(cfg.in_features, d), nn.GELU(), nn.Linear(d, d))
-        self.blocks = nn.ModuleList(Block(d, cfg.heads) for _ in range(cfg.layers))
+        self.blocks = nn.ModuleList(Block(d, cfg.heads, cfg.geometric) for _ in range(cfg.layers))
         self.overlap = nn.Linear(d, 1)
         self.key = nn.Linear(d, d)
         self.log_temperature = nn.Parameter(torch.tensor(0.0))
@@ -155,9 +154,13 @@ def load_model(path: Path | None = None) -> Matcher:
     if not Path(path).is_file():
         raise TesseraError("no weights for the learned registration: run python -m core register-train "
                            "(or use --method fpfh)", path)
-    blob = torch.load(path, weights_only=True)
-    model = Matcher(ModelConfig(**blob["config"]))
-    model.load_state_dict(blob["state"])
+    try:
+        blob = torch.load(path, weights_only=True)
+        model = Matcher(ModelConfig(**blob["config"]))
+        model.load_state_dict(blob["state"])
+    except (RuntimeError, KeyError, TypeError, ValueError) as e:
+        raise TesseraError(f"not weights of this version's learned registration ({type(e).__name__}): "
+                           "rerun python -m core register-train", path) from None
     return model.eval()
 
 

@@ -1,7 +1,7 @@
 """RANSAC over feature correspondences (the coarse stage of the classical registration).
 
-Correspondences are nearest neighbours in descriptor space, both ways. Hypotheses are the Procrustes fits of random correspondence triplets, filtered by
-the edge-length test (the three source edges and target edges agree to ``edge_ratio``, up
+Correspondences are nearest neighbours in descriptor space, both ways. Hypotheses are the
+Procrustes fits of random correspondence triplets, filtered by the edge-length test (the three source edges and target edges agree to ``edge_ratio``, up
 to one common scale when ``scale``), scored by the number of correspondences they map
 within ``distance``; batches of hypotheses are evaluated at once (numpy), and sampling stops
 when the best inlier ratio makes a better hypothesis improbable (``confidence``).

@@ -223,6 +223,10 @@ def test_manifest_refuses_other_settings_and_unusable_folders(tmp_path):
         Manifest.open(tmp_path / "c", "objects", {**cfg, "views": 5})
     with pytest.raises(TesseraError, match="scene"):
         Manifest.open(tmp_path / "c", "scene", cfg)
+    # an option added later reads as its old behaviour in a manifest made before it
+    Manifest.open(tmp_path / "c", "objects", {**cfg, "exclude_held_out": False})
+    with pytest.raises(TesseraError, match="other settings \\(exclude_held_out\\)"):
+        Manifest.open(tmp_path / "c", "objects", {**cfg, "exclude_held_out": True})
     (tmp_path / "file").write_text("x")
     with pytest.raises(TesseraError, match="cannot create the output folder") as e:
         Manifest.open(tmp_path / "file" / "sub", "objects", cfg)

@@ -91,6 +91,15 @@ def test_missing_weights_are_a_clean_error(tmp_path, capsys):
     assert "register-train" in capsys.readouterr().err
     assert main(["register-train", "--meshes", str(tmp_path), "--out", str(tmp_path / "w.pt")]) == 2
     assert "no mesh" in capsys.readouterr().err
+    from core.errors import TesseraError
+    from core.register.learned import save_model
+
+    save_model(Matcher(ModelConfig(geometric=False)), tmp_path / "old.pt", {})
+    blob = torch.load(tmp_path / "old.pt", weights_only=True)
+    del blob["config"]["geometric"]  # as written before the option existed
+    torch.save(blob, tmp_path / "old.pt")
+    with pytest.raises(TesseraError, match="register-train"):
+        load_model(tmp_path / "old.pt")
 
 
 def test_register_train_never_overwrites_a_file_of_the_user(tmp_path, capsys):
@@ -119,6 +128,7 @@ def test_hard_matches_pick_each_points_best_partner_once(pair):
         ways = [sa[i, j]] * int(best_b[i] == j) + [sb[i, j]] * int(best_a[j] == i)
         assert c == pytest.approx(max(ways), rel=1e-5)
 
+
 def test_learned_path_registers_a_moved_cloud(pair):
     """Even untrained (the descriptor prior dominates a fresh model) the learned path —
     matches, RANSAC, the classical judging and ICP — brings a moved cloud back."""
@@ -138,7 +148,7 @@ def test_learned_path_registers_a_moved_cloud(pair):
     assert est.fitness > 0.5
 
 
-def test_register_train_reads_a_corpus_of_trained_pairs(tmp_path):
+def test_register_train_reads_a_corpus_of_trained_pairs(tmp_path, capsys):
     """Trained pairs (here: a known field and its moved copy, as if trained) are read as
     register reads them — block 1 the source, block 0 the target, the corpus's truth
     mapping one onto the other — and join the synthetic pairs."""
@@ -175,3 +185,26 @@ def test_register_train_reads_a_corpus_of_trained_pairs(tmp_path):
     assert torch.load(out, weights_only=True)["meta"]["real_pairs"] == 2
     assert main(["register-train", "--meshes", str(tmp_path / "meshes"), "--corpus", str(tmp_path / "corpus"),
                  "--out", str(out)]) == 2
+    assert "go together" in capsys.readouterr().err
+
+
+def test_the_shipped_weights_register_a_moved_field(tmp_path):
+    """core/register/weights.pt loads safely (weights_only) and registers through the CLI."""
+    import json
+
+    from core.io.ply import write_ply
+    from core.register.rigid import rotation_error_deg
+    from tests.helpers.fields import surface_field
+
+    model = load_model()
+    assert sum(p.numel() for p in model.parameters()) < 2_500_000  # ≤ 10 MB of float32
+    T = make_transform(rotation_from_quat([0.5, 0.1, -0.7, 0.3]), [0.8, -0.4, 1.1])  # source_from_target
+    g = surface_field(6000)
+    write_ply(tmp_path / "target.ply", g)
+    write_ply(tmp_path / "source.ply", g.transformed(T))
+    assert main(["register", "--source", str(tmp_path / "source.ply"), "--target", str(tmp_path / "target.ply"),
+                 "--method", "learned", "--out", str(tmp_path / "reg")]) == 0
+    rep = json.loads((tmp_path / "reg" / "registration.json").read_text())
+    assert rep["method"] == "learned"
+    est = np.array(rep["target_from_source"])
+    assert rotation_error_deg(est @ T, np.eye(4)) < 0.5 and np.linalg.norm((est @ T)[:3, 3]) < 0.01

@@ -107,12 +107,14 @@ def test_fields_that_do_not_overlap_fail_clearly(tmp_path, capsys):
 
 def test_a_field_and_a_random_cloud_fail(tmp_path):
     write_ply(tmp_path / "object.ply", surface_field(6000))
-    r = Gaussians.random(4000, sh_degree=0, seed=3, extent=1.0)
-    r.opacity_logits[:] = 3.0
-    r.log_scales[:] = np.log(0.02)
-    write_ply(tmp_path / "random.ply", r)
-    with pytest.raises(RegistrationFailed, match="registration failed"):
-        register(RegisterConfig(source=tmp_path / "object.ply", target=tmp_path / "random.ply"))
+    for seed in (3, 4):
+        r = Gaussians.random(4000, sh_degree=0, seed=seed, extent=1.0)
+        r.opacity_logits[:] = 3.0
+        r.log_scales[:] = np.log(0.02)
+        write_ply(tmp_path / f"random{seed}.ply", r)
+    for source, target in (("object", "random3"), ("random4", "random3")):  # two volumes: no surface to judge by
+        with pytest.raises(RegistrationFailed, match="registration failed"):
+            register(RegisterConfig(source=tmp_path / f"{source}.ply", target=tmp_path / f"{target}.ply"))
 
 
 def test_empty_and_transparent_fields_are_named(tmp_path, capsys):
@@ -291,7 +293,10 @@ def test_surface_thickness_of_a_noisy_plane():
     xy = rng.uniform(0, 1, (4000, 2))
     for sigma in (0.0, 0.01, 0.02):
         p = np.c_[xy, rng.normal(0, sigma, 4000)] if sigma else np.c_[xy, np.zeros(4000)]
-        assert 0.5 * sigma <= surface_thickness(p) <= 1.1 * sigma + 1e-9  # neighbours span ~2σ: a bit under σ
+        thickness, flatness = surface_thickness(p)
+        assert 0.5 * sigma <= thickness <= 1.1 * sigma + 1e-9  # neighbours span ~2σ: a bit under σ
+        assert flatness < 0.6 or sigma > 0.01  # σ near the neighbours' spacing reads as a volume
+    assert surface_thickness(rng.uniform(0, 1, (4000, 3)))[1] > 0.65  # a volume is no surface
 
 
 def thick(g: Gaussians, sigma: float, seed: int) -> Gaussians:
