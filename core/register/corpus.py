@@ -11,7 +11,6 @@ points, white background) and keeps them: the benchmark scores registration on t
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -37,14 +36,12 @@ def pair_truth(obj: Path) -> np.ndarray:
 
 def train_block(scene: Path, out: Path, steps: int = FIELD_STEPS, random_background: bool = False) -> Path:
     """One block trained into ``out``, unless it is there (an interrupted earlier training
-    is started over)."""
+    is started over; ``train`` refuses a folder that is not its own output)."""
     from ..splat.strategy import DensifyConfig
     from ..splat.trainer import TrainConfig, train
 
     if (out / "gaussians.ply").is_file():
         return out
-    if out.exists():
-        shutil.rmtree(out)
     densify = DensifyConfig(refine_start=min(500, steps // 6), refine_stop=int(0.6 * steps), reset_every=3000)
     train(TrainConfig(scene=scene, out=out, steps=steps, downscale=1, background="white",
                       random_background=random_background, checkpoint_every=10 ** 9, densify=densify))

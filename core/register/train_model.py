@@ -198,7 +198,13 @@ def train(cfg: RegisterTrainConfig) -> dict:
     if (cfg.corpus is None) != (cfg.work is None):
         raise TesseraError("--corpus and --work go together (the corpus's fields are trained into --work)",
                            cfg.corpus or cfg.work)
-    real = real_pairs(cfg) if cfg.corpus is not None else []
+    real = []
+    if cfg.corpus is not None:
+        from ..io.outdir import claim_output
+
+        # the trained fields' folder: new, empty or this command's own (never a user's folder)
+        with claim_output(cfg.work, "register-train", [cfg.corpus, cfg.meshes], option="--work"):
+            real = real_pairs(cfg)
     pairs = make_pairs(cfg) + real
     batches = [tensors(p, k) for k, p in enumerate(pairs)]
     torch.manual_seed(cfg.seed)

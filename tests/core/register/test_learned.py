@@ -179,6 +179,16 @@ def test_register_train_reads_a_corpus_of_trained_pairs(tmp_path, capsys):
         assert np.mean(d < 1.5 * p.tgt.voxel) > 0.9
     meshes(MeshesConfig(out=tmp_path / "meshes", count=2, seed=0))
     out = tmp_path / "w.pt"
+    mine = tmp_path / "mine"  # a user's folder as --work: refused, untouched
+    (mine / obj.name / "block_0").mkdir(parents=True)
+    (mine / obj.name / "block_0" / "notes.txt").write_text("mine")
+    assert main(["register-train", "--meshes", str(tmp_path / "meshes"), "--corpus", str(tmp_path / "corpus"),
+                 "--work", str(mine), "--out", str(out)]) == 2
+    assert "holds files Tessera did not write" in capsys.readouterr().err and not out.exists()
+    assert (mine / obj.name / "block_0" / "notes.txt").read_text() == "mine"
+    from core.io.outdir import write_marker
+
+    write_marker(tmp_path / "work", "register-train")  # as an earlier run of the command left it
     assert main(["register-train", "--meshes", str(tmp_path / "meshes"), "--corpus", str(tmp_path / "corpus"),
                  "--work", str(tmp_path / "work"), "--real-repeats", "2", "--out", str(out), "--pairs", "2",
                  "--epochs", "1", "--samples", "1500"]) == 0
