@@ -32,6 +32,15 @@ def gaussians_from_params(params: dict[str, torch.Tensor]) -> Gaussians:
                      np.concatenate([p["sh0"], p["shN"]], axis=1))
 
 
+def sh_content_degree(sh: np.ndarray) -> int:
+    """The highest SH band holding a nonzero coefficient in ``sh [N, K, 3]`` (0 for DC
+    only): what a field trained before already uses, padded coefficients not counted."""
+    for degree in range(int(round(np.sqrt(sh.shape[1]))) - 1, 0, -1):
+        if np.any(sh[:, degree ** 2:(degree + 1) ** 2]):
+            return degree
+    return 0
+
+
 def sh_of(params) -> torch.Tensor:
     """``[N, K, 3]`` SH coefficients."""
     return torch.cat([params["sh0"], params["shN"]], dim=1)

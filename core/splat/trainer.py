@@ -28,7 +28,8 @@ from ..io.scene import read_scene
 from .choices import Background, Device, PoseSolver
 from .data import View, load_views, photo_has_alpha, scene_extent, split_train_test
 from .loss import photometric_loss, psnr, ssim
-from .model import gaussians_from_params, init_from_points, params_from_gaussians, random_points_in_view
+from .model import (gaussians_from_params, init_from_points, params_from_gaussians, random_points_in_view,
+                    sh_content_degree)
 from .poses import CameraPoses, PoseConfig, align_camera, blur
 from .render import rasterize
 from .snapshots import Snapshots
@@ -178,6 +179,10 @@ class Trainer:
             g = read_ply(cfg.init) if cfg.init is not None else self._initial_gaussians(scene)
         self.params = {n: torch.nn.Parameter(p.data.to(self.device))
                        for n, p in params_from_gaussians(g, cfg.sh_degree).items()}
+        # a trained field (--init) renders at the SH degree it was trained to from the
+        # first step: the schedule's degree 0 would fit the DC to what its higher bands
+        # already show, and they would count twice once the degree rises
+        self.sh_start = min(sh_content_degree(g.sh), cfg.sh_degree)
         self.optimizers = self._optimizers()
         # nothing densifies or resets at the last step: a reset there (--steps 3000 hits
         # reset_every) would write a model of near-transparent Gaussians, new ones untrained
@@ -272,8 +277,11 @@ class Trainer:
         return bg, view.image + (bg - self.bg) * (1.0 - view.alpha)[..., None]
 
     def sh_degree_at(self, step: int) -> int:
+        """SH degree rendered at ``step``: one more every ``sh_every`` steps (after the pose
+        hold), never below the degree the initial field (``--init``) already uses."""
         hold = self.cfg.pose.sh_hold if self.poses is not None else 0
-        return 0 if step < hold else min((step - hold) // self.cfg.sh_every, self.cfg.sh_degree)
+        scheduled = 0 if step < hold else min((step - hold) // self.cfg.sh_every, self.cfg.sh_degree)
+        return max(scheduled, self.sh_start)
 
     def image_loss(self, rgb: torch.Tensor, target: torch.Tensor, step: int,
                    mask: torch.Tensor | None = None) -> torch.Tensor:

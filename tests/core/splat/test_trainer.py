@@ -216,6 +216,31 @@ def test_init_starts_from_a_trained_field_and_is_an_input(scene, tmp_path, capsy
     assert "error:" in capsys.readouterr().err
 
 
+def test_fine_tuning_a_trained_field_trains_it_as_it_renders(scene, tmp_path):
+    """--init of a field trained to SH degree 1: its first steps render at degree 1, not at
+    the schedule's degree 0 (which fitted the DC to what band 1 already shows, and band 1
+    then counted twice at evaluation); a field grown from points still starts at 0."""
+    from core.splat.model import sh_content_degree
+
+    train(config(scene, tmp_path / "a", steps=120))
+    ply = tmp_path / "a" / "gaussians.ply"
+    g = read_ply(ply)
+    assert sh_content_degree(g.sh) == 1 and np.any(g.sh[:, 1:4])
+    padded = np.concatenate([g.sh[:, :1], np.zeros((len(g), 15, 3), np.float32)], axis=1)
+    assert sh_content_degree(padded) == 0  # zero padding (merge) is not content
+    warm = Trainer(config(scene, tmp_path / "c", steps=20, init=ply, sh_every=1000))
+    assert warm.sh_degree_at(0) == 1 and Trainer(config(scene, tmp_path / "d", sh_every=1000)).sh_degree_at(0) == 0
+    view = warm.train_views[0]
+    with torch.no_grad():
+        first = warm.render(view, warm.sh_degree_at(0)).rgb
+        torch.testing.assert_close(first, warm.render(view).rgb)  # as evaluated
+        assert not torch.allclose(first, warm.render(view, 0).rgb, atol=1e-3)  # band 1 matters here
+    before = warm.evaluate()["psnr"]
+    for _ in range(20):
+        warm.step()
+    assert warm.evaluate()["psnr"] > before - 0.2
+
+
 def test_a_run_that_ends_on_a_reset_step_writes_the_trained_opacities(scene, tmp_path):
     """--steps equal to reset_every (3000 by default): the written model is the trained one,
     not one whose opacities were just reset to near transparency (which rendered at 5 dB)."""
