@@ -6,7 +6,8 @@ Case ``lego`` (the real case of the issue): lego's views, every 8th held out, th
 split in two by 2-means on the camera centres; each half is trained by Tessera in its own
 randomly moved frame (a uniform random rotation, a translation up to the object's size),
 then half 0 (source) is registered to half 1 (target). Printed: rotation error (geodesic,
-°), translation error (% of the object's box diagonal), the time of sampling +
+°), translation error (% of the object's box diagonal, at the object's centre and at the
+source frame's origin: see ``translation_errors``), the time of sampling +
 registration, and the held-out PSNR on all held-out views of each half, of the merged
 field (source moved by the estimate, joined with the target) and of one field trained on
 all training views at once — same steps, same settings, same process.
@@ -23,7 +24,7 @@ surface samples, standing in for what SfM gives a real capture: from random poin
 1000-step field of these small renders is too rough for any registration),
 then block 1 (source) is registered to block 0 (target) by each method (trained blocks are
 kept under OUT/pairs and reused by later runs). Printed per method: rotation error (mean,
-median, 90th percentile), translation error as % of the object's box diagonal, success
+median, 90th percentile), translation error as % of the object's box diagonal (at its centre), success
 at (5°, 5 %) and (10°, 10 %), seconds per pair (sampling + registration) and the same
 split by overlap (the fraction of the source's surface points within 2 voxels of the
 target's under the true transform). A failed registration counts as a failure.
@@ -47,7 +48,7 @@ from core.register.corpus import pair_truth, trained_pair
 from core.register.merge import merge
 from core.io.transforms import write_transforms
 from core.register.pipeline import RegisterConfig, register
-from core.register.rigid import rotation_error_deg
+from core.register.rigid import apply, rotation_error_deg, translation_error
 from core.splat.data import split_train_test
 from core.splat.evaluate import EvalConfig, evaluate_file
 from core.splat.strategy import DensifyConfig
@@ -127,8 +128,8 @@ def lego(args) -> dict:
     lo, hi = np.percentile(read_points(full), [1, 99], axis=0)
     diag = float(np.linalg.norm(hi - lo))
     est = reg.target_from_source
-    row = dict(rotation_deg=rotation_error_deg(est, truth),
-               translation_pct=100 * float(np.linalg.norm(est[:3, 3] - truth[:3, 3])) / diag,
+    centre = apply(np.linalg.inv(world_from_block[0]), (lo + hi)[None] / 2)[0]  # the object's, in half 0's frame
+    row = dict(rotation_deg=rotation_error_deg(est, truth), **translation_errors(est, truth, centre, diag),
                seconds=secs, seconds_parts=reg.seconds, overlap=reg.overlap, fitness=reg.fitness,
                train_s=[fields[0][1], fields[1][1], full_s],
                psnr_half0=psnr(scenes[0], fields[0][0], args, "half0"),
@@ -138,13 +139,24 @@ def lego(args) -> dict:
                psnr_finetuned=psnr(scenes[1], tuned, args, "finetuned"), finetune_s=tune_s,
                psnr_whole=psnr(whole, full, args, "whole"))
     print(f"lego halves: rotation error {row['rotation_deg']:.3f}°, translation {row['translation_pct']:.3f} % "
-          f"of the diagonal, {secs:.1f} s (sampling + registration {sum(reg.seconds.values()):.1f} s), "
+          f"of the diagonal at the object's centre ({row['translation_origin_pct']:.3f} % at the source frame's "
+          f"origin), {secs:.1f} s (sampling + registration {sum(reg.seconds.values()):.1f} s), "
           f"overlap {reg.overlap:.2f}, carved {reg_carved(reg_dir)}\n  held-out PSNR: half 0 {row['psnr_half0']:.2f} dB, half 1 "
           f"{row['psnr_half1']:.2f} dB; merged: plain union {row['psnr_union']:.2f} dB, carved "
           f"{row['psnr_merged']:.2f} dB, + {args.finetune_steps} fine-tuning steps on both halves' photos "
           f"{row['psnr_finetuned']:.2f} dB ({tune_s:.0f} s); all views at once ({args.steps} steps, "
           f"{full_s:.0f} s) {row['psnr_whole']:.2f} dB", flush=True)
     return row
+
+
+def translation_errors(est: np.ndarray, truth: np.ndarray, centre: np.ndarray, diag: float) -> dict:
+    """Translation error in % of the object's diagonal, at the object's centre ``[3]``
+    (source frame), and at the source frame's origin. The frames are moved at random, so
+    their origin can lie far from the object, where a rotation error alone moves the
+    origin by angle × distance: the origin figure mixes rotation into translation, the
+    centre figure is the object's own shift (DReg-NeRF's objects sit at the origin)."""
+    return dict(translation_pct=100 * translation_error(est, truth, centre[None]) / diag,
+                translation_origin_pct=100 * translation_error(est, truth) / diag)
 
 
 def reg_carved(reg_dir: Path) -> dict:
@@ -165,18 +177,21 @@ def lego_scale(args) -> dict:
     truth = np.linalg.inv(world_from_block[1]) @ world_from_block[0]
     S = make_transform(rotation_from_quat([0.3, 0.1, -0.8, 0.4]), [0.5, 1.0, -0.2], 1.7)  # scaled_from_half0
     write_ply(args.out / "half0_scaled.ply", read_ply(out / "half0" / "gaussians.ply").transformed(S))
-    diag = float(np.linalg.norm(np.subtract(*np.percentile(read_points(out / "whole" / "gaussians.ply"), [99, 1], axis=0))))
+    lo, hi = np.percentile(read_points(out / "whole" / "gaussians.ply"), [1, 99], axis=0)
+    diag = float(np.linalg.norm(hi - lo))
+    centre = apply(np.linalg.inv(world_from_block[0]), (lo + hi)[None] / 2)[0]  # in half 0's frame
     rows = {}
-    for name, src, T, scale in (("rigid", out / "half0" / "gaussians.ply", truth, False),
-                                ("similarity", args.out / "half0_scaled.ply", truth @ np.linalg.inv(S), True)):
+    for name, src, T, c, scale in (("rigid", out / "half0" / "gaussians.ply", truth, centre, False),
+                                   ("similarity", args.out / "half0_scaled.ply", truth @ np.linalg.inv(S),
+                                    apply(S, centre[None])[0], True)):
         t0 = time.perf_counter()
         est = register(RegisterConfig(source=src, target=out / "half1" / "gaussians.ply", scale=scale)).target_from_source
         rows[name] = dict(rotation_deg=rotation_error_deg(est, T), scale_error_pct=100 * abs(scale_of(est) / scale_of(T) - 1),
-                          translation_pct=100 * float(np.linalg.norm(est[:3, 3] - T[:3, 3])) / diag,
-                          seconds=time.perf_counter() - t0)
+                          **translation_errors(est, T, c, diag), seconds=time.perf_counter() - t0)
         r = rows[name]
         print(f"lego halves as bare PLYs, {name}: rotation {r['rotation_deg']:.3f}°, scale error "
-              f"{r['scale_error_pct']:.2f} %, translation {r['translation_pct']:.2f} % of the diagonal, "
+              f"{r['scale_error_pct']:.2f} %, translation {r['translation_pct']:.2f} % of the diagonal at the object's "
+              f"centre ({r['translation_origin_pct']:.2f} % at the origin), "
               f"{r['seconds']:.1f} s", flush=True)
     return rows
 
@@ -224,16 +239,19 @@ def pair_row(obj: Path, args, methods: list[str]) -> dict:
     truth = pair_truth(obj)
     verts = np.load(obj / "mesh.npz")["vertices"]
     diag = float(np.linalg.norm(verts.max(0) - verts.min(0)))
+    world_from_source = np.array(json.loads((obj / "registration.json").read_text())["blocks"][1]["target_from_source"])
+    centre = apply(np.linalg.inv(world_from_source), (verts.max(0) + verts.min(0))[None] / 2)[0]
     row = dict(object=obj.name, overlap=pair_overlap(load_field(fields[1]), load_field(fields[0]), truth), diag=diag)
     for m in methods:
         t0 = time.perf_counter()
         try:
             reg = register(RegisterConfig(source=fields[1], target=fields[0], method=Method(m)))
             est = reg.target_from_source
-            res = dict(rotation_deg=rotation_error_deg(est, truth),
-                       translation_pct=100 * float(np.linalg.norm(est[:3, 3] - truth[:3, 3])) / diag, failed=False)
+            res = dict(rotation_deg=rotation_error_deg(est, truth), **translation_errors(est, truth, centre, diag),
+                       failed=False)
         except RegistrationFailed as e:
-            res = dict(rotation_deg=180.0, translation_pct=float("inf"), failed=True, why=str(e))
+            res = dict(rotation_deg=180.0, translation_pct=float("inf"), translation_origin_pct=float("inf"),
+                       failed=True, why=str(e))
         res["seconds"] = time.perf_counter() - t0
         row[m] = res
     return row

@@ -79,3 +79,22 @@ def test_match_features_are_both_ways_nearest_neighbours():
     expected = {(i, int(d[i].argmin())) for i in range(40)} | {(int(d[:, j].argmin()), j) for j in range(30)}
     got = match_features(fs, ft)
     assert {tuple(map(int, c)) for c in got} == expected and len(got) == len(expected)
+
+
+def test_translation_error_at_a_point_is_that_point_s_displacement():
+    """A rotation error about the object's centre ``c`` moves ``c`` not at all, but moves
+    a frame origin ``|c|`` away by 2|c| sin(θ/2): the figure at the origin mixes rotation in."""
+    from core.gaussians import rotation_from_quat
+    from core.register.rigid import translation_error
+
+    truth = make_transform(rotation_from_quat([0.9, 0.1, -0.3, 0.2]), [4.0, -1.0, 2.0])
+    c = np.array([3.0, 0.0, 0.0])  # the object's centre, source frame
+    theta = np.radians(0.5)
+    spin = make_transform(rotation_from_quat([np.cos(theta / 2), 0, 0, np.sin(theta / 2)]), [0, 0, 0])
+    about_c = make_transform(np.eye(3), c) @ spin @ make_transform(np.eye(3), -c)  # a turn about c
+    est = truth @ about_c
+    assert translation_error(est, truth, c[None]) < 1e-9
+    assert np.isclose(translation_error(est, truth), 2 * 3.0 * np.sin(theta / 2))
+    shifted = make_transform(np.eye(3), [0.0, 0.02, 0.0]) @ truth  # a pure shift in the target frame
+    assert np.isclose(translation_error(shifted, truth, c[None]), 0.02)
+    assert np.isclose(translation_error(shifted, truth), 0.02)
