@@ -65,7 +65,8 @@ class PoseConfig:
     lr_focal: float = field(1e-3, "lr of the log focal-length scale", ge=0)
     blur_steps: int = field(0, "coarse to fine: render and photo blurred over the first steps (0: off)", ge=0)
     blur_sigma: float = field(4.0, "coarse to fine: initial blur, pixels (decays linearly to 0)", ge=0)
-    sh_hold: int = field(0, "SH degree held at 0 for the first steps while the poses settle", ge=0)
+    sh_hold: int = field(0, "SH degree held at 0 (or at an --init field's own degree) for the first steps "
+                            "while the poses settle", ge=0)
     sweeps: int = field(0, "pose sweeps: this many times, evenly spread before densification stops, "
                         "every training camera is fitted alone with the Gaussians frozen", ge=0)
     sweep_iters: int = field(4, "Gauss-Newton iterations per camera and blur level in a sweep", ge=1)

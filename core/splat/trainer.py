@@ -423,7 +423,7 @@ class Trainer:
                     optimizers={n: o.state_dict() for n, o in self.optimizers.items()},
                     strategy=self.strategy.state.state_dict(), tags=self.strategy.tags,
                     log=[asdict(r) for r in self.log], config=to_jsonable(self.cfg),
-                    poses=None if self.poses is None else self.poses.state_dict())
+                    poses=None if self.poses is None else self.poses.state_dict(), sh_start=self.sh_start)
 
     def checkpoint(self, path: Path) -> None:
         with atomic_write(path) as f:
@@ -443,6 +443,7 @@ class Trainer:
             setattr(self.strategy.state, k, v)
         self.strategy.tags = state["tags"]
         self.step_count, self.log = state["step"], [StepRecord(**r) for r in state["log"]]
+        self.sh_start = int(state.get("sh_start", 0))  # the run's own, whatever --init says now
         if self.poses is not None and state.get("poses") is not None:
             self.poses.load_state_dict(state["poses"])
 

@@ -200,45 +200,54 @@ def test_image_of_another_size_than_declared_is_refused(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
-def test_init_starts_from_a_trained_field_and_is_an_input(scene, tmp_path, capsys):
+@pytest.fixture(scope="module")
+def trained(scene, tmp_path_factory):
+    """A field trained 120 steps to SH degree 1: (its trainer, its gaussians.ply)."""
+    out = tmp_path_factory.mktemp("trained") / "a"
+    return train(config(scene, out, steps=120)), out / "gaussians.ply"
+
+
+def test_init_starts_from_a_trained_field_and_is_an_input(scene, trained, tmp_path, capsys):
     from core.cli import main
 
-    first = train(config(scene, tmp_path / "a", steps=120))
-    ply = tmp_path / "a" / "gaussians.ply"
+    first, ply = trained
     fresh = Trainer(config(scene, tmp_path / "b", steps=10))
     warm = Trainer(config(scene, tmp_path / "c", steps=10, init=ply))
     assert len(warm.params["means"]) == len(read_ply(ply))
     assert warm.evaluate()["psnr"] > fresh.evaluate()["psnr"] + 3.0
     assert abs(warm.evaluate()["psnr"] - first.evaluate()["psnr"]) < 0.2  # the same field, before any step
     # the folder holding --init is an input: never an output
-    assert main(["train", "--scene", str(scene), "--out", str(tmp_path / "a"), "--init", str(ply),
+    assert main(["train", "--scene", str(scene), "--out", str(ply.parent), "--init", str(ply),
                  "--steps", "5"]) == 2
     assert "error:" in capsys.readouterr().err
 
 
-def test_fine_tuning_a_trained_field_trains_it_as_it_renders(scene, tmp_path):
-    """--init of a field trained to SH degree 1: its first steps render at degree 1, not at
-    the schedule's degree 0 (which fitted the DC to what band 1 already shows, and band 1
-    then counted twice at evaluation); a field grown from points still starts at 0."""
+def test_fine_tuning_a_trained_field_trains_it_as_it_renders(scene, trained, tmp_path):
+    """--init of a field trained to SH degree 1: its first steps render and train band 1,
+    not only the schedule's degree 0 (which fitted the DC to what band 1 already shows, and
+    band 1 then counted twice at evaluation); a field grown from points still starts at 0;
+    a resumed fine-tuning keeps its start, whatever --init says then."""
     from core.splat.model import sh_content_degree
 
-    train(config(scene, tmp_path / "a", steps=120))
-    ply = tmp_path / "a" / "gaussians.ply"
+    ply = trained[1]
     g = read_ply(ply)
-    assert sh_content_degree(g.sh) == 1 and np.any(g.sh[:, 1:4])
+    assert sh_content_degree(g.sh) == 1
     padded = np.concatenate([g.sh[:, :1], np.zeros((len(g), 15, 3), np.float32)], axis=1)
     assert sh_content_degree(padded) == 0  # zero padding (merge) is not content
     warm = Trainer(config(scene, tmp_path / "c", steps=20, init=ply, sh_every=1000))
     assert warm.sh_degree_at(0) == 1 and Trainer(config(scene, tmp_path / "d", sh_every=1000)).sh_degree_at(0) == 0
-    view = warm.train_views[0]
     with torch.no_grad():
-        first = warm.render(view, warm.sh_degree_at(0)).rgb
-        torch.testing.assert_close(first, warm.render(view).rgb)  # as evaluated
-        assert not torch.allclose(first, warm.render(view, 0).rgb, atol=1e-3)  # band 1 matters here
-    before = warm.evaluate()["psnr"]
+        view = warm.train_views[0]
+        assert not torch.allclose(warm.render(view, 1).rgb, warm.render(view, 0).rgb, atol=1e-3)  # band 1 shows
+    band1, before = warm.params["shN"].detach().clone(), warm.evaluate()["psnr"]
     for _ in range(20):
         warm.step()
+    assert not torch.equal(warm.params["shN"], band1)  # trained from the first steps (degree 0 leaves it)
     assert warm.evaluate()["psnr"] > before - 0.2
+    warm.checkpoint(tmp_path / "c.pt")
+    resumed = Trainer(config(scene, tmp_path / "e", steps=40, sh_every=1000))  # no --init this time
+    resumed.restore(tmp_path / "c.pt")
+    assert resumed.sh_degree_at(resumed.step_count) == 1
 
 
 def test_a_run_that_ends_on_a_reset_step_writes_the_trained_opacities(scene, tmp_path):
