@@ -125,10 +125,8 @@ def lego(args) -> dict:
     tuned, tune_s = train_field(reg_dir / "scene", out / "finetuned", args, args.finetune_steps,
                                 reg_dir / "merged.ply")
     truth = np.linalg.inv(world_from_block[1]) @ world_from_block[0]
-    lo, hi = np.percentile(read_points(full), [1, 99], axis=0)
-    diag = float(np.linalg.norm(hi - lo))
+    diag, centre = object_box(full, world_from_block[0])
     est = reg.target_from_source
-    centre = apply(np.linalg.inv(world_from_block[0]), (lo + hi)[None] / 2)[0]  # the object's, in half 0's frame
     row = dict(rotation_deg=rotation_error_deg(est, truth), **translation_errors(est, truth, centre, diag),
                seconds=secs, seconds_parts=reg.seconds, overlap=reg.overlap, fitness=reg.fitness,
                train_s=[fields[0][1], fields[1][1], full_s],
@@ -147,6 +145,13 @@ def lego(args) -> dict:
           f"{row['psnr_finetuned']:.2f} dB ({tune_s:.0f} s); all views at once ({args.steps} steps, "
           f"{full_s:.0f} s) {row['psnr_whole']:.2f} dB", flush=True)
     return row
+
+
+def object_box(whole: Path, world_from_source: np.ndarray) -> tuple[float, np.ndarray]:
+    """Lego's robust box (1st-99th percentile of the opaque means of ``whole``, the field
+    trained in the world frame): its diagonal and its centre ``[3]`` in the source frame."""
+    lo, hi = np.percentile(read_points(whole), [1, 99], axis=0)
+    return float(np.linalg.norm(hi - lo)), apply(np.linalg.inv(world_from_source), (lo + hi)[None] / 2)[0]
 
 
 def translation_errors(est: np.ndarray, truth: np.ndarray, centre: np.ndarray, diag: float) -> dict:
@@ -177,9 +182,7 @@ def lego_scale(args) -> dict:
     truth = np.linalg.inv(world_from_block[1]) @ world_from_block[0]
     S = make_transform(rotation_from_quat([0.3, 0.1, -0.8, 0.4]), [0.5, 1.0, -0.2], 1.7)  # scaled_from_half0
     write_ply(args.out / "half0_scaled.ply", read_ply(out / "half0" / "gaussians.ply").transformed(S))
-    lo, hi = np.percentile(read_points(out / "whole" / "gaussians.ply"), [1, 99], axis=0)
-    diag = float(np.linalg.norm(hi - lo))
-    centre = apply(np.linalg.inv(world_from_block[0]), (lo + hi)[None] / 2)[0]  # in half 0's frame
+    diag, centre = object_box(out / "whole" / "gaussians.ply", world_from_block[0])
     rows = {}
     for name, src, T, c, scale in (("rigid", out / "half0" / "gaussians.ply", truth, centre, False),
                                    ("similarity", args.out / "half0_scaled.ply", truth @ np.linalg.inv(S),
