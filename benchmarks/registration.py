@@ -226,11 +226,11 @@ def pair_fields(obj: Path, args) -> list[Path]:
 
 
 def pair_overlap(src, tgt, truth: np.ndarray) -> float:
-    from core.register.field import surface_points
+    from core.register.field import CleanConfig, surface_points
     from scipy.spatial import cKDTree
 
-    v = 0.02 * tgt.diagonal
-    ps, pt = surface_points(src.gaussians, v, 0.3)[0], surface_points(tgt.gaussians, v, 0.3)[0]
+    v, opaque = 0.02 * tgt.diagonal, CleanConfig.surface_opacity
+    ps, pt = surface_points(src.gaussians, v, opaque)[0], surface_points(tgt.gaussians, v, opaque)[0]
     return float((cKDTree(pt).query(ps @ truth[:3, :3].T + truth[:3, 3])[0] < 2 * v).mean())
 
 

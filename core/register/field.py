@@ -40,7 +40,10 @@ class CleanConfig:
     min_views: int = 2
     max_scale: float = 0.1  # × robust diagonal
     outlier_mad: float = 3.0
-    surface_opacity: float = 0.3
+    # every Gaussian cleaning keeps: a thin part trained at a low resolution (a bicycle's
+    # sub-pixel tubes at 96 px) is held by faint Gaussians (median opacity 0.03), and a cut
+    # at 0.3 left 12–31 surface points of a bicycle, too few to register
+    surface_opacity: float = 0.05
 
 
 @dataclass
@@ -56,8 +59,7 @@ class Field:
         return [f.camera for f in self.frames or () if f.split == "train"] or None
 
     def robust_box(self) -> tuple[np.ndarray, np.ndarray]:
-        """The robust box of the surface: Gaussians of opacity ≥ the surface threshold
-        (faint ones spread through the views' volume and would inflate it)."""
+        """The robust box of the surface: the Gaussians of opacity ≥ the surface threshold."""
         g = self.gaussians
         return robust_box(g.means[g.opacities >= CleanConfig.surface_opacity])
 

@@ -12,7 +12,7 @@ from core.gaussians import Gaussians
 from core.io.ply import read_ply, write_ply
 from core.register.field import CleanConfig, clean, load_field
 from core.register.merge import merge
-from core.register.pipeline import RegisterConfig, RegistrationFailed, register
+from core.register.pipeline import Method, RegisterConfig, RegistrationFailed, register
 from core.register.rigid import make_transform, rotation_error_deg
 from core.gaussians import rotation_from_quat
 from tests.helpers.fields import cut, surface_field
@@ -46,6 +46,22 @@ def test_a_moved_field_registers_back_to_the_identity(tmp_path, seed):
     reg = register(RegisterConfig(source=a, target=b))
     check_inverse(reg.target_from_source, T)
     assert reg.overlap > 0.9 and reg.fitness > 0.8
+
+
+def test_a_faint_field_registers_like_an_opaque_one(tmp_path):
+    """A thin part trained at a low resolution is held by faint Gaussians (a datagen
+    bicycle at 96 px: median opacity 0.03); every Gaussian cleaning keeps is surface."""
+    rng = np.random.default_rng(11)
+    T = make_transform(rotation_from_quat(rng.normal(size=4)), [0.4, -0.7, 1.1])
+    g = surface_field(6000, seed=3)
+    opacity = rng.uniform(0.06, 0.25, len(g))
+    g.opacity_logits[:] = np.log(opacity / (1 - opacity))
+    write_ply(tmp_path / "source.ply", g.transformed(T))
+    write_ply(tmp_path / "target.ply", g)
+    for method in ("fpfh", "learned"):
+        reg = register(RegisterConfig(source=tmp_path / "source.ply", target=tmp_path / "target.ply",
+                                      method=Method(method)))
+        check_inverse(reg.target_from_source, T)
 
 
 def test_partial_overlap(tmp_path):
