@@ -19,6 +19,9 @@ class RegisterTrainConfig:
                                 "objects --exclude-held-out ...) whose pairs' blocks are trained into --work")
     work: Path | None = field(None, "folder the corpus's trained fields are kept in (reused by later runs)")
     real_repeats: int = field(4, "times each trained pair is read, the voxel size jittered", ge=1)
+    surface_opacity_max: float = field(0.3, "each reading of a trained pair takes as surface the Gaussians above an "
+                                       "opacity drawn up to this (from register's own threshold): trained fields "
+                                       "differ in how much of an object faint Gaussians hold", gt=0, le=1)
     out: Path = field(WEIGHTS, "weights file to write")
     seed: int = field(0, "seed of the pairs, the initialisation and the order")
     pairs: int = field(200, "synthetic training pairs", ge=2)

@@ -110,7 +110,9 @@ def make_pair(mesh, rng, cfg: RegisterTrainConfig) -> Pair | None:
 def real_pairs(cfg: RegisterTrainConfig) -> list[Pair]:
     """The corpus's pairs as trained fields (trained into ``cfg.work`` when not there yet),
     each read as ``register`` reads them, ``cfg.real_repeats`` times with the voxel size
-    jittered by up to ±20 % (other points, other features): block 1 the source, block 0 the target."""
+    jittered by up to ±20 % and the surface's opacity threshold drawn between register's
+    and ``cfg.surface_opacity_max`` (other points, other features): block 1 the source,
+    block 0 the target."""
     from .classical import make_cloud
     from .corpus import corpus_objects, pair_truth, trained_pair
     from .field import CleanConfig, load_field
@@ -122,7 +124,8 @@ def real_pairs(cfg: RegisterTrainConfig) -> list[Pair]:
         src, tgt = load_field(src_dir), load_field(tgt_dir)
         for _ in range(cfg.real_repeats):
             v = cfg.voxel * tgt.diagonal * rng.uniform(0.8, 1.2)
-            cs, ct = make_cloud(src, v, CleanConfig.surface_opacity), make_cloud(tgt, v, CleanConfig.surface_opacity)
+            opaque = rng.uniform(CleanConfig.surface_opacity, max(cfg.surface_opacity_max, CleanConfig.surface_opacity))
+            cs, ct = make_cloud(src, v, opaque), make_cloud(tgt, v, opaque)
             if min(len(cs.coarse), len(ct.coarse)) >= 20:
                 pairs.append(Pair(cs, ct, pair_truth(obj)))
     return pairs
@@ -225,6 +228,7 @@ def train(cfg: RegisterTrainConfig) -> dict:
         history.append(total / len(batches))
         print(json.dumps({"epoch": epoch + 1, "epochs": cfg.epochs, "loss": round(history[-1], 4)}), flush=True)
     meta = {"seed": cfg.seed, "pairs": cfg.pairs, "real_pairs": len(real), "epochs": cfg.epochs, "loss": history,
+            "surface_opacity_max": cfg.surface_opacity_max,
             "meshes": sorted(p.stem for p in Path(cfg.meshes).glob("*.npz"))[:3] + ["..."],
             "seconds": round(time.perf_counter() - t0, 1)}
     tmp = Path(cfg.out).with_suffix(".tmp")
