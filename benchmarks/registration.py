@@ -138,7 +138,8 @@ def lego(args) -> dict:
                psnr_whole=psnr(whole, full, args, "whole"))
     print(f"lego halves: rotation error {row['rotation_deg']:.3f}°, translation {row['translation_pct']:.3f} % "
           f"of the diagonal at the object's centre ({row['translation_origin_pct']:.3f} % at the source frame's "
-          f"origin), {secs:.1f} s (sampling + registration {sum(reg.seconds.values()):.1f} s), "
+          f"origin), {secs:.1f} s (sampling + registration {reg.seconds['sample'] + reg.seconds['register']:.1f} s, "
+          f"with reading and cleaning {sum(reg.seconds.values()):.1f} s), "
           f"overlap {reg.overlap:.2f}, carved {reg_carved(reg_dir)}\n  held-out PSNR: half 0 {row['psnr_half0']:.2f} dB, half 1 "
           f"{row['psnr_half1']:.2f} dB; merged: plain union {row['psnr_union']:.2f} dB, carved "
           f"{row['psnr_merged']:.2f} dB, + {args.finetune_steps} fine-tuning steps on both halves' photos "

@@ -40,9 +40,11 @@ class CleanConfig:
     min_views: int = 2
     max_scale: float = 0.1  # × robust diagonal
     outlier_mad: float = 3.0
-    # every Gaussian cleaning keeps: a thin part trained at a low resolution (a bicycle's
-    # sub-pixel tubes at 96 px) is held by faint Gaussians (median opacity 0.03), and a cut
-    # at 0.3 left 12–31 surface points of a bicycle, too few to register
+    # = min_opacity: every Gaussian cleaning keeps is surface (and spans the robust box).
+    # A thin part trained at a low resolution is held by faint Gaussians (a datagen
+    # bicycle's sub-pixel tubes at 96 px: median opacity 0.03 before cleaning, 0.07 after);
+    # a cut at 0.3 left 9–28 coarse surface points of a bicycle, too few to register, and
+    # a box that missed most of it (diagonal 0.5–1.4 against the mesh's 2.1)
     surface_opacity: float = 0.05
 
 
@@ -59,7 +61,8 @@ class Field:
         return [f.camera for f in self.frames or () if f.split == "train"] or None
 
     def robust_box(self) -> tuple[np.ndarray, np.ndarray]:
-        """The robust box of the surface: the Gaussians of opacity ≥ the surface threshold."""
+        """The robust box of the surface: the Gaussians of opacity ≥ the surface threshold
+        (today every Gaussian cleaning kept); the voxel sizes are fractions of its diagonal."""
         g = self.gaussians
         return robust_box(g.means[g.opacities >= CleanConfig.surface_opacity])
 

@@ -18,10 +18,12 @@ class RegisterTrainConfig:
     corpus: Path | None = field(None, "also learn from trained fields: a rendered object corpus (python -m datagen "
                                 "objects --exclude-held-out ...) whose pairs' blocks are trained into --work")
     work: Path | None = field(None, "folder the corpus's trained fields are kept in (reused by later runs)")
-    real_repeats: int = field(4, "times each trained pair is read, the voxel size jittered", ge=1)
-    surface_opacity_max: float = field(0.3, "each reading of a trained pair takes as surface the Gaussians above an "
-                                       "opacity drawn up to this (from register's own threshold): trained fields "
-                                       "differ in how much of an object faint Gaussians hold", gt=0, le=1)
+    real_repeats: int = field(4, "times each trained pair is read, the voxel size and the surface cut jittered",
+                              ge=1)
+    surface_opacity_max: float = field(0.3, "each reading of a trained pair takes as surface the Gaussians of "
+                                       "opacity ≥ a cut drawn uniformly between register's 0.05 and this (0.05: "
+                                       "every reading as register reads): trained fields differ in how much of an "
+                                       "object faint Gaussians hold", ge=0.05, le=1)
     out: Path = field(WEIGHTS, "weights file to write")
     seed: int = field(0, "seed of the pairs, the initialisation and the order")
     pairs: int = field(200, "synthetic training pairs", ge=2)

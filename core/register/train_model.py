@@ -109,10 +109,10 @@ def make_pair(mesh, rng, cfg: RegisterTrainConfig) -> Pair | None:
 
 def real_pairs(cfg: RegisterTrainConfig) -> list[Pair]:
     """The corpus's pairs as trained fields (trained into ``cfg.work`` when not there yet),
-    each read as ``register`` reads them, ``cfg.real_repeats`` times with the voxel size
-    jittered by up to ±20 % and the surface's opacity threshold drawn between register's
-    and ``cfg.surface_opacity_max`` (other points, other features): block 1 the source,
-    block 0 the target."""
+    cleaned as ``register`` cleans them, then read ``cfg.real_repeats`` times with the voxel
+    size jittered by up to ±20 % and the surface cut drawn between register's
+    (``CleanConfig.surface_opacity``) and ``cfg.surface_opacity_max`` (other points, other
+    features): block 1 the source, block 0 the target."""
     from .classical import make_cloud
     from .corpus import corpus_objects, pair_truth, trained_pair
     from .field import CleanConfig, load_field
@@ -124,7 +124,7 @@ def real_pairs(cfg: RegisterTrainConfig) -> list[Pair]:
         src, tgt = load_field(src_dir), load_field(tgt_dir)
         for _ in range(cfg.real_repeats):
             v = cfg.voxel * tgt.diagonal * rng.uniform(0.8, 1.2)
-            opaque = rng.uniform(CleanConfig.surface_opacity, max(cfg.surface_opacity_max, CleanConfig.surface_opacity))
+            opaque = rng.uniform(CleanConfig.surface_opacity, cfg.surface_opacity_max)
             cs, ct = make_cloud(src, v, opaque), make_cloud(tgt, v, opaque)
             if min(len(cs.coarse), len(ct.coarse)) >= 20:
                 pairs.append(Pair(cs, ct, pair_truth(obj)))

@@ -10,7 +10,7 @@ from core.cameras import Camera, intrinsics
 from core.cli import main
 from core.gaussians import Gaussians
 from core.io.ply import read_ply, write_ply
-from core.register.field import CleanConfig, clean, load_field
+from core.register.field import CleanConfig, clean, load_field, surface_points
 from core.register.merge import merge
 from core.register.pipeline import Method, RegisterConfig, RegistrationFailed, register
 from core.register.rigid import make_transform, rotation_error_deg
@@ -48,9 +48,11 @@ def test_a_moved_field_registers_back_to_the_identity(tmp_path, seed):
     assert reg.overlap > 0.9 and reg.fitness > 0.8
 
 
-def test_a_faint_field_registers_like_an_opaque_one(tmp_path):
+@pytest.mark.parametrize("method", list(Method))
+def test_a_faint_field_registers_like_an_opaque_one(tmp_path, method):
     """A thin part trained at a low resolution is held by faint Gaussians (a datagen
-    bicycle at 96 px: median opacity 0.03); every Gaussian cleaning keeps is surface."""
+    bicycle at 96 px: median opacity 0.07 after cleaning); every Gaussian cleaning keeps is
+    surface, and the box the voxel size comes from spans it."""
     rng = np.random.default_rng(11)
     T = make_transform(rotation_from_quat(rng.normal(size=4)), [0.4, -0.7, 1.1])
     g = surface_field(6000, seed=3)
@@ -58,10 +60,23 @@ def test_a_faint_field_registers_like_an_opaque_one(tmp_path):
     g.opacity_logits[:] = np.log(opacity / (1 - opacity))
     write_ply(tmp_path / "source.ply", g.transformed(T))
     write_ply(tmp_path / "target.ply", g)
-    for method in ("fpfh", "learned"):
-        reg = register(RegisterConfig(source=tmp_path / "source.ply", target=tmp_path / "target.ply",
-                                      method=Method(method)))
-        check_inverse(reg.target_from_source, T)
+    reg = register(RegisterConfig(source=tmp_path / "source.ply", target=tmp_path / "target.ply", method=method))
+    check_inverse(reg.target_from_source, T)
+
+
+def test_a_faint_thin_part_is_surface_and_inside_the_box(tmp_path):
+    g = surface_field(6000, seed=4)
+    rod = np.arange(len(g)) >= 6000 - 1500  # surface_samples' last quarter: the leaning rod
+    g.opacity_logits[rod] = np.log(0.08 / 0.92)  # opacity 0.08, the body stays opaque
+    write_ply(tmp_path / "field.ply", g)
+    f = load_field(tmp_path / "field.ply")
+    lo, hi = np.percentile(g.means, [1, 99], axis=0)
+    assert abs(f.diagonal / np.linalg.norm(hi - lo) - 1) < 0.02
+    from scipy.spatial import cKDTree
+
+    v = 0.02 * f.diagonal
+    pts = surface_points(f.gaussians, v, CleanConfig.surface_opacity)[0]
+    assert np.mean(cKDTree(pts).query(g.means[rod])[0] < v) > 0.95  # the rod is surface, all along
 
 
 def test_partial_overlap(tmp_path):
@@ -338,7 +353,7 @@ def test_thick_surfaces_are_judged_at_their_thickness(tmp_path):
     reg = register(RegisterConfig(source=tmp_path / "source.ply", target=tmp_path / "target.ply", min_fitness=0.6))
     check_inverse(reg.target_from_source, T, rot_deg=1.5, trans_frac=0.01)
     assert 0.6 < reg.fitness_voxels <= 1.0
-    cs, ct = (make_cloud(load_field(tmp_path / f"{n}.ply"), reg.voxel, 0.3) for n in ("source", "target"))
+    cs, ct = (make_cloud(load_field(tmp_path / f"{n}.ply"), reg.voxel, CleanConfig.surface_opacity) for n in ("source", "target"))
     E = reg.target_from_source
     d = cKDTree(ct.fine).query(cs.fine @ E[:3, :3].T + E[:3, 3])[0]
     assert (d < 0.4 * reg.voxel).mean() < 0.6 <= reg.fitness  # refused at 0.4 voxel, accepted at its thickness
