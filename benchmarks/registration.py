@@ -28,6 +28,8 @@ median, 90th percentile), translation error as % of the object's box diagonal (a
 at (5°, 5 %) and (10°, 10 %), seconds per pair (sampling + registration) and the same
 split by overlap (the fraction of the source's surface points within 2 voxels of the
 target's under the true transform). A failed registration counts as a failure.
+``--pair-gap-deg G`` makes the pairs partial: each object leaves out the views in a band
+between its blocks, of a width drawn in [0, G] degrees (``OUT/corpus_gapG``, ``OUT/pairs_gapG``).
 """
 
 from __future__ import annotations
@@ -216,14 +218,20 @@ def render_corpus(folder: Path, args) -> list[Path]:
         subprocess.run([sys.executable, "-m", "datagen", "objects", "--out", str(folder), "--count", str(args.pairs),
                         "--views", str(args.pair_views), "--resolution", str(args.pair_resolution),
                         "--samples", "8", "--no-denoise", "--seed", "1000", "--test-fraction", "1.0",
-                        "--val-fraction", "0", "--categories", ",".join(held_out_categories())], check=True)
+                        "--val-fraction", "0", "--categories", ",".join(held_out_categories()),
+                        "--max-block-gap-deg", str(args.pair_gap_deg)], check=True)
     return sorted(p.parent for p in (folder / "objects").glob("*/item.json"))[:args.pairs]
 
 
 def pair_fields(obj: Path, args) -> list[Path]:
     """The object's two blocks trained (kept between runs: the pairs' figures are
     registration's, not training's)."""
-    return list(trained_pair(obj, args.out / "pairs", args.pair_steps, args.random_background))
+    return list(trained_pair(obj, args.out / pair_folder("pairs", args), args.pair_steps, args.random_background))
+
+
+def pair_folder(name: str, args) -> str:
+    """``name``, or ``name_gap<deg>`` for partial pairs (their own corpus and fields)."""
+    return name if args.pair_gap_deg == 0 else f"{name}_gap{args.pair_gap_deg:g}"
 
 
 def pair_overlap(src, tgt, truth: np.ndarray) -> float:
@@ -276,7 +284,7 @@ def summarise(results: list[dict], label: str) -> str:
 def pairs(args) -> dict:
     methods = args.methods.split(",")
     rows = []
-    for obj in render_corpus(args.out / "corpus", args):
+    for obj in render_corpus(args.out / pair_folder("corpus", args), args):
         rows.append(pair_row(obj, args, methods))
         x = rows[-1]
         print(f"  {x['object']}: overlap {x['overlap']:.2f}, " + ", ".join(
@@ -304,6 +312,8 @@ def main():
     ap.add_argument("--pair-views", type=int, default=40)
     ap.add_argument("--pair-resolution", type=int, default=96)
     ap.add_argument("--pair-steps", type=int, default=1000)
+    ap.add_argument("--pair-gap-deg", type=float, default=0.0,
+                    help="partial pairs: datagen --max-block-gap-deg (views in a band between the blocks left out)")
     ap.add_argument("--methods", default=None, help="default: fpfh, and learned when its weights exist")
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_registration")

@@ -51,6 +51,9 @@ class ObjectsConfig(RenderJob):
     points: int = field(5000, help="mesh surface samples in the COLMAP model")
     max_rotation_deg: float = field(180.0, help="largest block rotation of a registration pair (180: any)")
     max_translation: float = field(0.5, help="largest block translation, in object diameters")
+    max_block_gap_deg: float = field(0.0, help="partial pairs: each pair leaves out the views within a band "
+                                     "between its blocks, the band's width drawn in [0, this] degrees (0: none)",
+                                     ge=0.0, le=90.0)
     val_fraction: float = field(0.1, help="fraction of objects in the val split")
     test_fraction: float = field(0.1, help="fraction of objects in the test split")
 
@@ -91,7 +94,7 @@ class SceneConfig(RenderJob):
 # fields that may change between runs into the same folder without changing any item
 RUN_ONLY_FIELDS = ("out", "count", "workers", "threads")
 # options added after datasets were made: a manifest without one was made as with this value
-ADDED_LATER = {"exclude_held_out": False}
+ADDED_LATER = {"exclude_held_out": False, "max_block_gap_deg": 0.0}
 
 
 def config_json(cfg) -> dict:

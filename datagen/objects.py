@@ -135,11 +135,22 @@ def build_content(cfg: ObjectsConfig, item: ObjectItem) -> ObjectContent:
     if len(cams) >= 2:
         centres = np.array([c.center for c in cams])
         blocks = split_blocks(centres, _rng(item, PAIRS), math.radians(cfg.max_rotation_deg),
-                              cfg.max_translation * 2 * radius)
+                              cfg.max_translation * 2 * radius, math.radians(cfg.max_block_gap_deg), centre)
+        cams, blocks = without_unused_views(cams, blocks)
     points, faces = surface_samples(mesh, cfg.points, _rng(item, POINTS))
     colors = srgb8(np.array([m.mean_color for m in materials])[mesh.parts[faces]])
     return ObjectContent(mesh, materials, cams, [f"{i:04d}" for i in range(len(cams))],
                          random_lights(_rng(item, LIGHTS)), blocks, points, colors)
+
+
+def without_unused_views(cams: list[Camera], blocks: list[Block]) -> tuple[list[Camera], list[Block]]:
+    """The views some block uses (a partial pair's band is not rendered), blocks renumbered."""
+    used = sorted(set(blocks[0].views) | set(blocks[1].views))
+    if len(used) == len(cams):
+        return cams, blocks
+    new_index = {old: new for new, old in enumerate(used)}
+    return ([cams[i] for i in used],
+            [dataclasses.replace(b, views=[new_index[i] for i in b.views]) for b in blocks])
 
 
 # --- worker side ---------------------------------------------------------------------------------

@@ -90,11 +90,33 @@ class Block:
 
 
 def split_blocks(centers: np.ndarray, rng: np.random.Generator, max_angle: float,
-                 max_translation: float) -> list[Block]:
-    """Two blocks of camera ``centers [C, 3]`` by 2-means, each with a random perturbation."""
+                 max_translation: float, max_gap: float = 0.0, origin: np.ndarray | None = None) -> list[Block]:
+    """Two blocks of camera ``centers [C, 3]`` by 2-means, each with a random perturbation.
+
+    With ``max_gap > 0`` (radians) the pair is made partial: a band angle is drawn uniformly
+    in ``[0, max_gap]`` and the views seen from ``origin [3]`` (the object's centre) within
+    half of it of the plane between the two blocks belong to neither (``band_views``), so
+    each block sees less of what the other sees.
+    """
     labels = kmeans(centers, 2, rng)
-    return [Block([int(i) for i in np.flatnonzero(labels == b)],
-                  random_rigid(rng, max_angle, max_translation)) for b in range(2)]
+    blocks = [Block([int(i) for i in np.flatnonzero(labels == b)],
+                    random_rigid(rng, max_angle, max_translation)) for b in range(2)]
+    if max_gap > 0:
+        drop = band_views(centers, labels, rng.uniform(0.0, max_gap), origin)
+        for b in blocks:
+            b.views = [i for i in b.views if not drop[i]]
+    return blocks
+
+
+def band_views(centers: np.ndarray, labels: np.ndarray, gap: float, origin: np.ndarray | None) -> np.ndarray:
+    """``[C]`` bool: the views within ``gap / 2`` (radians) of the plane through ``origin`` that
+    bisects the two blocks' mean viewing directions."""
+    origin = centers.mean(0) if origin is None else np.asarray(origin, dtype=np.float64)
+    d = centers - origin
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    axis = d[labels == 1].mean(0) - d[labels == 0].mean(0)
+    axis /= np.linalg.norm(axis)
+    return np.abs(np.arcsin(np.clip(d @ axis, -1.0, 1.0))) < gap / 2
 
 
 def registration_json(blocks: list[Block], names: list[str]) -> dict:

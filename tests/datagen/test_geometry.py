@@ -19,7 +19,7 @@ from datagen.exr import NONE, ZIP, ZIPS, read_exr, write_exr
 from datagen.gps import GeoOrigin, exif_gps, latlonalt_from_local, local_from_latlonalt, read_exif_gps
 from datagen.manifest import Manifest
 from datagen.objects import build_content, plan
-from datagen.pairs import kmeans, random_rigid, random_rotation, registration_json, split_blocks
+from datagen.pairs import band_views, kmeans, random_rigid, random_rotation, registration_json, split_blocks
 from datagen.views import fibonacci_directions, heading_pitch_roll, look_at, object_cameras
 
 
@@ -116,6 +116,42 @@ def test_blocks_map_back_to_the_world(rng):
     gt = registration_json(blocks, [f"{i:04d}" for i in range(12)])
     b01 = np.array(gt["block0_from_block1"])
     np.testing.assert_allclose(blocks[0].target_from_source @ b01, blocks[1].target_from_source, atol=1e-12)
+
+
+def test_a_partial_pair_leaves_out_the_views_near_the_plane_between_its_blocks(rng):
+    cams = object_cameras(np.zeros(3), 1.0, 200, 32, 32, 1.0, (1.2, 1.5), -math.pi / 2, rng)
+    centers = np.array([c.center for c in cams])
+    labels = kmeans(centers, 2, np.random.default_rng(3))
+    band = band_views(centers, labels, math.radians(60), np.zeros(3))
+    # brute force: elevation above the plane through the origin perpendicular to the
+    # difference of the two blocks' mean viewing directions
+    d = centers / np.linalg.norm(centers, axis=1, keepdims=True)
+    axis = d[labels == 1].mean(0) - d[labels == 0].mean(0)
+    elevation = np.degrees(np.arcsin(d @ axis / np.linalg.norm(axis)))
+    np.testing.assert_array_equal(band, np.abs(elevation) < 30)
+    assert 0.4 < band.mean() < 0.6  # a band of +-30 deg holds sin(30 deg) of a sphere
+    # split_blocks: the same 2-means labels and perturbations; only views are taken out
+    full = split_blocks(centers, np.random.default_rng(3), math.pi, 1.0)
+    part = split_blocks(centers, np.random.default_rng(3), math.pi, 1.0, math.radians(90), np.zeros(3))
+    for f, p in zip(full, part):
+        np.testing.assert_array_equal(f.target_from_source, p.target_from_source)
+        assert set(p.views) < set(f.views)
+    kept = np.zeros(len(cams), bool)
+    kept[part[0].views + part[1].views] = True
+    assert np.abs(elevation[kept]).min() > np.abs(elevation[~kept]).max()
+
+
+def test_a_partial_pair_renders_only_the_views_its_blocks_use(rng):
+    from datagen.objects import without_unused_views
+
+    cams = object_cameras(np.zeros(3), 1.0, 12, 32, 32, 1.0, (1.2, 1.5), 0.0, rng)
+    blocks = split_blocks(np.array([c.center for c in cams]), rng, math.pi, 1.0)
+    blocks[0].views, blocks[1].views = blocks[0].views[1:], blocks[1].views[:-1]
+    kept, renumbered = without_unused_views(cams, blocks)
+    assert len(kept) == 10
+    for old, new in zip(blocks, renumbered):
+        assert [kept[i] for i in new.views] == [cams[i] for i in old.views]
+        assert new.target_from_source is old.target_from_source
 
 
 def test_gps_round_trip_and_exif(tmp_path, rng):
