@@ -218,3 +218,16 @@ def test_the_shipped_weights_register_a_moved_field(tmp_path):
     assert rep["method"] == "learned"
     est = np.array(rep["target_from_source"])
     assert rotation_error_deg(est @ T, np.eye(4)) < 0.5 and np.linalg.norm((est @ T)[:3, 3]) < 0.01
+
+
+def test_register_train_surface_cut_starts_where_register_reads():
+    """``--surface-opacity-max`` may not go below register's own surface cut: every reading
+    of a trained pair draws its cut between the two."""
+    import dataclasses
+
+    from core.register.field import CleanConfig
+    from core.register.train_config import RegisterTrainConfig
+
+    meta = {f.name: f.metadata for f in dataclasses.fields(RegisterTrainConfig)}["surface_opacity_max"]
+    assert meta["range"][0] == CleanConfig().surface_opacity == CleanConfig.surface_opacity
+    assert main(["register-train", "--meshes", "x", "--surface-opacity-max", str(CleanConfig.surface_opacity / 2)]) == 2

@@ -50,9 +50,9 @@ def test_a_moved_field_registers_back_to_the_identity(tmp_path, seed):
 
 @pytest.mark.parametrize("method", list(Method))
 def test_a_faint_field_registers_like_an_opaque_one(tmp_path, method):
-    """A thin part trained at a low resolution is held by faint Gaussians (a datagen
-    bicycle at 96 px: median opacity 0.07 after cleaning); every Gaussian cleaning keeps is
-    surface, and the box the voxel size comes from spans it."""
+    """A field of faint Gaussians only (opacity 0.06-0.25; a datagen bicycle at 96 px has a
+    median of 0.07 after cleaning) registers back to its moved copy: none of it falls below
+    the surface cut."""
     rng = np.random.default_rng(11)
     T = make_transform(rotation_from_quat(rng.normal(size=4)), [0.4, -0.7, 1.1])
     g = surface_field(6000, seed=3)
