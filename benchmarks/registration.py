@@ -30,6 +30,10 @@ split by overlap (the fraction of the source's surface points within 2 voxels of
 target's under the true transform). A failed registration counts as a failure.
 ``--pair-gap-deg G`` makes the pairs partial: each object leaves out the views in a band
 between its blocks, of a width drawn in [0, G] degrees (``OUT/corpus_gapG``, ``OUT/pairs_gapG``).
+``--pair-seen-points``: each block starts from the surface samples its own views see (in
+front of the rendered depth in two of them), not every sample of the object: a block's
+field then holds nothing of what its views miss, as a block reconstructed by SfM alone
+(``_seen`` folders).
 """
 
 from __future__ import annotations
@@ -219,7 +223,8 @@ def render_corpus(folder: Path, args) -> list[Path]:
                         "--views", str(args.pair_views), "--resolution", str(args.pair_resolution),
                         "--samples", "8", "--no-denoise", "--seed", "1000", "--test-fraction", "1.0",
                         "--val-fraction", "0", "--categories", ",".join(held_out_categories()),
-                        "--max-block-gap-deg", str(args.pair_gap_deg)], check=True)
+                        "--max-block-gap-deg", str(args.pair_gap_deg)] + ["--seen-points"] * args.pair_seen_points,
+                       check=True)
     return sorted(p.parent for p in (folder / "objects").glob("*/item.json"))[:args.pairs]
 
 
@@ -230,8 +235,9 @@ def pair_fields(obj: Path, args) -> list[Path]:
 
 
 def pair_folder(name: str, args) -> str:
-    """``name``, or ``name_gap<deg>`` for partial pairs (their own corpus and fields)."""
-    return name if args.pair_gap_deg == 0 else f"{name}_gap{args.pair_gap_deg:g}"
+    """``name``, with ``_gap<deg>`` for partial pairs and ``_seen`` for seen points (each
+    such corpus has its own folder and fields)."""
+    return name + (f"_gap{args.pair_gap_deg:g}" if args.pair_gap_deg else "") + ("_seen" if args.pair_seen_points else "")
 
 
 def pair_overlap(src, tgt, truth: np.ndarray) -> float:
@@ -314,6 +320,8 @@ def main():
     ap.add_argument("--pair-steps", type=int, default=1000)
     ap.add_argument("--pair-gap-deg", type=float, default=0.0,
                     help="partial pairs: datagen --max-block-gap-deg (views in a band between the blocks left out)")
+    ap.add_argument("--pair-seen-points", action="store_true",
+                    help="each block's sparse points only those its views see (datagen --seen-points), as SfM gives")
     ap.add_argument("--methods", default=None, help="default: fpfh, and learned when its weights exist")
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_registration")

@@ -54,6 +54,9 @@ class ObjectsConfig(RenderJob):
     max_block_gap_deg: float = field(0.0, help="partial pairs: each pair leaves out the views within a band "
                                      "between its blocks, the band's width drawn in [0, this] degrees (0: none)",
                                      ge=0.0, le=90.0)
+    seen_points: bool = field(False, help="each block's sparse points are only the surface samples in front "
+                              "of the rendered depth of at least 2 of its views, as SfM of the block alone would "
+                              "give (default: every sample, seen or not)")
     val_fraction: float = field(0.1, help="fraction of objects in the val split")
     test_fraction: float = field(0.1, help="fraction of objects in the test split")
 
@@ -94,7 +97,7 @@ class SceneConfig(RenderJob):
 # fields that may change between runs into the same folder without changing any item
 RUN_ONLY_FIELDS = ("out", "count", "workers", "threads")
 # options added after datasets were made: a manifest without one was made as with this value
-ADDED_LATER = {"exclude_held_out": False, "max_block_gap_deg": 0.0}
+ADDED_LATER = {"exclude_held_out": False, "max_block_gap_deg": 0.0, "seen_points": False}
 
 
 def config_json(cfg) -> dict:

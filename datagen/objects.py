@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from core.cameras import Camera
+from core.cameras import Camera, pixels_in_image
 from core.errors import TesseraError
 from core.io.atomic import atomic_dir, atomic_write_text
 from core.io.colmap import SparseModel, write_colmap
@@ -39,6 +39,7 @@ from .categories import build_object, categories, held_out_categories
 from .config import ObjectsConfig, config_json, worker_threads
 from .manifest import Manifest, clean_temporaries
 from .materials import MaterialSpec, random_materials
+from .outputs import read_depth
 from .pairs import Block, registration_json, split_blocks
 from .runner import Outcome, Task, guarded, processes, run
 from .shapes import Mesh, bounding_sphere, surface_samples
@@ -166,7 +167,7 @@ def render_object(cfg: ObjectsConfig, item: ObjectItem, threads: int) -> None:
     with atomic_dir(item_dir(cfg.out, item)) as tmp:
         tmp = tmp.resolve()
         _render_views(cfg, content, item, tmp, threads)
-        write_ground_truth(tmp, content)
+        write_ground_truth(tmp, content, cfg.seen_points)
         atomic_write_text(tmp / "item.json", json.dumps(_item_json(cfg, item, content), indent=1))
 
 
@@ -190,7 +191,7 @@ def _render_views(cfg: ObjectsConfig, content: ObjectContent, item: ObjectItem, 
     (folder / ".passes").rmdir()
 
 
-def write_ground_truth(folder: Path, content: ObjectContent) -> None:
+def write_ground_truth(folder: Path, content: ObjectContent, seen_points: bool = False) -> None:
     """transforms.json, COLMAP text model, mesh, registration blocks of a rendered object."""
     images = folder / "images"
     frames = [Frame(images / f"{n}.png", c) for n, c in zip(content.view_names, content.cameras)]
@@ -209,8 +210,25 @@ def write_ground_truth(folder: Path, content: ObjectContent) -> None:
             frames[i].camera, cam_from_world=block.cam_from_block(frames[i].camera.cam_from_world)))
             for i in block.views]
         write_transforms(sub / "transforms.json", block_frames)
-        pts = content.points @ block.block_from_world[:3, :3].T + block.block_from_world[:3, 3]
-        write_colmap(sub / "sparse" / "0", SparseModel(block_frames, pts, content.colors), images, text=True)
+        seen = np.ones(len(content.points), bool)
+        if seen_points:
+            depths = [read_depth(folder / "depth" / f"{content.view_names[i]}.exr") for i in block.views]
+            seen = seen_in(content.points, [content.cameras[i] for i in block.views], depths) >= 2
+        pts = content.points[seen] @ block.block_from_world[:3, :3].T + block.block_from_world[:3, 3]
+        write_colmap(sub / "sparse" / "0", SparseModel(block_frames, pts, content.colors[seen]), images, text=True)
+
+
+def seen_in(points: np.ndarray, cams: list[Camera], depths: list[np.ndarray], tolerance: float = 0.01) -> np.ndarray:
+    """``[N]`` how many of ``cams`` see each of ``points [N, 3]`` (world): inside the image and
+    not behind the surface of the camera's rendered depth ``[H, W]`` (0 = no surface) by
+    more than ``tolerance`` × its depth plus two pixels' footprint."""
+    count = np.zeros(len(points), np.int64)
+    for cam, depth in zip(cams, depths):
+        idx, x, y, z = pixels_in_image(cam.K, cam.cam_from_world, points, cam.width, cam.height)
+        d = depth[y, x]
+        front = (d > 0) & (z <= d * (1 + tolerance) + 2 * z / cam.fx)
+        count[idx[front]] += 1
+    return count
 
 
 def _item_json(cfg: ObjectsConfig, item: ObjectItem, content: ObjectContent) -> dict:

@@ -154,6 +154,23 @@ def test_a_partial_pair_renders_only_the_views_its_blocks_use(rng):
         assert new.target_from_source is old.target_from_source
 
 
+def test_seen_points_are_in_front_of_the_rendered_surface():
+    from core.cameras import Camera, intrinsics
+    from datagen.objects import seen_in
+
+    cam = Camera(40, 30, intrinsics(50.0, 50.0, 20.0, 15.0), np.eye(4))  # at the origin, looking along +z
+    depth = np.zeros((30, 40), np.float32)
+    depth[:, :20] = 2.0  # a wall at z = 2 over the left half of the image, nothing on the right
+    points = np.array([[-0.2, 0.0, 1.5],  # in front of the wall
+                       [-0.2, 0.1, 2.0],  # on it
+                       [-0.2, 0.0, 2.3],  # behind it
+                       [0.2, 0.0, 2.0],  # where the render has no surface
+                       [-5.0, 0.0, 2.0],  # outside the image
+                       [0.0, 0.0, -1.0]])  # behind the camera
+    np.testing.assert_array_equal(seen_in(points, [cam, cam], [depth, depth]), [2, 2, 0, 0, 0, 0])
+    np.testing.assert_array_equal(seen_in(points, [cam], [depth]), [1, 1, 0, 0, 0, 0])
+
+
 def test_gps_round_trip_and_exif(tmp_path, rng):
     origin = GeoOrigin(47.3769, 8.5417, 408.0)
     local = rng.uniform(-500, 500, size=(20, 3))
