@@ -53,7 +53,7 @@ class ObjectsConfig(RenderJob):
     max_translation: float = field(0.5, help="largest block translation, in object diameters")
     max_block_gap_deg: float = field(0.0, help="partial pairs: each pair leaves out the views within a band "
                                      "between its blocks, the band's width drawn in [0, this] degrees (0: none)",
-                                     ge=0.0, le=90.0)
+                                     ge=0.0, le=180.0)
     seen_points: bool = field(False, help="each block's sparse points are only the surface samples in front "
                               "of the rendered depth of at least 2 of its views, as SfM of the block alone would "
                               "give (default: every sample, seen or not)")
