@@ -33,7 +33,9 @@ between its blocks, of a width drawn in [0, G] degrees (``OUT/corpus_gapG``, ``O
 ``--pair-seen-points``: each block starts from the surface samples its own views see (in
 front of the rendered depth in two of them), not every sample of the object: a block's
 field then holds nothing of what its views miss, as a block reconstructed by SfM alone
-(``_seen`` folders).
+(``_seen`` folders). Each pair also prints the surface the two blocks see in common (the
+fraction of the source block's points the target block holds too), and the summary is split
+by it. ``--pair-clean-renders``: 32 samples, denoised, instead of 8 noisy ones (``_clean``).
 """
 
 from __future__ import annotations
@@ -221,7 +223,8 @@ def render_corpus(folder: Path, args) -> list[Path]:
     if not (folder / "manifest.json").is_file() or len(list((folder / "objects").glob("*/item.json"))) < args.pairs:
         subprocess.run([sys.executable, "-m", "datagen", "objects", "--out", str(folder), "--count", str(args.pairs),
                         "--views", str(args.pair_views), "--resolution", str(args.pair_resolution),
-                        "--samples", "8", "--no-denoise", "--seed", "1000", "--test-fraction", "1.0",
+                        "--samples", "32" if args.pair_clean_renders else "8",
+                        "--denoise" if args.pair_clean_renders else "--no-denoise", "--seed", "1000", "--test-fraction", "1.0",
                         "--val-fraction", "0", "--categories", ",".join(held_out_categories()),
                         "--max-block-gap-deg", str(args.pair_gap_deg)] + ["--seen-points"] * args.pair_seen_points,
                        check=True)
@@ -237,7 +240,8 @@ def pair_fields(obj: Path, args) -> list[Path]:
 def pair_folder(name: str, args) -> str:
     """``name``, with ``_gap<deg>`` for partial pairs and ``_seen`` for seen points (each
     such corpus has its own folder and fields)."""
-    return name + (f"_gap{args.pair_gap_deg:g}" if args.pair_gap_deg else "") + ("_seen" if args.pair_seen_points else "")
+    return (name + (f"_gap{args.pair_gap_deg:g}" if args.pair_gap_deg else "") + ("_seen" if args.pair_seen_points else "")
+            + ("_clean" if args.pair_clean_renders else ""))
 
 
 def pair_overlap(src, tgt, truth: np.ndarray) -> float:
@@ -247,6 +251,20 @@ def pair_overlap(src, tgt, truth: np.ndarray) -> float:
     v, opaque = 0.02 * tgt.diagonal, CleanConfig.surface_opacity
     ps, pt = surface_points(src.gaussians, v, opaque)[0], surface_points(tgt.gaussians, v, opaque)[0]
     return float((cKDTree(pt).query(ps @ truth[:3, :3].T + truth[:3, 3])[0] < 2 * v).mean())
+
+
+def seen_overlap(obj: Path) -> float:
+    """The fraction of the source block's sparse points (datagen surface samples) that the
+    target block holds too, both taken to the world: with ``--seen-points`` the surface the
+    two blocks' views share (1 without it, where every block holds every sample)."""
+    from core.io.colmap import read_colmap
+    from scipy.spatial import cKDTree
+
+    blocks = json.loads((obj / "registration.json").read_text())["blocks"]
+    world = [apply(np.array(b["target_from_source"]), read_colmap(obj / "blocks" / f"block_{i}" / "sparse" / "0").points)
+             for i, b in enumerate(blocks)]
+    scale = np.linalg.norm(world[0].max(0) - world[0].min(0))
+    return float((cKDTree(world[0]).query(world[1])[0] < 1e-4 * scale).mean())
 
 
 def pair_row(obj: Path, args, methods: list[str]) -> dict:
@@ -259,7 +277,8 @@ def pair_row(obj: Path, args, methods: list[str]) -> dict:
     diag = float(np.linalg.norm(verts.max(0) - verts.min(0)))
     world_from_source = np.array(json.loads((obj / "registration.json").read_text())["blocks"][1]["target_from_source"])
     centre = apply(np.linalg.inv(world_from_source), (verts.max(0) + verts.min(0))[None] / 2)[0]
-    row = dict(object=obj.name, overlap=pair_overlap(load_field(fields[1]), load_field(fields[0]), truth), diag=diag)
+    row = dict(object=obj.name, overlap=pair_overlap(load_field(fields[1]), load_field(fields[0]), truth),
+               seen_overlap=seen_overlap(obj), diag=diag)
     for m in methods:
         t0 = time.perf_counter()
         try:
@@ -293,14 +312,15 @@ def pairs(args) -> dict:
     for obj in render_corpus(args.out / pair_folder("corpus", args), args):
         rows.append(pair_row(obj, args, methods))
         x = rows[-1]
-        print(f"  {x['object']}: overlap {x['overlap']:.2f}, " + ", ".join(
+        print(f"  {x['object']}: overlap {x['overlap']:.2f} (surface seen by both {x['seen_overlap']:.2f}), " + ", ".join(
             f"{m} {x[m]['rotation_deg']:.2f}° {x[m]['translation_pct']:.2f} %{' (failed)' if x[m]['failed'] else ''}"
             for m in methods), flush=True)
     for m in methods:
         print(f"{m}: " + summarise([x[m] for x in rows], "all"))
-        for lo, hi in ((0, 0.3), (0.3, 0.6), (0.6, 1.01)):
-            print("    " + summarise([x[m] for x in rows if lo <= x["overlap"] < hi],
-                                     f"overlap {lo:.1f}-{min(hi, 1):.1f}"))
+        for key, label in (("overlap", "overlap"), ("seen_overlap", "surface seen by both")):
+            for lo, hi in ((0, 0.3), (0.3, 0.6), (0.6, 0.8), (0.8, 1.01)):
+                print("    " + summarise([x[m] for x in rows if lo <= x[key] < hi],
+                                         f"{label} {lo:.1f}-{min(hi, 1):.1f}"))
     return dict(rows=rows)
 
 
@@ -320,6 +340,8 @@ def main():
     ap.add_argument("--pair-steps", type=int, default=1000)
     ap.add_argument("--pair-gap-deg", type=float, default=0.0,
                     help="partial pairs: datagen --max-block-gap-deg (views in a band between the blocks left out)")
+    ap.add_argument("--pair-clean-renders", action="store_true",
+                    help="render the pairs with 32 samples, denoised (default: 8 samples, not denoised)")
     ap.add_argument("--pair-seen-points", action="store_true",
                     help="each block's sparse points only those its views see (datagen --seen-points), as SfM gives")
     ap.add_argument("--methods", default=None, help="default: fpfh, and learned when its weights exist")
