@@ -138,9 +138,9 @@ def build_content(cfg: ObjectsConfig, item: ObjectItem) -> ObjectContent:
         blocks = split_blocks(centres, _rng(item, PAIRS), math.radians(cfg.max_rotation_deg),
                               cfg.max_translation * 2 * radius, math.radians(cfg.max_block_gap_deg), centre)
         cams, blocks = without_unused_views(cams, blocks)
-        if min(len(b.views) for b in blocks) < 2:
-            raise TesseraError(f"{item.name}: a block keeps {min(len(b.views) for b in blocks)} of {cfg.views} views "
-                               f"beside its band; use more --views or a smaller --max-block-gap-deg")
+        if cfg.max_block_gap_deg > 0 and min(len(b.views) for b in blocks) < 2:
+            raise TesseraError(f"a block keeps {min(len(b.views) for b in blocks)} of {cfg.views} views beside its "
+                               f"band; use more --views or a smaller --max-block-gap-deg")
     points, faces = surface_samples(mesh, cfg.points, _rng(item, POINTS))
     colors = srgb8(np.array([m.mean_color for m in materials])[mesh.parts[faces]])
     return ObjectContent(mesh, materials, cams, [f"{i:04d}" for i in range(len(cams))],
