@@ -245,6 +245,17 @@ def _item_json(cfg: ObjectsConfig, item: ObjectItem, content: ObjectContent) -> 
 # --- the command -----------------------------------------------------------------------------------
 
 
+def planned_views(cfg: ObjectsConfig, item: ObjectItem) -> int:
+    """The views ``item`` renders (its progress units): fewer than ``--views`` with a band,
+    which only building the item's content tells (some 0.06 s an object)."""
+    if not cfg.max_block_gap_deg:
+        return cfg.views
+    try:
+        return len(build_content(cfg, item).cameras)
+    except TesseraError:  # the worker records the item's failure
+        return 0
+
+
 def item_dir(out: Path, item: ObjectItem) -> Path:
     return Path(out) / "objects" / item.name
 
@@ -277,7 +288,7 @@ def main(cfg: ObjectsConfig, progress: bool = True) -> int:
     todo = [it for it in items if not is_finished(cfg.out, it)]
     workers = processes(cfg.workers, len(todo))
     threads = worker_threads(cfg.threads, workers)
-    tasks = [Task(render_object_task, (cfg, it, threads), [it.name], cfg.views) for it in todo]
+    tasks = [Task(render_object_task, (cfg, it, threads), [it.name], planned_views(cfg, it)) for it in todo]
     print(f"datagen objects: {len(items)} objects, {len(items) - len(todo)} already done, "
           f"{len(todo)} to render", file=sys.stderr)
     run(tasks, workers, manifest.record_outcome, "view", progress)
