@@ -226,8 +226,9 @@ def render_corpus(folder: Path, args) -> list[Path]:
                         "--samples", "32" if args.pair_clean_renders else "8",
                         "--denoise" if args.pair_clean_renders else "--no-denoise", "--seed", "1000", "--test-fraction", "1.0",
                         "--val-fraction", "0", "--categories", ",".join(held_out_categories()),
-                        "--max-block-gap-deg", str(args.pair_gap_deg)] + ["--seen-points"] * args.pair_seen_points,
-                       check=True)
+                        "--max-block-gap-deg", str(args.pair_gap_deg)] + ["--seen-points"] * args.pair_seen_points)
+        for f in json.loads((folder / "manifest.json").read_text()).get("failures", []):
+            print(f"  not rendered: {f['error']}", flush=True)  # the others are scored
     return sorted(p.parent for p in (folder / "objects").glob("*/item.json"))[:args.pairs]
 
 
@@ -255,8 +256,9 @@ def pair_overlap(src, tgt, truth: np.ndarray) -> float:
 
 def seen_overlap(obj: Path) -> float:
     """The fraction of the source block's sparse points (datagen surface samples) that the
-    target block holds too, both taken to the world: with ``--seen-points`` the surface the
-    two blocks' views share (1 without it, where every block holds every sample)."""
+    target block holds too, both taken to the world: with ``--seen-points`` the share of the
+    source's seen surface that the target's views see too (1 without it, where every block
+    holds every sample)."""
     from core.io.colmap import read_colmap
     from scipy.spatial import cKDTree
 
@@ -339,7 +341,8 @@ def main():
     ap.add_argument("--pair-resolution", type=int, default=96)
     ap.add_argument("--pair-steps", type=int, default=1000)
     ap.add_argument("--pair-gap-deg", type=float, default=0.0,
-                    help="partial pairs: datagen --max-block-gap-deg (views in a band between the blocks left out)")
+                    help="partial pairs: datagen --max-block-gap-deg (views in a band between the blocks left out; "
+                         "a wide band wants more --pair-views, e.g. 200 at 120)")
     ap.add_argument("--pair-clean-renders", action="store_true",
                     help="render the pairs with 32 samples, denoised (default: 8 samples, not denoised)")
     ap.add_argument("--pair-seen-points", action="store_true",

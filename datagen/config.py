@@ -52,7 +52,8 @@ class ObjectsConfig(RenderJob):
     max_rotation_deg: float = field(180.0, help="largest block rotation of a registration pair (180: any)")
     max_translation: float = field(0.5, help="largest block translation, in object diameters")
     max_block_gap_deg: float = field(0.0, help="partial pairs: each pair leaves out the views within a band "
-                                     "between its blocks, the band's width drawn in [0, this] degrees (0: none)",
+                                     "between its blocks (not rendered), the band's width drawn in [0, this] degrees (0: none); an "
+                                     "object whose block keeps fewer than 2 views is refused",
                                      ge=0.0, le=180.0)
     seen_points: bool = field(False, help="each block's sparse points are only the surface samples in front "
                               "of the rendered depth of at least 2 of its views, as SfM of the block alone would "

@@ -11,7 +11,8 @@ Layout of ``--out``::
         sparse/0/                     the same cameras as a COLMAP text model; points sample the surface
         mesh.npz                      vertices [V, 3], faces [F, 3], parts [F] (world = Blender's Z-up)
         registration.json             two blocks, their perturbations (see datagen.pairs)
-        blocks/block_<b>/             each block's cameras and points in its perturbed frame
+        blocks/block_<b>/             each block's cameras and points in its perturbed frame (with
+                                      --seen-points only the points its views see)
         item.json                     the item's seed, category, materials, lights (written last)
 
 An object folder appears only when complete (rendered in a temporary folder, then renamed),
@@ -138,9 +139,9 @@ def build_content(cfg: ObjectsConfig, item: ObjectItem) -> ObjectContent:
         blocks = split_blocks(centres, _rng(item, PAIRS), math.radians(cfg.max_rotation_deg),
                               cfg.max_translation * 2 * radius, math.radians(cfg.max_block_gap_deg), centre)
         cams, blocks = without_unused_views(cams, blocks)
-        if cfg.max_block_gap_deg > 0 and min(len(b.views) for b in blocks) < 2:
+        if (cfg.max_block_gap_deg > 0 or cfg.seen_points) and min(len(b.views) for b in blocks) < 2:
             raise TesseraError(f"a block keeps {min(len(b.views) for b in blocks)} of {cfg.views} views beside its "
-                               f"band; use more --views or a smaller --max-block-gap-deg")
+                               f"band (seen points need 2); use more --views or a smaller --max-block-gap-deg")
     points, faces = surface_samples(mesh, cfg.points, _rng(item, POINTS))
     colors = srgb8(np.array([m.mean_color for m in materials])[mesh.parts[faces]])
     return ObjectContent(mesh, materials, cams, [f"{i:04d}" for i in range(len(cams))],
@@ -252,7 +253,7 @@ def planned_views(cfg: ObjectsConfig, item: ObjectItem) -> int:
         return cfg.views
     try:
         return len(build_content(cfg, item).cameras)
-    except TesseraError:  # the worker records the item's failure
+    except Exception:  # noqa: BLE001 - the worker records the item's failure
         return 0
 
 

@@ -109,8 +109,8 @@ def split_blocks(centers: np.ndarray, rng: np.random.Generator, max_angle: float
 
 
 def band_views(centers: np.ndarray, labels: np.ndarray, gap: float, origin: np.ndarray | None) -> np.ndarray:
-    """``[C]`` bool: the views within ``gap / 2`` (radians) of the plane through ``origin`` that
-    bisects the two blocks' mean viewing directions."""
+    """``[C]`` bool: the views within ``gap / 2`` (radians) of the plane through ``origin``
+    perpendicular to the difference of the two blocks' mean viewing directions."""
     origin = centers.mean(0) if origin is None else np.asarray(origin, dtype=np.float64)
     d = centers - origin
     d /= np.linalg.norm(d, axis=1, keepdims=True)

@@ -141,6 +141,19 @@ def test_a_partial_pair_leaves_out_the_views_near_the_plane_between_its_blocks(r
     assert np.abs(elevation[kept]).min() > np.abs(elevation[~kept]).max()
 
 
+def test_the_band_of_a_ring_split_by_x_is_about_the_yz_plane():
+    """Views on a horizontal ring, split by the sign of x: by symmetry the blocks' axis is
+    x, so a 60 deg band holds the views within 30 deg of the y axis, whatever the radius."""
+    theta = np.radians(np.arange(0, 360, 7.5) + 1.0)
+    radius = np.where(np.arange(len(theta)) % 2, 2.0, 3.0)[:, None]
+    centers = radius * np.c_[np.cos(theta), np.sin(theta), np.zeros_like(theta)] + [0.5, -1.0, 2.0]
+    labels = (centers[:, 0] > 0.5).astype(np.int64)
+    band = band_views(centers, labels, math.radians(60), np.array([0.5, -1.0, 2.0]))
+    from_y = np.degrees(np.abs(np.arcsin(np.cos(theta))))  # angle to the yz plane
+    np.testing.assert_array_equal(band, from_y < 30)
+    assert band.sum() == 16
+
+
 def test_a_partial_pair_renders_only_the_views_its_blocks_use(rng):
     from datagen.objects import without_unused_views
 
@@ -169,6 +182,17 @@ def test_seen_points_are_in_front_of_the_rendered_surface():
                        [0.0, 0.0, -1.0]])  # behind the camera
     np.testing.assert_array_equal(seen_in(points, [cam, cam], [depth, depth]), [2, 2, 0, 0, 0, 0])
     np.testing.assert_array_equal(seen_in(points, [cam], [depth]), [1, 1, 0, 0, 0, 0])
+    # the margin: 1 % of the depth plus two pixels' footprint (2 * 2.0 / 50) = 0.1 at z = 2
+    near = np.array([[-0.2, 0.0, 2.05], [-0.2, 0.0, 2.15]])
+    np.testing.assert_array_equal(seen_in(near, [cam], [depth]), [1, 0])
+    # the same scene with camera and points moved together: the pose is used as cam_from_world
+    from core.register.rigid import apply, make_transform
+    from core.gaussians import rotation_from_quat
+
+    world_from_cam = make_transform(rotation_from_quat([0.3, -0.5, 0.8, 0.1]), [1.0, -2.0, 0.5])
+    moved = Camera(40, 30, cam.K, rigid_inverse(world_from_cam))
+    np.testing.assert_array_equal(seen_in(apply(world_from_cam, np.r_[points, near]), [moved], [depth]),
+                                  [1, 1, 0, 0, 0, 0, 1, 0])
 
 
 def test_gps_round_trip_and_exif(tmp_path, rng):
@@ -280,6 +304,10 @@ def test_manifest_refuses_other_settings_and_unusable_folders(tmp_path):
     Manifest.open(tmp_path / "c", "objects", {**cfg, "exclude_held_out": False})
     with pytest.raises(TesseraError, match="other settings \\(exclude_held_out\\)"):
         Manifest.open(tmp_path / "c", "objects", {**cfg, "exclude_held_out": True})
+    later = {**cfg, "exclude_held_out": False, "max_block_gap_deg": 0.0, "seen_points": False}
+    Manifest.open(tmp_path / "c", "objects", later)  # a folder made before the options: made without them
+    with pytest.raises(TesseraError, match="other settings \\(max_block_gap_deg, seen_points\\)"):
+        Manifest.open(tmp_path / "c", "objects", {**later, "max_block_gap_deg": 60.0, "seen_points": True})
     (tmp_path / "file").write_text("x")
     with pytest.raises(TesseraError, match="cannot create the output folder") as e:
         Manifest.open(tmp_path / "file" / "sub", "objects", cfg)
@@ -299,10 +327,47 @@ def test_cli_is_generated_from_the_configs():
 
 
 def test_a_band_that_leaves_a_block_without_views_is_refused_naming_the_object(tmp_path):
-    cfg = ObjectsConfig(out=tmp_path, count=1, views=6, points=100, categories="lamp", max_block_gap_deg=180)
-    item = plan(cfg)[0]
-    with pytest.raises(TesseraError, match="a block keeps [01] of 6 views"):
-        build_content(cfg, item)  # the runner's record names the object
+    from datagen.runner import guarded
+
+    # 3 views split 2 + 1: any band, however narrow, leaves a block under 2 views; so do seen points
+    for options in (dict(max_block_gap_deg=1.0), dict(seen_points=True)):
+        cfg = ObjectsConfig(out=tmp_path, count=1, views=3, points=100, categories="lamp", **options)
+        item = plan(cfg)[0]
+        error = guarded(item.name, build_content, cfg, item).error
+        assert error.startswith(f"{item.name}: a block keeps ") and error.count(item.name) == 1, error
+    cfg = ObjectsConfig(out=tmp_path, count=1, views=6, points=100, categories="lamp")
+    assert len(build_content(cfg, plan(cfg)[0]).cameras) == 6  # no band, no seen points: as before
     partial = build_content(dataclasses.replace(cfg, views=200, max_block_gap_deg=60), item)
     assert len(partial.cameras) < 200 and sorted(partial.blocks[0].views + partial.blocks[1].views) == list(
         range(len(partial.cameras)))
+
+
+def test_seen_points_are_what_each_block_writes_in_its_own_frame(tmp_path):
+    """``write_ground_truth`` with seen points (no Blender: depth maps written by hand, so
+    that only each block's first two views see, and only on the right half): each block's
+    model holds exactly the samples ``seen_in`` counts in two of its views, moved into the
+    block's frame, with their colours."""
+    from core.io.colmap import read_colmap
+    from datagen.objects import seen_in, write_ground_truth
+    from datagen.outputs import write_depth
+
+    cfg = ObjectsConfig(out=tmp_path, count=1, views=10, points=300, resolution=32, categories="lamp",
+                        seen_points=True)
+    content = build_content(cfg, plan(cfg)[0])
+    (tmp_path / "depth").mkdir()
+    firsts = {b.views[0] for b in content.blocks} | {b.views[1] for b in content.blocks}
+    depths = []
+    for i, name in enumerate(content.view_names):
+        depth = np.full((32, 32), 1e-3, np.float32)  # a surface in front of everything: nothing seen
+        if i in firsts:  # but each block's first two views see the right half of their image
+            depth[:, 16:], depth[:, :16] = 1e3, 0.0
+        write_depth(tmp_path / "depth" / f"{name}.exr", depth)
+        depths.append(depth)
+    write_ground_truth(tmp_path, content, seen_points=True)
+    for b, block in enumerate(content.blocks):
+        seen = seen_in(content.points, [content.cameras[i] for i in block.views], [depths[i] for i in block.views]) >= 2
+        assert 0 < seen.sum() < len(seen)
+        model = read_colmap(tmp_path / "blocks" / f"block_{b}" / "sparse" / "0")
+        expected = content.points[seen] @ block.block_from_world[:3, :3].T + block.block_from_world[:3, 3]
+        np.testing.assert_allclose(model.points, expected, atol=1e-9)
+        np.testing.assert_array_equal(model.colors, content.colors[seen])

@@ -220,7 +220,7 @@ def test_the_shipped_weights_register_a_moved_field(tmp_path):
     assert rotation_error_deg(est @ T, np.eye(4)) < 0.5 and np.linalg.norm((est @ T)[:3, 3]) < 0.01
 
 
-def test_register_train_surface_cut_starts_where_register_reads():
+def test_register_train_surface_cut_starts_where_register_reads(capsys):
     """``--surface-opacity-max`` may not go below register's own surface cut: every reading
     of a trained pair draws its cut between the two."""
     import dataclasses
@@ -231,3 +231,4 @@ def test_register_train_surface_cut_starts_where_register_reads():
     meta = {f.name: f.metadata for f in dataclasses.fields(RegisterTrainConfig)}["surface_opacity_max"]
     assert meta["range"][0] == CleanConfig().surface_opacity == CleanConfig.surface_opacity
     assert main(["register-train", "--meshes", "x", "--surface-opacity-max", str(CleanConfig.surface_opacity / 2)]) == 2
+    assert f"--surface-opacity-max must be >= {CleanConfig.surface_opacity}" in capsys.readouterr().err
