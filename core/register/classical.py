@@ -53,6 +53,7 @@ class Estimate:
     rmse: float  # of the ICP's last matches (within 0.4 v)
     overlap: float  # fraction of coarse source points within 1.5 v of the target
     fitness_voxels: float = 0.4  # the distance fitness is measured at, in target voxels
+    photometric_error: float | None = None  # of the pose chosen by photometric.best_turn, when it ran
 
 
 COLOR_WEIGHT = 50.0  # colour (0–1 per channel) against FPFH's three histograms of 100 each

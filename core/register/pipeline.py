@@ -1,7 +1,8 @@
 """``python -m core register --source A --target B``: ``target_from_source`` of two fields.
 
 A and B are Gaussians files (.ply/.splat) or trained output folders (their cameras then
-help the cleaning, see ``field``). Writes, with ``--out``, ``registration.json`` (the 4×4
+help the cleaning, see ``field``, and their photos choose between the pose and its
+half-turns, see ``photometric``). Writes, with ``--out``, ``registration.json`` (the 4×4
 ``target_from_source``, method, overlap, fitness, timings) and with ``--apply`` also
 ``source_in_target.ply`` (every Gaussian of A moved into B's frame, SH rotated) and
 ``merged.ply`` (that and B). A registration that does not find enough agreeing structure
@@ -56,6 +57,10 @@ class RegisterConfig:
     min_inliers: int = field(6, "least RANSAC inlier correspondences to call it a success", ge=3)
     seed: int = field(0, "RANSAC seed")
     weights: Path | None = field(None, "weights of --method learned (default: the shipped core/register/weights.pt)")
+    turns: bool = field(True, "when both fields have their photos (trained output folders): keep the pose or "
+                        "one of its half-turns about the target's principal axes, whichever the photos agree "
+                        "with (each field rendered through the other's cameras; a symmetric object seen from two "
+                        "sides)")
     carve: bool = field(True, "with --apply: before merging, remove each field's Gaussians in space the other "
                         "field's cameras saw to be empty (needs trained output folders, which know their cameras)")
     progress_json: bool = field(False, "print one JSON line per stage on stdout (the add-on's progress)")
@@ -74,13 +79,15 @@ class Registration:
     voxel: float  # target voxel size (target units)
     seconds: dict  # load / sample / register
     fitness_voxels: float = 0.4  # the distance fitness was judged at (target voxels)
+    photometric_error: float | None = None  # mean colour difference of the chosen pose (None: not compared)
 
     def to_json(self, cfg: RegisterConfig, src: Field, tgt: Field) -> dict:
         return {"target_from_source": self.target_from_source.tolist(), "method": str(self.method),
                 "scale": self.scale, "overlap": self.overlap, "fitness": self.fitness,
                 "fitness_voxels": self.fitness_voxels, "rmse": self.rmse,
                 "inliers": self.inliers, "correspondences": self.correspondences, "voxel": self.voxel,
-                "seconds": self.seconds, "source": str(src.path), "target": str(tgt.path),
+                "photometric_error": self.photometric_error, "seconds": self.seconds,
+                "source": str(src.path), "target": str(tgt.path),
                 "cleaning": {"source": src.removed, "target": tgt.removed},
                 "meaning": "p_target = target_from_source @ p_source (homogeneous points)"}
 
@@ -105,10 +112,15 @@ def register_fields(src: Field, tgt: Field, cfg: RegisterConfig, seconds: dict |
         est = register_learned(load_model(cfg.weights), cs, ct, cfg.scale, rng)
     else:
         est = register_clouds(cs, ct, cfg.scale, rng)
-    seconds.update(sample=t1 - t0, register=time.perf_counter() - t1)
+    t2 = time.perf_counter()
+    if cfg.turns and est.inliers >= cfg.min_inliers:
+        from .photometric import best_turn
+
+        est = best_turn(est, src, tgt, cs, ct, cfg.scale)
+    seconds.update(sample=t1 - t0, register=time.perf_counter() - t1, turns=time.perf_counter() - t2)
     reg = Registration(est.target_from_source, cfg.method, scale_of(est.target_from_source), est.overlap,
                        est.fitness, est.rmse, est.inliers, est.correspondences, v_t,
-                       {k: round(s, 3) for k, s in seconds.items()}, est.fitness_voxels)
+                       {k: round(s, 3) for k, s in seconds.items()}, est.fitness_voxels, est.photometric_error)
     why = _failure(reg, cfg)
     if why:
         raise RegistrationFailed(f"registration failed: {why}; no transform was written "

@@ -1,0 +1,117 @@
+"""Render and compare: which of a pose and its half-turns the two captures' photos agree with.
+
+Where two fields see different sides of a nearly symmetric object (a lighthouse, a tent, a
+car), a half-turn about one of its principal axes lays the source's side onto the target's
+other side, and the geometric judge (``classical.agreement``) prefers it to the true pose,
+whose unshared part lands where the target has nothing. The photos tell them apart: under
+the true pose each field, rendered through the other capture's cameras, shows the other
+capture's texture where both see the same surface.
+
+``photometric_error(T)``: for ``views`` training cameras of each field, the other field is
+rendered through the camera moved by ``T`` (its inverse the other way) and compared with
+the camera's photo (over white where the photo has alpha), on the pixels where the photo
+shows the object, both fields render a surface (alpha > 0.5), and at the same depth (within
+3 %, against the camera's own field rendered there): elsewhere one field looks through a
+part its own cameras never saw. Mean absolute difference per pixel and channel, averaged
+over views and both directions; a view with fewer than ``MIN_PIXELS`` such pixels counts
+as ``NO_MATCH``. ``best_turn`` keeps the pose or one of its ICP-refined half-turns,
+whichever has the smallest error; it keeps ``est`` when either field, rendered through its
+own cameras, differs from its own photos by more than ``MAX_OWN_ERROR`` (the photos do not
+show that field: renamed, retouched, another capture's).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..cameras import Camera
+from .carve import MAX_SIDE, camera_in_target
+
+MIN_PIXELS = 20  # pixels compared in a view for its error to count
+NO_MATCH = 0.5  # a view's error when the two renderings do not share a surface there
+DEPTH_MARGIN = 0.03  # relative depth within which two renderings show the same surface
+MAX_OWN_ERROR = 0.2  # a field further than this from its own photos is not judged by them
+
+
+def _small(cam: Camera) -> Camera:
+    f = min(1.0, MAX_SIDE / max(cam.width, cam.height))
+    return cam if f == 1.0 else cam.scaled(f)
+
+
+def _render(g, cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``rgb [H, W, 3]`` over white, ``alpha [H, W]``, ``depth [H, W]`` of Gaussians ``g``."""
+    import torch
+
+    from ..splat.render import rasterize
+
+    t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)  # noqa: E731
+    with torch.no_grad():
+        out = rasterize(t(g.means), t(g.quats), t(g.log_scales), t(g.opacity_logits), t(g.sh), t(cam.K),
+                        t(cam.cam_from_world), cam.width, cam.height, background=torch.ones(3))
+    return out.rgb.numpy(), out.alpha.numpy(), out.depth.numpy()
+
+
+def _photo(path, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """The photo at ``width`` × ``height``: ``rgb [H, W, 3]`` over white, object mask ``[H, W]``."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        has_alpha = "A" in im.getbands()
+        a = np.asarray(im.convert("RGBA").resize((width, height), Image.BILINEAR), np.float32) / 255
+    alpha = a[..., 3:] if has_alpha else np.ones_like(a[..., 3:])
+    return a[..., :3] * alpha + (1 - alpha), alpha[..., 0] > 0.5
+
+
+class Views:
+    """A field's ``count`` training cameras (evenly chosen) with their photos and the field's
+    own depth through each, made once for every candidate pose."""
+
+    def __init__(self, field, count: int):
+        frames = [f for f in field.frames or () if f.split == "train"]
+        frames = frames[:: max(1, len(frames) // count)][:count]
+        self.cameras = [_small(f.camera) for f in frames]
+        self.photos = [_photo(f.image_path, c.width, c.height) for f, c in zip(frames, self.cameras)]
+        renders = [_render(field.gaussians, c) for c in self.cameras]
+        self.depths = [d for _, _, d in renders]
+        fits = [np.abs(r - rgb)[mask & (a > 0.5)] for (r, a, _), (rgb, mask) in zip(renders, self.photos)]
+        self.own_error = float(np.mean([f.mean() if f.size else NO_MATCH for f in fits]))  # the field on its photos
+
+
+def one_way_error(other_from_this: np.ndarray, views: Views, other) -> float:
+    """``other`` (a field) rendered through ``views``' cameras moved by ``other_from_this``,
+    against their photos (see the module doc)."""
+    errors = []
+    for cam, (rgb, mask), depth in zip(views.cameras, views.photos, views.depths):
+        r, a, d = _render(other.gaussians, camera_in_target(cam, other_from_this))
+        same = mask & (a > 0.5) & (np.abs(d - depth) < DEPTH_MARGIN * np.maximum(depth, 1e-9))
+        errors.append(float(np.abs(r - rgb)[same].mean()) if same.sum() >= MIN_PIXELS else NO_MATCH)
+    return float(np.mean(errors))
+
+
+def photometric_error(target_from_source: np.ndarray, src_views: Views, src, tgt_views: Views, tgt) -> float:
+    """Both directions' ``one_way_error``, averaged."""
+    return 0.5 * (one_way_error(target_from_source, src_views, tgt)
+                  + one_way_error(np.linalg.inv(target_from_source), tgt_views, src))
+
+
+def best_turn(est, src, tgt, cs, ct, scale: bool, views: int = 8):
+    """``est`` (a ``classical.Estimate``) or one of its half-turns about the target cloud's
+    principal axes (each refined by ICP), whichever the photos agree with best; ``est``
+    itself when either field has no photos."""
+    from dataclasses import replace
+
+    from .classical import principal_flips, refine
+
+    if not (src.cameras and tgt.cameras):
+        return est
+    try:
+        sv, tv = Views(src, views), Views(tgt, views)
+    except OSError:  # a photo moved or unreadable: the geometric choice stands
+        return est
+    if max(sv.own_error, tv.own_error) > MAX_OWN_ERROR:  # the photos do not show these fields
+        return est
+    turns = [refine(cs, ct, F @ est.target_from_source, scale, est.inliers, est.correspondences)
+             for F in principal_flips(ct.coarse)]
+    errors = [photometric_error(e.target_from_source, sv, src, tv, tgt) for e in [est] + turns]
+    best = ([est] + turns)[int(np.argmin(errors))]
+    return replace(best, photometric_error=float(min(errors)))

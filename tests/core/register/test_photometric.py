@@ -1,0 +1,100 @@
+"""Render and compare: a symmetric shape's half-turns told apart by the captures' photos."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from core.gaussians import Gaussians, quat_from_rotation, rotation_from_quat
+from core.io.ply import write_ply
+from core.register.classical import make_cloud, principal_flips, refine
+from core.register.field import CleanConfig, load_field
+from core.register.photometric import _render, best_turn
+from core.register.rigid import make_transform, rotation_error_deg
+from tests.core.register.test_carve import side_cameras
+
+
+def painted_box(n: int = 6000, seed: int = 0) -> Gaussians:
+    """Flat opaque Gaussians on a 1 × 0.6 × 0.4 box: the same shape under a half-turn about
+    any of its axes, but painted by x and y, which every half-turn changes."""
+    rng = np.random.default_rng(seed)
+    size = np.array([1.0, 0.6, 0.4])
+    areas = np.array([size[1] * size[2], size[0] * size[2], size[0] * size[1]])
+    axis = rng.choice(3, size=n, p=areas / areas.sum())
+    side = rng.choice([-1.0, 1.0], size=n)
+    p = rng.uniform(-0.5, 0.5, (n, 3)) * size
+    p[np.arange(n), axis] = 0.5 * side * size[axis]
+    normals = np.zeros((n, 3))
+    normals[np.arange(n), axis] = side
+    colors = np.c_[0.5 + 0.8 * p[:, 0], 0.5 + 1.2 * p[:, 1], np.full(n, 0.4)]
+    frames = []
+    for nn in normals:
+        a = np.array([1.0, 0, 0]) if abs(nn[0]) < 0.9 else np.array([0, 1.0, 0])
+        u = np.cross(nn, a) / np.linalg.norm(np.cross(nn, a))
+        frames.append(quat_from_rotation(np.stack([u, np.cross(nn, u), nn], axis=1)))
+    return Gaussians(p.astype(np.float32), np.array(frames, np.float32),
+                     np.log(np.tile([0.02, 0.02, 0.002], (n, 1))).astype(np.float32), np.full(n, 3.0, np.float32),
+                     ((colors - 0.5) / 0.28209479177387814)[:, None, :].astype(np.float32))
+
+
+def capture(root, g: Gaussians, cameras, name: str, noise: bool = False):
+    """A trained output folder whose photos are ``g`` rendered through ``cameras`` (RGBA), or
+    random noise with ``noise``."""
+    from PIL import Image
+
+    from core.io.transforms import Frame, write_transforms
+
+    scene = root / f"{name}_scene"
+    (scene / "images").mkdir(parents=True)
+    frames = []
+    for i, cam in enumerate(cameras):
+        rgb, alpha, _ = _render(g, cam)
+        rgba = np.dstack([rgb, alpha]) if not noise else np.random.default_rng(i).random((cam.height, cam.width, 4))
+        path = scene / "images" / f"{i}.png"
+        Image.fromarray((255 * np.clip(rgba, 0, 1) + 0.5).astype(np.uint8), "RGBA").save(path)
+        frames.append(Frame(path, cam))
+    write_transforms(scene / "transforms.json", frames)
+    out = root / name
+    out.mkdir()
+    write_ply(out / "gaussians.ply", g)
+    (out / "config.json").write_text(json.dumps({"scene": str(scene)}))
+    return out
+
+
+def two_captures(tmp_path, noise: bool = False):
+    T = make_transform(rotation_from_quat([0.4, -0.3, 0.8, 0.2]), [0.6, -0.2, 0.3])  # target_from_source
+    g = painted_box()
+    src_cams = [replace(c, cam_from_world=c.cam_from_world @ T) for c in side_cameras(-1.0)]
+    a = capture(tmp_path, g.transformed(np.linalg.inv(T)), src_cams, "a", noise)
+    b = capture(tmp_path, g, side_cameras(1.0), "b", noise)
+    src, tgt = load_field(a), load_field(b)
+    v = 0.02 * tgt.diagonal
+    return T, src, tgt, make_cloud(src, v, CleanConfig.surface_opacity), make_cloud(tgt, v, CleanConfig.surface_opacity)
+
+
+@pytest.fixture(scope="module")
+def painted(tmp_path_factory):
+    return two_captures(tmp_path_factory.mktemp("painted"))
+
+
+@pytest.mark.parametrize("k", [0, 1, 2])
+def test_the_photos_turn_a_half_turned_box_back(painted, k):
+    T, src, tgt, cs, ct = painted
+    F = principal_flips(ct.coarse)[k]
+    wrong = refine(cs, ct, F @ T, False, 10, 10)  # the box is its own half-turn: ICP keeps it
+    assert rotation_error_deg(wrong.target_from_source, T) > 170
+    chosen = best_turn(wrong, src, tgt, cs, ct, False)
+    assert rotation_error_deg(chosen.target_from_source, T) < 1.0
+    assert chosen.photometric_error < 0.05
+    right = refine(cs, ct, T, False, 10, 10)
+    assert rotation_error_deg(best_turn(right, src, tgt, cs, ct, False).target_from_source, T) < 1.0
+
+
+def test_photos_that_do_not_show_the_fields_leave_the_pose_as_it_is(tmp_path):
+    T, src, tgt, cs, ct = two_captures(tmp_path, noise=True)
+    wrong = refine(cs, ct, principal_flips(ct.coarse)[0] @ T, False, 10, 10)
+    kept = best_turn(wrong, src, tgt, cs, ct, False)
+    assert kept is wrong and kept.photometric_error is None
