@@ -65,3 +65,15 @@ def surface_field(n: int = 6000, seed: int = 0, floaters: int = 0) -> Gaussians:
 
 def cut(g: Gaussians, keep: np.ndarray) -> Gaussians:
     return Gaussians(g.means[keep], g.quats[keep], g.log_scales[keep], g.opacity_logits[keep], g.sh[keep])
+
+
+def output_folder(out, g: Gaussians, scene):
+    """``out`` as ``core train`` leaves it: gaussians.ply and config.json naming ``scene``."""
+    import json
+
+    from core.io.ply import write_ply
+
+    out.mkdir()
+    write_ply(out / "gaussians.ply", g)
+    (out / "config.json").write_text(json.dumps({"scene": str(scene)}))
+    return out

@@ -2,19 +2,18 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from core.gaussians import Gaussians, quat_from_rotation, rotation_from_quat
-from core.io.ply import write_ply
 from core.register.classical import make_cloud, principal_flips, refine
 from core.register.field import CleanConfig, load_field
 from core.register.photometric import _render, best_turn
 from core.register.rigid import make_transform, rotation_error_deg
 from tests.core.register.test_carve import side_cameras
+from tests.helpers.fields import output_folder
 
 
 def painted_box(n: int = 6000, seed: int = 0) -> Gaussians:
@@ -57,11 +56,7 @@ def capture(root, g: Gaussians, cameras, name: str, noise: bool = False):
         Image.fromarray((255 * np.clip(rgba, 0, 1) + 0.5).astype(np.uint8), "RGBA").save(path)
         frames.append(Frame(path, cam))
     write_transforms(scene / "transforms.json", frames)
-    out = root / name
-    out.mkdir()
-    write_ply(out / "gaussians.ply", g)
-    (out / "config.json").write_text(json.dumps({"scene": str(scene)}))
-    return out
+    return output_folder(root / name, g, scene)
 
 
 def two_captures(tmp_path, noise: bool = False):

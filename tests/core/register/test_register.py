@@ -15,7 +15,7 @@ from core.register.merge import merge
 from core.register.pipeline import Method, RegisterConfig, RegistrationFailed, register
 from core.register.rigid import make_transform, rotation_error_deg
 from core.gaussians import rotation_from_quat
-from tests.helpers.fields import cut, surface_field
+from tests.helpers.fields import cut, output_folder, surface_field
 from tests.helpers.scenes import look_at
 
 DIAG = 1.3  # about the diagonal of the test object's box
@@ -223,11 +223,7 @@ def trained_folder(root, g, cameras, name):
     frames = [Frame(write_png(scene / "images" / f"{name}{i}.png", c.width, c.height, seed=i), c)
               for i, c in enumerate(cameras)]
     write_transforms(scene / "transforms.json", frames)
-    out = root / name
-    out.mkdir()
-    write_ply(out / "gaussians.ply", g)
-    (out / "config.json").write_text(json.dumps({"scene": str(scene)}))
-    return out
+    return output_folder(root / name, g, scene)
 
 
 def test_trained_folders_give_a_carved_merge_and_a_scene_of_both_captures(tmp_path):
