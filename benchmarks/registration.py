@@ -126,7 +126,8 @@ def lego(args) -> dict:
     fields = [train_field(s, out / f"half{b}", args) for b, s in enumerate(scenes)]
     full, full_s = train_field(whole, out / "whole", args)
     t0 = time.perf_counter()
-    reg = register(RegisterConfig(source=out / "half0", target=out / "half1", out=out / "registered", apply=True))
+    reg = register(RegisterConfig(source=out / "half0", target=out / "half1", out=out / "registered", apply=True,
+                                  turns=not args.no_turns))
     secs = time.perf_counter() - t0
     reg_dir = out / "registered"
     write_ply(reg_dir / "union.ply", merge([read_ply(fields[1][0]), read_ply(reg_dir / "source_in_target.ply")]))
@@ -147,6 +148,7 @@ def lego(args) -> dict:
     print(f"lego halves: rotation error {row['rotation_deg']:.3f}°, translation {row['translation_pct']:.3f} % "
           f"of the diagonal at the object's centre ({row['translation_origin_pct']:.3f} % at the source frame's "
           f"origin), {secs:.1f} s (sampling + registration {reg.seconds['sample'] + reg.seconds['register']:.1f} s, "
+          f"photos' check {reg.seconds.get('turns', 0):.1f} s, "
           f"with reading and cleaning {sum(reg.seconds.values()):.1f} s), "
           f"overlap {reg.overlap:.2f}, carved {reg_carved(reg_dir)}\n  held-out PSNR: half 0 {row['psnr_half0']:.2f} dB, half 1 "
           f"{row['psnr_half1']:.2f} dB; merged: plain union {row['psnr_union']:.2f} dB, carved "
@@ -284,7 +286,7 @@ def pair_row(obj: Path, args, methods: list[str]) -> dict:
     for m in methods:
         t0 = time.perf_counter()
         try:
-            reg = register(RegisterConfig(source=fields[1], target=fields[0], method=Method(m)))
+            reg = register(RegisterConfig(source=fields[1], target=fields[0], method=Method(m), turns=not args.no_turns))
             est = reg.target_from_source
             res = dict(rotation_deg=rotation_error_deg(est, truth), **translation_errors(est, truth, centre, diag),
                        failed=False)
@@ -343,6 +345,7 @@ def main():
     ap.add_argument("--pair-gap-deg", type=float, default=0.0,
                     help="partial pairs: datagen --max-block-gap-deg (views in a band between the blocks left out; "
                          "a wide band wants more --pair-views, e.g. 200 at 120)")
+    ap.add_argument("--no-turns", action="store_true", help="register without the photos' check of half-turns")
     ap.add_argument("--pair-clean-renders", action="store_true",
                     help="render the pairs with 32 samples, denoised (default: 8 samples, not denoised)")
     ap.add_argument("--pair-seen-points", action="store_true",

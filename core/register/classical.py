@@ -54,6 +54,7 @@ class Estimate:
     overlap: float  # fraction of coarse source points within 1.5 v of the target
     fitness_voxels: float = 0.4  # the distance fitness is measured at, in target voxels
     photometric_error: float | None = None  # of the pose chosen by photometric.best_turn, when it ran
+    turn: int | None = None  # which photometric.best_turn chose: 0 the pose, k its half-turn about axis k
 
 
 COLOR_WEIGHT = 50.0  # colour (0–1 per channel) against FPFH's three histograms of 100 each

@@ -10,12 +10,12 @@ capture's texture where both see the same surface.
 ``photometric_error(T)``: for ``views`` training cameras of each field, the other field is
 rendered through the camera moved by ``T`` (its inverse the other way) and compared with
 the camera's photo (over white where the photo has alpha), on the pixels where the photo
-shows the object, both fields render a surface (alpha > 0.5), and at the same depth (within
-3 %, against the camera's own field rendered there): elsewhere one field looks through a
-part its own cameras never saw. Mean absolute difference per pixel and channel, averaged
+shows the object and the other field renders a surface (alpha > 0.5) at the depth of the
+camera's own field there (within 3 %; with a similarity, in one unit): elsewhere one field
+looks through a part its own cameras never saw. Mean absolute difference per pixel and channel, averaged
 over views and both directions; a view with fewer than ``MIN_PIXELS`` such pixels counts
-as ``NO_MATCH``. ``best_turn`` keeps the pose or one of its ICP-refined half-turns,
-whichever has the smallest error; it keeps ``est`` when either field, rendered through its
+as ``NO_MATCH``. ``best_turn`` keeps the pose or one of its ICP-refined half-turns
+that still passes registration's fitness test, whichever has the smallest error; it keeps ``est`` when either field, rendered through its
 own cameras, differs from its own photos by more than ``MAX_OWN_ERROR`` (the photos do not
 show that field: renamed, retouched, another capture's).
 """
@@ -56,7 +56,7 @@ def _photo(path, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     from PIL import Image
 
     with Image.open(path) as im:
-        has_alpha = "A" in im.getbands()
+        has_alpha = "A" in im.getbands() or "transparency" in im.info
         a = np.asarray(im.convert("RGBA").resize((width, height), Image.BILINEAR), np.float32) / 255
     alpha = a[..., 3:] if has_alpha else np.ones_like(a[..., 3:])
     return a[..., :3] * alpha + (1 - alpha), alpha[..., 0] > 0.5
@@ -68,7 +68,7 @@ class Views:
 
     def __init__(self, field, count: int):
         frames = [f for f in field.frames or () if f.split == "train"]
-        frames = frames[:: max(1, len(frames) // count)][:count]
+        frames = frames[:: max(1, len(frames) // count)][:count]  # (the first of every len // count)
         self.cameras = [_small(f.camera) for f in frames]
         self.photos = [_photo(f.image_path, c.width, c.height) for f, c in zip(frames, self.cameras)]
         renders = [_render(field.gaussians, c) for c in self.cameras]
@@ -80,10 +80,11 @@ class Views:
 def one_way_error(other_from_this: np.ndarray, views: Views, other) -> float:
     """``other`` (a field) rendered through ``views``' cameras moved by ``other_from_this``,
     against their photos (see the module doc)."""
+    s = float(np.cbrt(np.linalg.det(other_from_this[:3, :3])))  # the other field's depths are s × this one's
     errors = []
     for cam, (rgb, mask), depth in zip(views.cameras, views.photos, views.depths):
         r, a, d = _render(other.gaussians, camera_in_target(cam, other_from_this))
-        same = mask & (a > 0.5) & (np.abs(d - depth) < DEPTH_MARGIN * np.maximum(depth, 1e-9))
+        same = mask & (a > 0.5) & (np.abs(d - s * depth) < DEPTH_MARGIN * s * np.maximum(depth, 1e-9))
         errors.append(float(np.abs(r - rgb)[same].mean()) if same.sum() >= MIN_PIXELS else NO_MATCH)
     return float(np.mean(errors))
 
@@ -94,10 +95,13 @@ def photometric_error(target_from_source: np.ndarray, src_views: Views, src, tgt
                   + one_way_error(np.linalg.inv(target_from_source), tgt_views, src))
 
 
-def best_turn(est, src, tgt, cs, ct, scale: bool, views: int = 8):
+def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, views: int = 8):
     """``est`` (a ``classical.Estimate``) or one of its half-turns about the target cloud's
-    principal axes (each refined by ICP), whichever the photos agree with best; ``est``
-    itself when either field has no photos."""
+    principal axes (each refined by ICP; those below ``min_fitness`` left out), whichever the
+    photos agree with best, with ``turn`` (0: ``est``, k: the half-turn about axis k) and
+    ``photometric_error`` set; ``est`` itself when either field has no usable photos or no
+    view shares a surface under any candidate. A turn's ``inliers`` are ``est``'s: RANSAC's
+    count for the hypothesis it came from."""
     from dataclasses import replace
 
     from .classical import principal_flips, refine
@@ -105,13 +109,19 @@ def best_turn(est, src, tgt, cs, ct, scale: bool, views: int = 8):
     if not (src.cameras and tgt.cameras):
         return est
     try:
-        sv, tv = Views(src, views), Views(tgt, views)
-    except OSError:  # a photo moved or unreadable: the geometric choice stands
+        sv = Views(src, views)
+        if sv.own_error > MAX_OWN_ERROR:  # the photos do not show this field
+            return est
+        tv = Views(tgt, views)
+    except Exception:  # noqa: BLE001 - a photo moved, unreadable or odd: the geometric choice stands
         return est
-    if max(sv.own_error, tv.own_error) > MAX_OWN_ERROR:  # the photos do not show these fields
+    if tv.own_error > MAX_OWN_ERROR:
         return est
-    turns = [refine(cs, ct, F @ est.target_from_source, scale, est.inliers, est.correspondences)
-             for F in principal_flips(ct.coarse)]
-    errors = [photometric_error(e.target_from_source, sv, src, tv, tgt) for e in [est] + turns]
-    best = ([est] + turns)[int(np.argmin(errors))]
-    return replace(best, photometric_error=float(min(errors)))
+    turns = [(k + 1, refine(cs, ct, F @ est.target_from_source, scale, est.inliers, est.correspondences))
+             for k, F in enumerate(principal_flips(ct.coarse))]
+    candidates = [(0, est)] + [(k, e) for k, e in turns if e.fitness >= min_fitness]
+    errors = [photometric_error(e.target_from_source, sv, src, tv, tgt) for _, e in candidates]
+    if min(errors) >= NO_MATCH:  # no view shares a surface under any candidate: nothing measured
+        return est
+    k, best = candidates[int(np.argmin(errors))]
+    return replace(best, photometric_error=float(min(errors)), turn=k)

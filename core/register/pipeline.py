@@ -80,13 +80,14 @@ class Registration:
     seconds: dict  # load / sample / register
     fitness_voxels: float = 0.4  # the distance fitness was judged at (target voxels)
     photometric_error: float | None = None  # mean colour difference of the chosen pose (None: not compared)
+    turn: int | None = None  # 0: the matcher's pose kept; k: its half-turn about the target's axis k
 
     def to_json(self, cfg: RegisterConfig, src: Field, tgt: Field) -> dict:
         return {"target_from_source": self.target_from_source.tolist(), "method": str(self.method),
                 "scale": self.scale, "overlap": self.overlap, "fitness": self.fitness,
                 "fitness_voxels": self.fitness_voxels, "rmse": self.rmse,
                 "inliers": self.inliers, "correspondences": self.correspondences, "voxel": self.voxel,
-                "photometric_error": self.photometric_error, "seconds": self.seconds,
+                "photometric_error": self.photometric_error, "turn": self.turn, "seconds": self.seconds,
                 "source": str(src.path), "target": str(tgt.path),
                 "cleaning": {"source": src.removed, "target": tgt.removed},
                 "meaning": "p_target = target_from_source @ p_source (homogeneous points)"}
@@ -116,11 +117,11 @@ def register_fields(src: Field, tgt: Field, cfg: RegisterConfig, seconds: dict |
     if cfg.turns and est.inliers >= cfg.min_inliers:
         from .photometric import best_turn
 
-        est = best_turn(est, src, tgt, cs, ct, cfg.scale)
-    seconds.update(sample=t1 - t0, register=time.perf_counter() - t1, turns=time.perf_counter() - t2)
+        est = best_turn(est, src, tgt, cs, ct, cfg.scale, cfg.min_fitness)
+    seconds.update(sample=t1 - t0, register=t2 - t1, turns=time.perf_counter() - t2)
     reg = Registration(est.target_from_source, cfg.method, scale_of(est.target_from_source), est.overlap,
                        est.fitness, est.rmse, est.inliers, est.correspondences, v_t,
-                       {k: round(s, 3) for k, s in seconds.items()}, est.fitness_voxels, est.photometric_error)
+                       {k: round(s, 3) for k, s in seconds.items()}, est.fitness_voxels, est.photometric_error, est.turn)
     why = _failure(reg, cfg)
     if why:
         raise RegistrationFailed(f"registration failed: {why}; no transform was written "

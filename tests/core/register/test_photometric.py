@@ -59,15 +59,25 @@ def capture(root, g: Gaussians, cameras, name: str, noise: bool = False):
     return output_folder(root / name, g, scene)
 
 
-def two_captures(tmp_path, noise: bool = False):
-    T = make_transform(rotation_from_quat([0.4, -0.3, 0.8, 0.2]), [0.6, -0.2, 0.3])  # target_from_source
-    g = painted_box()
-    src_cams = [replace(c, cam_from_world=c.cam_from_world @ T) for c in side_cameras(-1.0)]
-    a = capture(tmp_path, g.transformed(np.linalg.inv(T)), src_cams, "a", noise)
-    b = capture(tmp_path, g, side_cameras(1.0), "b", noise)
+def two_captures(tmp_path, noise: bool = False, scale: float = 1.0):
+    """Two captures of the painted box from opposite sides, each field sampled on its own
+    (no Gaussian in both: the half-turns fit the geometry as well as the truth does), the
+    source in a frame moved by ``T`` (a similarity of ``scale``)."""
+    T = make_transform(rotation_from_quat([0.4, -0.3, 0.8, 0.2]), [0.6, -0.2, 0.3], scale)  # target_from_source
+    src_cams = [camera_in_source(c, T) for c in side_cameras(-1.0)]
+    a = capture(tmp_path, painted_box(seed=1).transformed(np.linalg.inv(T)), src_cams, "a", noise)
+    b = capture(tmp_path, painted_box(seed=2), side_cameras(1.0), "b", noise)
     src, tgt = load_field(a), load_field(b)
-    v = 0.02 * tgt.diagonal
-    return T, src, tgt, make_cloud(src, v, CleanConfig.surface_opacity), make_cloud(tgt, v, CleanConfig.surface_opacity)
+    v_t = 0.02 * tgt.diagonal
+    v_s = 0.02 * src.diagonal if scale != 1.0 else v_t  # as register_fields takes them
+    return T, src, tgt, make_cloud(src, v_s, CleanConfig.surface_opacity), make_cloud(tgt, v_t, CleanConfig.surface_opacity)
+
+
+def camera_in_source(cam, T):
+    """A camera of the target frame in the source frame (``T`` = target_from_source, s·R)."""
+    M = cam.cam_from_world @ T
+    M[:3] /= np.cbrt(np.linalg.det(T[:3, :3]))
+    return replace(cam, cam_from_world=M)
 
 
 @pytest.fixture(scope="module")
@@ -80,12 +90,22 @@ def test_the_photos_turn_a_half_turned_box_back(painted, k):
     T, src, tgt, cs, ct = painted
     F = principal_flips(ct.coarse)[k]
     wrong = refine(cs, ct, F @ T, False, 10, 10)  # the box is its own half-turn: ICP keeps it
+    right = refine(cs, ct, T, False, 10, 10)
     assert rotation_error_deg(wrong.target_from_source, T) > 170
+    assert abs(wrong.fitness - right.fitness) < 0.1  # the geometry cannot tell them apart
     chosen = best_turn(wrong, src, tgt, cs, ct, False)
     assert rotation_error_deg(chosen.target_from_source, T) < 1.0
-    assert chosen.photometric_error < 0.05
-    right = refine(cs, ct, T, False, 10, 10)
-    assert rotation_error_deg(best_turn(right, src, tgt, cs, ct, False).target_from_source, T) < 1.0
+    assert chosen.photometric_error < 0.05 and chosen.turn == k + 1
+    kept = best_turn(right, src, tgt, cs, ct, False)
+    assert rotation_error_deg(kept.target_from_source, T) < 1.0 and kept.turn == 0
+
+
+def test_a_similarity_is_compared_in_one_unit(tmp_path):
+    """The source's frame is 1.7 times the target's: its depths are compared after scaling."""
+    T, src, tgt, cs, ct = two_captures(tmp_path, scale=1.7)
+    wrong = refine(cs, ct, principal_flips(ct.coarse)[0] @ T, True, 10, 10)
+    chosen = best_turn(wrong, src, tgt, cs, ct, True)
+    assert rotation_error_deg(chosen.target_from_source, T) < 1.0 and chosen.photometric_error < 0.05
 
 
 def test_photos_that_do_not_show_the_fields_leave_the_pose_as_it_is(tmp_path):
