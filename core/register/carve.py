@@ -32,24 +32,29 @@ class CarveConfig:
     min_empty: float = 0.5  # fraction of a Gaussian's views voting empty that removes it
 
 
-def _small(cam: Camera) -> tuple[np.ndarray, int, int]:
+def small_camera(cam: Camera) -> Camera:
+    """``cam`` at most ``MAX_SIDE`` pixels wide or high (the renders that judge a pose or a vote)."""
+    from dataclasses import replace
+
     f = min(1.0, MAX_SIDE / max(cam.width, cam.height))
     w, h = max(1, round(cam.width * f)), max(1, round(cam.height * f))
     K = cam.K.copy()
     K[0] *= w / cam.width
     K[1] *= h / cam.height
-    return K, w, h
+    return replace(cam, width=w, height=h, K=K)
 
 
-def _render(g: Gaussians, K: np.ndarray, V: np.ndarray, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+def render(g: Gaussians, cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``rgb [H, W, 3]`` over white, ``alpha [H, W]`` and expected ``depth [H, W]`` of ``g``."""
     import torch
 
     from ..splat.render import rasterize
 
     t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)  # noqa: E731
     with torch.no_grad():
-        out = rasterize(t(g.means), t(g.quats), t(g.log_scales), t(g.opacity_logits), t(g.sh), t(K), t(V), w, h)
-    return out.alpha.numpy(), out.depth.numpy()
+        out = rasterize(t(g.means), t(g.quats), t(g.log_scales), t(g.opacity_logits), t(g.sh), t(cam.K),
+                        t(cam.cam_from_world), cam.width, cam.height, background=torch.ones(3))
+    return out.rgb.numpy(), out.alpha.numpy(), out.depth.numpy()
 
 
 @dataclass
@@ -67,9 +72,9 @@ def votes(g: Gaussians, other: Gaussians, cameras: list[Camera], cfg: CarveConfi
     v = Votes(*(np.zeros(len(g), np.int64) for _ in range(3)))
     means = g.means.astype(np.float64)
     for cam in cameras:
-        K, w, h = _small(cam)
-        alpha, depth = _render(other, K, cam.cam_from_world, w, h)
-        inside, x, y, zi = pixels_in_image(K, cam.cam_from_world, means, w, h)
+        small = small_camera(cam)
+        _, alpha, depth = render(other, small)
+        inside, x, y, zi = pixels_in_image(small.K, small.cam_from_world, means, small.width, small.height)
         a, d = alpha[y, x], depth[y, x]
         surface = a > cfg.min_alpha
         free = (a < cfg.empty_alpha) | (surface & (zi < d * (1 - cfg.margin)))

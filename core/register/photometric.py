@@ -12,43 +12,25 @@ rendered through the camera moved by ``T`` (its inverse the other way) and compa
 the camera's photo (over white where the photo has alpha), on the pixels where the photo
 shows the object and the other field renders a surface (alpha > 0.5) at the depth of the
 camera's own field there (within 3 %; with a similarity, in one unit): elsewhere one field
-looks through a part its own cameras never saw. Mean absolute difference per pixel and channel, averaged
-over views and both directions; a view with fewer than ``MIN_PIXELS`` such pixels counts
-as ``NO_MATCH``. ``best_turn`` keeps the pose or one of its ICP-refined half-turns
-that still passes registration's fitness test, whichever has the smallest error; it keeps ``est`` when either field, rendered through its
-own cameras, differs from its own photos by more than ``MAX_OWN_ERROR`` (the photos do not
-show that field: renamed, retouched, another capture's).
+looks through a part its own cameras never saw. Mean absolute difference per pixel and
+channel, averaged over views and both directions; a view with fewer than ``MIN_PIXELS``
+such pixels counts as ``NO_MATCH``. ``best_turn`` keeps the pose or one of its ICP-refined
+half-turns that still passes registration's fitness test, whichever has the smallest
+error; it keeps ``est`` when either field, rendered through its own cameras, differs from
+its own photos by more than ``MAX_OWN_ERROR`` (the photos do not show that field:
+renamed, retouched, another capture's).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..cameras import Camera
-from .carve import MAX_SIDE, camera_in_target
+from .carve import camera_in_target, render, small_camera
 
 MIN_PIXELS = 20  # pixels compared in a view for its error to count
 NO_MATCH = 0.5  # a view's error when the two renderings do not share a surface there
 DEPTH_MARGIN = 0.03  # relative depth within which two renderings show the same surface
 MAX_OWN_ERROR = 0.2  # a field further than this from its own photos is not judged by them
-
-
-def _small(cam: Camera) -> Camera:
-    f = min(1.0, MAX_SIDE / max(cam.width, cam.height))
-    return cam if f == 1.0 else cam.scaled(f)
-
-
-def _render(g, cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``rgb [H, W, 3]`` over white, ``alpha [H, W]``, ``depth [H, W]`` of Gaussians ``g``."""
-    import torch
-
-    from ..splat.render import rasterize
-
-    t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)  # noqa: E731
-    with torch.no_grad():
-        out = rasterize(t(g.means), t(g.quats), t(g.log_scales), t(g.opacity_logits), t(g.sh), t(cam.K),
-                        t(cam.cam_from_world), cam.width, cam.height, background=torch.ones(3))
-    return out.rgb.numpy(), out.alpha.numpy(), out.depth.numpy()
 
 
 def _photo(path, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -63,15 +45,15 @@ def _photo(path, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 class Views:
-    """A field's ``count`` training cameras (evenly chosen) with their photos and the field's
+    """A field's ``count`` training cameras (every len // count-th) with their photos and the field's
     own depth through each, made once for every candidate pose."""
 
     def __init__(self, field, count: int):
         frames = [f for f in field.frames or () if f.split == "train"]
-        frames = frames[:: max(1, len(frames) // count)][:count]  # (the first of every len // count)
-        self.cameras = [_small(f.camera) for f in frames]
+        frames = frames[:: max(1, len(frames) // count)][:count]
+        self.cameras = [small_camera(f.camera) for f in frames]
         self.photos = [_photo(f.image_path, c.width, c.height) for f, c in zip(frames, self.cameras)]
-        renders = [_render(field.gaussians, c) for c in self.cameras]
+        renders = [render(field.gaussians, c) for c in self.cameras]
         self.depths = [d for _, _, d in renders]
         fits = [np.abs(r - rgb)[mask & (a > 0.5)] for (r, a, _), (rgb, mask) in zip(renders, self.photos)]
         self.own_error = float(np.mean([f.mean() if f.size else NO_MATCH for f in fits]))  # the field on its photos
@@ -83,7 +65,7 @@ def one_way_error(other_from_this: np.ndarray, views: Views, other) -> float:
     s = float(np.cbrt(np.linalg.det(other_from_this[:3, :3])))  # the other field's depths are s × this one's
     errors = []
     for cam, (rgb, mask), depth in zip(views.cameras, views.photos, views.depths):
-        r, a, d = _render(other.gaussians, camera_in_target(cam, other_from_this))
+        r, a, d = render(other.gaussians, camera_in_target(cam, other_from_this))
         same = mask & (a > 0.5) & (np.abs(d - s * depth) < DEPTH_MARGIN * s * np.maximum(depth, 1e-9))
         errors.append(float(np.abs(r - rgb)[same].mean()) if same.sum() >= MIN_PIXELS else NO_MATCH)
     return float(np.mean(errors))

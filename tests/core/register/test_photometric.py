@@ -10,7 +10,8 @@ import pytest
 from core.gaussians import Gaussians, quat_from_rotation, rotation_from_quat
 from core.register.classical import make_cloud, principal_flips, refine
 from core.register.field import CleanConfig, load_field
-from core.register.photometric import _render, best_turn
+from core.register.carve import render
+from core.register.photometric import best_turn
 from core.register.rigid import make_transform, rotation_error_deg
 from tests.core.register.test_carve import side_cameras
 from tests.helpers.fields import output_folder
@@ -50,7 +51,7 @@ def capture(root, g: Gaussians, cameras, name: str, noise: bool = False):
     (scene / "images").mkdir(parents=True)
     frames = []
     for i, cam in enumerate(cameras):
-        rgb, alpha, _ = _render(g, cam)
+        rgb, alpha, _ = render(g, cam)
         rgba = np.dstack([rgb, alpha]) if not noise else np.random.default_rng(i).random((cam.height, cam.width, 4))
         path = scene / "images" / f"{i}.png"
         Image.fromarray((255 * np.clip(rgba, 0, 1) + 0.5).astype(np.uint8), "RGBA").save(path)
