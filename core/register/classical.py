@@ -55,6 +55,7 @@ class Estimate:
     fitness_voxels: float = 0.4  # the distance fitness is measured at, in target voxels
     photometric_error: float | None = None  # of the pose chosen by photometric.best_turn, when it ran
     turn: int | None = None  # which photometric.best_turn chose: 0 the pose, k its half-turn about axis k
+    axial_deg: float | None = None  # best_turn's nominal turn about the target's axis of revolution (ICP adds a little)
 
 
 COLOR_WEIGHT = 50.0  # colour (0–1 per channel) against FPFH's three histograms of 100 each
@@ -164,14 +165,24 @@ def fitness_voxels(src: Cloud, tgt: Cloud) -> float:
 
 def refine(src: Cloud, tgt: Cloud, coarse: np.ndarray, scale: bool, inliers: int, correspondences: int) -> Estimate:
     """ICP from a coarse ``target_from_source`` on the fine points, then the scores."""
-    from scipy.spatial import cKDTree
-
     v = tgt.voxel
     fine = icp(src.fine, tgt.fine, coarse, [1.5 * v, 0.8 * v, 0.4 * v],
                tgt_normals=None if scale else tgt.fine_normals, scale=scale)
-    T = fine.target_from_source
+    return scored(src, tgt, fine.target_from_source, inliers, correspondences, fine.rmse)
+
+
+def scored(src: Cloud, tgt: Cloud, T: np.ndarray, inliers: int, correspondences: int,
+           rmse: float | None = None) -> Estimate:
+    """``T`` (``target_from_source [4, 4]``) as it is, with its fitness and overlap; ``rmse``
+    ICP's, or (None) that of the fine points within 0.4 v."""
+    from scipy.spatial import cKDTree
+
+    v = tgt.voxel
     d = cKDTree(tgt.coarse).query(src.coarse @ T[:3, :3].T + T[:3, 3], k=1)[0]
     at = fitness_voxels(src, tgt)
     d_fine = cKDTree(tgt.fine).query(src.fine @ T[:3, :3].T + T[:3, 3], k=1)[0]
-    return Estimate(T, inliers, correspondences, float((d_fine < at * v).mean()), fine.rmse,
+    if rmse is None:
+        close = d_fine[d_fine < 0.4 * v]
+        rmse = float(np.sqrt((close ** 2).mean())) if close.size else float("inf")
+    return Estimate(T, inliers, correspondences, float((d_fine < at * v).mean()), rmse,
                     float((d < 1.5 * v).mean()), at)

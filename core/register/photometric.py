@@ -1,4 +1,5 @@
-"""Render and compare: which of a pose and its half-turns the two captures' photos agree with.
+"""Render and compare: which of a pose, its half-turns and its turns about an axis of
+revolution the two captures' photos agree with.
 
 Where two fields see different sides of a nearly symmetric object (a lighthouse, a tent, a
 car), a half-turn about one of its principal axes lays the source's side onto the target's
@@ -19,6 +20,13 @@ half-turns that still passes registration's fitness test, whichever has the smal
 error; it keeps ``est`` when either field, rendered through its own cameras, differs from
 its own photos by more than ``MAX_OWN_ERROR`` (the photos do not show that field:
 renamed, retouched, another capture's).
+
+A solid of revolution (a bucket, a lighthouse) fits its geometry under any turn about its
+axis, and ICP keeps whichever the matcher gave (datagen's pairs: a bucket 123° off, a
+lighthouse 11°). When two of the target's principal moments agree (``axis_of_revolution``),
+``best_turn`` also turns its choice about that axis: every 30° (each with a short ICP),
+then halving steps down to 1.875°, judged on half the views, and keeps the result, as it
+is or refined by ICP, where all the views agree with it better.
 """
 
 from __future__ import annotations
@@ -31,6 +39,10 @@ MIN_PIXELS = 20  # pixels compared in a view for its error to count
 NO_MATCH = 0.5  # a view's error when the two renderings do not share a surface there
 DEPTH_MARGIN = 0.03  # relative depth within which two renderings show the same surface
 MAX_OWN_ERROR = 0.2  # a field further than this from its own photos is not judged by them
+AXIS_RATIO = 0.85  # two principal moments at least this close: the third axis may be one of revolution
+SWEEP_DEG = 30.0  # the turns tried about an axis of revolution (ICP's reach about it: about 15°)
+FINEST_DEG = 1.875  # the last halving step about it
+CLOSE_FITNESS = 0.8  # a half-turn is turned about the axis too when its fitness is at least this share of the best
 
 
 def _photo(path, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -58,6 +70,14 @@ class Views:
         fits = [np.abs(r - rgb)[mask & (a > 0.5)] for (r, a, _), (rgb, mask) in zip(renders, self.photos)]
         self.own_error = float(np.mean([f.mean() if f.size else NO_MATCH for f in fits]))  # the field on its photos
 
+    def every(self, k: int) -> "Views":
+        """Every ``k``-th of these views (a cheaper, coarser judge)."""
+        from copy import copy
+
+        part = copy(self)
+        part.cameras, part.photos, part.depths = self.cameras[::k], self.photos[::k], self.depths[::k]
+        return part
+
 
 def one_way_error(other_from_this: np.ndarray, views: Views, other) -> float:
     """``other`` (a field) rendered through ``views``' cameras moved by ``other_from_this``,
@@ -77,16 +97,69 @@ def photometric_error(target_from_source: np.ndarray, src_views: Views, src, tgt
                   + one_way_error(np.linalg.inv(target_from_source), tgt_views, src))
 
 
+def axis_of_revolution(points: np.ndarray, min_ratio: float = AXIS_RATIO) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(centre [3], axis [3])`` of ``points [N, 3]`` when two of their principal moments agree
+    within ``min_ratio`` (the closest such pair): the third principal axis through their centroid,
+    about which a solid of revolution (a bucket, a lighthouse) turns onto itself; None otherwise."""
+    if len(points) < 3:
+        return None
+    c = points.mean(0)
+    ev, axes = np.linalg.eigh(np.cov((points - c).T))
+    ratios = [ev[0] / max(ev[1], 1e-30), ev[1] / max(ev[2], 1e-30)]
+    k = int(np.argmax(ratios))
+    if ratios[k] < min_ratio:
+        return None
+    return c, axes[:, 2] if k == 0 else axes[:, 0]
+
+
+def turned(centre: np.ndarray, axis: np.ndarray, deg: float) -> np.ndarray:
+    """``[4, 4]`` the rotation by ``deg`` about the line through ``centre`` along ``axis`` (unit)."""
+    from .rigid import make_transform
+
+    a = np.radians(deg)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    R = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+    return make_transform(R, centre - R @ centre)
+
+
+def about_axis(T: np.ndarray, error: float, rev, score, cs, ct, scale: bool) -> tuple[np.ndarray, float, float]:
+    """The turn of ``T`` about the axis of revolution ``rev`` (``axis_of_revolution``) that the
+    photos agree with best, ``(pose, its error, degrees turned)``: every ``SWEEP_DEG`` (each
+    turned pose given a short ICP on the coarse points: the axis through the centroid is only
+    near the object's own), then halving steps from ``SWEEP_DEG / 2`` down to ``FINEST_DEG``
+    either way about the best. ``error``: ``T``'s own; ``score``: a pose's error."""
+    from .icp import icp
+
+    centre, axis = rev
+    v = ct.voxel
+    best = (error, 0.0, T)
+    for deg in np.arange(SWEEP_DEG, 360 - 1e-9, SWEEP_DEG):
+        C = icp(cs.coarse, ct.coarse, turned(centre, axis, deg) @ T, [1.5 * v],
+                tgt_normals=None if scale else ct.normals, scale=scale, iterations=10).target_from_source
+        best = min(best, (score(C), float(deg), C), key=lambda b: b[0])
+    step = SWEEP_DEG / 2
+    while step >= FINEST_DEG:
+        moves = [(score(M), best[1] + d, M) for d in (step, -step) for M in [turned(centre, axis, d) @ best[2]]]
+        best = min([best] + moves, key=lambda b: b[0])
+        step /= 2
+    error, deg, pose = best
+    return pose, error, (deg + 180) % 360 - 180
+
+
 def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, views: int = 8):
     """``est`` (a ``classical.Estimate``) or one of its half-turns about the target cloud's
     principal axes (each refined by ICP; those below ``min_fitness`` left out), whichever the
     photos agree with best, with ``turn`` (0: ``est``, k: the half-turn about axis k) and
     ``photometric_error`` set; ``est`` itself when either field has no usable photos or no
-    view shares a surface under any candidate. A turn's ``inliers`` are ``est``'s: RANSAC's
-    count for the hypothesis it came from."""
+    view shares a surface under any candidate. When the target has an axis of revolution
+    (``axis_of_revolution``), the choice is then turned about it as the photos say
+    (``about_axis``; ``axial_deg`` set), with ICP's refinement kept only where the photos
+    agree with it at least as well: about such an axis the geometry barely constrains the
+    pose, and the fine ICP can turn it where the surface's small departures pull. A turn's
+    ``inliers`` are ``est``'s: RANSAC's count for the hypothesis it came from."""
     from dataclasses import replace
 
-    from .classical import principal_flips, refine
+    from .classical import principal_flips, refine, scored
 
     if not (src.cameras and tgt.cameras):
         return est
@@ -99,11 +172,62 @@ def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, view
         return est
     if tv.own_error > MAX_OWN_ERROR:
         return est
+    score = lambda T: photometric_error(T, sv, src, tv, tgt)  # noqa: E731
     turns = [(k + 1, refine(cs, ct, F @ est.target_from_source, scale, est.inliers, est.correspondences))
              for k, F in enumerate(principal_flips(ct.coarse))]
     candidates = [(0, est)] + [(k, e) for k, e in turns if e.fitness >= min_fitness]
-    errors = [photometric_error(e.target_from_source, sv, src, tv, tgt) for _, e in candidates]
+    errors = [score(e.target_from_source) for _, e in candidates]
     if min(errors) >= NO_MATCH:  # no view shares a surface under any candidate: nothing measured
         return est
     k, best = candidates[int(np.argmin(errors))]
-    return replace(best, photometric_error=float(min(errors)), turn=k)
+    best = replace(best, photometric_error=float(min(errors)), turn=k)
+    rev = axis_of_revolution(ct.coarse)
+    if rev is None:
+        return best
+    starts = sweep_starts(candidates, errors, rev, principal_flips(ct.coarse))
+    return turned_about_axis(best, starts, rev, (sv, src, tv, tgt), cs, ct, scale, min_fitness)
+
+
+def sweep_starts(candidates, errors, rev, flips) -> list:
+    """The ``(turn, estimate, degrees)`` to turn about the axis of revolution: of the pose with
+    its half-turn about that axis (one turn apart: that one is reported as the pose turned
+    by 180 degrees more), and of each other half-turn, the one the photos agree with better,
+    if its fitness is within ``CLOSE_FITNESS`` of the best one's (turns about the axis keep
+    the fitness: a far lower one is no symmetry of the shape)."""
+    axis = rev[1]
+    along = lambda k: k > 0 and axis @ (flips[k - 1][:3, :3] + np.eye(3)) @ axis / 2 > 0.98  # noqa: E731
+    groups: dict[int, tuple] = {}
+    for (k, e), err in zip(candidates, errors):
+        g = 0 if along(k) else k
+        if g not in groups or err < groups[g][0]:
+            groups[g] = (err, k, e)
+    top = max(e.fitness for _, e in candidates)
+    return [(0 if along(k) else k, e, 180.0 if along(k) else 0.0) for _, k, e in groups.values()
+            if e.fitness >= CLOSE_FITNESS * top]
+
+
+def turned_about_axis(best, starts, rev, judged, cs, ct, scale: bool, min_fitness: float):
+    """``best`` or the best of ``starts`` turned about ``rev`` by ``about_axis`` (judged on half
+    the views), as it is or refined by ICP, whichever the photos (all views) agree with best
+    among those that keep ``min_fitness``; ``judged``: ``(source views, source, target views,
+    target)``."""
+    from dataclasses import replace
+
+    from .classical import refine, scored
+
+    sv, src, tv, tgt = judged
+    score = lambda T: photometric_error(T, sv, src, tv, tgt)  # noqa: E731
+    quick = lambda T: photometric_error(T, sv.every(2), src, tv.every(2), tgt)  # noqa: E731
+    sweeps = [(k, e, offset) + about_axis(e.target_from_source, quick(e.target_from_source), rev, quick, cs, ct, scale)
+              for k, e, offset in starts]
+    k, e, offset, pose, _, deg = min(sweeps, key=lambda s: s[4])
+    if pose is best.target_from_source:
+        return replace(best, axial_deg=0.0)
+    deg = (deg + offset + 180) % 360 - 180
+    options = [(best.photometric_error, best), (score(pose), scored(cs, ct, pose, e.inliers, e.correspondences))]
+    fine = refine(cs, ct, pose, scale, e.inliers, e.correspondences)
+    options.append((score(fine.target_from_source), fine))
+    error, chosen = min([(x, o) for x, o in options if o is best or o.fitness >= min_fitness], key=lambda o: o[0])
+    if chosen is best:
+        return replace(best, axial_deg=0.0)
+    return replace(chosen, photometric_error=float(error), turn=k, axial_deg=deg)

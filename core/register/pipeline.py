@@ -58,9 +58,9 @@ class RegisterConfig:
     seed: int = field(0, "RANSAC seed")
     weights: Path | None = field(None, "weights of --method learned (default: the shipped core/register/weights.pt)")
     turns: bool = field(True, "when both fields have their photos (trained output folders): keep the pose or "
-                        "one of its half-turns about the target's principal axes, whichever the photos agree "
-                        "with (each field rendered through the other's cameras; a symmetric object seen from two "
-                        "sides)")
+                        "one of its half-turns about the target's principal axes, turned about the target's axis "
+                        "of revolution if it has one, whichever the photos agree with (each field rendered "
+                        "through the other's cameras; a symmetric object seen from two sides)")
     carve: bool = field(True, "with --apply: before merging, remove each field's Gaussians in space the other "
                         "field's cameras saw to be empty (needs trained output folders, which know their cameras)")
     progress_json: bool = field(False, "print one JSON line per stage on stdout (the add-on's progress)")
@@ -81,13 +81,14 @@ class Registration:
     fitness_voxels: float = 0.4  # the distance fitness was judged at (target voxels)
     photometric_error: float | None = None  # mean colour difference of the chosen pose (None: not compared)
     turn: int | None = None  # 0: the matcher's pose kept; k: its half-turn about the target's axis k
+    axial_deg: float | None = None  # then turned this much about the target's axis of revolution (None: it has none)
 
     def to_json(self, cfg: RegisterConfig, src: Field, tgt: Field) -> dict:
         return {"target_from_source": self.target_from_source.tolist(), "method": str(self.method),
                 "scale": self.scale, "overlap": self.overlap, "fitness": self.fitness,
                 "fitness_voxels": self.fitness_voxels, "rmse": self.rmse,
                 "inliers": self.inliers, "correspondences": self.correspondences, "voxel": self.voxel,
-                "photometric_error": self.photometric_error, "turn": self.turn, "seconds": self.seconds,
+                "photometric_error": self.photometric_error, "turn": self.turn, "axial_deg": self.axial_deg, "seconds": self.seconds,
                 "source": str(src.path), "target": str(tgt.path),
                 "cleaning": {"source": src.removed, "target": tgt.removed},
                 "meaning": "p_target = target_from_source @ p_source (homogeneous points)"}
@@ -121,7 +122,8 @@ def register_fields(src: Field, tgt: Field, cfg: RegisterConfig, seconds: dict |
     seconds.update(sample=t1 - t0, register=t2 - t1, turns=time.perf_counter() - t2)
     reg = Registration(est.target_from_source, cfg.method, scale_of(est.target_from_source), est.overlap,
                        est.fitness, est.rmse, est.inliers, est.correspondences, v_t,
-                       {k: round(s, 3) for k, s in seconds.items()}, est.fitness_voxels, est.photometric_error, est.turn)
+                       {k: round(s, 3) for k, s in seconds.items()}, est.fitness_voxels, est.photometric_error, est.turn,
+                       est.axial_deg)
     why = _failure(reg, cfg)
     if why:
         raise RegistrationFailed(f"registration failed: {why}; no transform was written "

@@ -11,7 +11,7 @@ from core.gaussians import Gaussians, quat_from_rotation, rotation_from_quat
 from core.register.classical import make_cloud, principal_flips, refine
 from core.register.field import CleanConfig, load_field
 from core.register.carve import render
-from core.register.photometric import best_turn
+from core.register.photometric import axis_of_revolution, best_turn, turned
 from core.register.rigid import make_transform, rotation_error_deg
 from tests.core.register.test_carve import side_cameras
 from tests.helpers.fields import output_folder
@@ -30,11 +30,35 @@ def painted_box(n: int = 6000, seed: int = 0) -> Gaussians:
     normals = np.zeros((n, 3))
     normals[np.arange(n), axis] = side
     colors = np.c_[0.5 + 0.8 * p[:, 0], 0.5 + 1.2 * p[:, 1], np.full(n, 0.4)]
+    return flat_gaussians(p, normals, colors)
+
+
+def painted_cylinder(n: int = 6000, seed: int = 0) -> Gaussians:
+    """Flat opaque Gaussians on a closed cylinder about z (radius 0.4, height 1.2): the same
+    shape under any turn about its axis, painted by the angle about it, which every turn
+    changes."""
+    rng = np.random.default_rng(seed)
+    r, h = 0.4, 1.2
+    areas = np.array([2 * np.pi * r * h, np.pi * r * r, np.pi * r * r])  # side, top, bottom
+    part = rng.choice(3, size=n, p=areas / areas.sum())
+    theta = rng.uniform(0, 2 * np.pi, n)
+    rho = np.where(part == 0, r, r * np.sqrt(rng.uniform(0, 1, n)))
+    z = np.where(part == 0, rng.uniform(-h / 2, h / 2, n), np.where(part == 1, h / 2, -h / 2))
+    p = np.c_[rho * np.cos(theta), rho * np.sin(theta), z]
+    normals = np.where((part == 0)[:, None], np.c_[np.cos(theta), np.sin(theta), np.zeros(n)],
+                       np.c_[np.zeros((n, 2)), np.where(part == 1, 1.0, -1.0)])
+    colors = np.c_[0.5 + 0.35 * np.cos(theta), 0.5 + 0.35 * np.sin(theta), 0.5 + 0.3 * np.cos(2 * theta)]
+    return flat_gaussians(p, normals, colors)
+
+
+def flat_gaussians(p: np.ndarray, normals: np.ndarray, colors: np.ndarray) -> Gaussians:
+    """Opaque discs at ``p [N, 3]`` facing ``normals [N, 3]`` with degree-0 ``colors [N, 3]``."""
     frames = []
     for nn in normals:
         a = np.array([1.0, 0, 0]) if abs(nn[0]) < 0.9 else np.array([0, 1.0, 0])
         u = np.cross(nn, a) / np.linalg.norm(np.cross(nn, a))
         frames.append(quat_from_rotation(np.stack([u, np.cross(nn, u), nn], axis=1)))
+    n = len(p)
     return Gaussians(p.astype(np.float32), np.array(frames, np.float32),
                      np.log(np.tile([0.02, 0.02, 0.002], (n, 1))).astype(np.float32), np.full(n, 3.0, np.float32),
                      ((colors - 0.5) / 0.28209479177387814)[:, None, :].astype(np.float32))
@@ -60,18 +84,20 @@ def capture(root, g: Gaussians, cameras, name: str, noise: bool = False):
     return output_folder(root / name, g, scene)
 
 
-def two_captures(tmp_path, noise: bool = False, scale: float = 1.0):
-    """Two captures of the painted box from opposite sides, each field sampled on its own
-    (no Gaussian in both: the half-turns fit the geometry as well as the truth does), the
-    source in a frame moved by ``T`` (a similarity of ``scale``)."""
+def two_captures(tmp_path, noise: bool = False, scale: float = 1.0, shape=painted_box, sides=(-1.0, 1.0)):
+    """Two captures of a painted ``shape`` from ``sides`` (x of that sign; by default the
+    opposite sides), each field sampled on its own (no Gaussian in both: the shape's
+    symmetries fit the geometry as well as the truth does), the source in a frame moved by
+    ``T`` (a similarity of ``scale``)."""
     T = make_transform(rotation_from_quat([0.4, -0.3, 0.8, 0.2]), [0.6, -0.2, 0.3], scale)  # target_from_source
-    src_cams = [camera_in_source(c, T) for c in side_cameras(-1.0)]
-    a = capture(tmp_path, painted_box(seed=1).transformed(np.linalg.inv(T)), src_cams, "a", noise)
-    b = capture(tmp_path, painted_box(seed=2), side_cameras(1.0), "b", noise)
+    src_cams = [camera_in_source(c, T) for c in side_cameras(sides[0])]
+    a = capture(tmp_path, shape(seed=1).transformed(np.linalg.inv(T)), src_cams, "a", noise)
+    b = capture(tmp_path, shape(seed=2), side_cameras(sides[1]), "b", noise)
     src, tgt = load_field(a), load_field(b)
     v_t = 0.02 * tgt.diagonal
     v_s = 0.02 * src.diagonal if scale != 1.0 else v_t  # as register_fields takes them
-    return T, src, tgt, make_cloud(src, v_s, CleanConfig.surface_opacity), make_cloud(tgt, v_t, CleanConfig.surface_opacity)
+    opaque = CleanConfig.surface_opacity
+    return T, src, tgt, make_cloud(src, v_s, opaque), make_cloud(tgt, v_t, opaque)
 
 
 def camera_in_source(cam, T):
@@ -114,3 +140,33 @@ def test_photos_that_do_not_show_the_fields_leave_the_pose_as_it_is(tmp_path):
     wrong = refine(cs, ct, principal_flips(ct.coarse)[0] @ T, False, 10, 10)
     kept = best_turn(wrong, src, tgt, cs, ct, False)
     assert kept is wrong and kept.photometric_error is None
+
+
+def test_the_axis_of_revolution_is_found_only_where_two_moments_agree():
+    c = painted_cylinder().means.astype(np.float64)
+    R = rotation_from_quat([0.4, -0.3, 0.8, 0.2])
+    centre, axis = axis_of_revolution(c @ R.T + [1.0, 2.0, 3.0])
+    assert abs(abs(axis @ R[:, 2]) - 1) < 1e-3  # the cylinder's z, moved with it
+    assert np.linalg.norm(centre - [1.0, 2.0, 3.0]) < 0.02
+    assert axis_of_revolution(painted_box().means.astype(np.float64)) is None  # moments 1 : 0.6² : 0.4²
+
+
+@pytest.fixture(scope="module")
+def cylinder(tmp_path_factory):
+    return two_captures(tmp_path_factory.mktemp("cylinder"), shape=painted_cylinder, sides=(-1.0, -1.0))
+
+
+@pytest.mark.parametrize("deg", [100.0, -12.0])
+def test_the_photos_turn_a_solid_of_revolution_back_about_its_axis(cylinder, deg):
+    """The source's pose turned about the cylinder's axis: ICP keeps it (the shape is its
+    own turn), the half-turns do not undo it; the turns about the axis do, to a few degrees
+    (the search halves its step down to 1.875°), where the paint agrees again."""
+    T, src, tgt, cs, ct = cylinder
+    centre, axis = axis_of_revolution(ct.coarse)
+    wrong = refine(cs, ct, turned(centre, axis, deg) @ T, False, 10, 10)
+    assert rotation_error_deg(wrong.target_from_source, T) > 0.8 * abs(deg)
+    chosen = best_turn(wrong, src, tgt, cs, ct, False)
+    assert rotation_error_deg(chosen.target_from_source, T) < 2.0
+    off = rotation_error_deg(wrong.target_from_source, T)  # what the turn about the axis must undo
+    assert chosen.turn == 0 and abs(abs(chosen.axial_deg) - off) < 6.0  # ICP moves it a little too
+    assert np.sign(chosen.axial_deg) == -np.sign(deg)
