@@ -345,7 +345,7 @@ def main():
     ap.add_argument("--pair-gap-deg", type=float, default=0.0,
                     help="partial pairs: datagen --max-block-gap-deg (views in a band between the blocks left out; "
                          "a wide band wants more --pair-views, e.g. 200 at 120)")
-    ap.add_argument("--no-turns", action="store_true", help="register without the photos' check of half-turns")
+    ap.add_argument("--no-turns", action="store_true", help="register without the photos' check (half-turns and turns about an axis of revolution)")
     ap.add_argument("--pair-clean-renders", action="store_true",
                     help="render the pairs with 32 samples, denoised (default: 8 samples, not denoised)")
     ap.add_argument("--pair-seen-points", action="store_true",

@@ -186,21 +186,19 @@ def hard_matches(model: Matcher, pa: np.ndarray, fa: np.ndarray, pb: np.ndarray,
 
 def register_learned(model: Matcher, src, tgt, scale: bool, rng: np.random.Generator):
     """``classical.Estimate`` of two ``classical.Cloud``s through the model, then ICP: all the
-    model's hard matches go to RANSAC, whose candidates are judged as the classical path
-    judges its own. (Keeping only the more confident half, as before, left a thin bicycle
-    with 24 inliers among 172, 3 % of them true, and a wrong pose; with all 343 matches
-    RANSAC finds the truth. On benchmarks.registration's pairs: full 90 → 93 % success,
-    partial the same.)"""
+    model's hard matches go to RANSAC (its confidence is no guide to which are true: on a
+    thin bicycle the more confident half held half as large a share of them; README),
+    whose candidates are judged as the classical path judges its own."""
     from .classical import pick, refine
     from .ransac import ransac
 
     i, j = subset(len(src.coarse)), subset(len(tgt.coarse), 1)
     pa, pb = src.coarse[i], tgt.coarse[j]
-    top, _ = hard_matches(model, pa, point_features(pa, src.features[i], src.colors[i]),
-                          pb, point_features(pb, tgt.features[j], tgt.colors[j]))
-    if len(top) < 3:
+    corr, _ = hard_matches(model, pa, point_features(pa, src.features[i], src.colors[i]),
+                           pb, point_features(pb, tgt.features[j], tgt.colors[j]))
+    if len(corr) < 3:
         from .classical import Estimate
 
-        return Estimate(np.eye(4), 0, len(top), 0.0, float("inf"), 0.0)
-    res = ransac(pa, pb, top, 1.5 * tgt.voxel, rng, scale=scale)
-    return refine(src, tgt, pick(res.candidates, src, tgt), scale, len(res.inliers), len(top))
+        return Estimate(np.eye(4), 0, len(corr), 0.0, float("inf"), 0.0)
+    res = ransac(pa, pb, corr, 1.5 * tgt.voxel, rng, scale=scale)
+    return refine(src, tgt, pick(res.candidates, src, tgt), scale, len(res.inliers), len(corr))

@@ -24,12 +24,15 @@ renamed, retouched, another capture's).
 A solid of revolution (a bucket, a lighthouse) fits its geometry under any turn about its
 axis, and ICP keeps whichever the matcher gave (datagen's pairs: a bucket 123° off, a
 lighthouse 11°). When two of the target's principal moments agree (``axis_of_revolution``),
-``best_turn`` also turns its choice about that axis: every 30° (each with a short ICP),
-then halving steps down to 1.875°, judged on half the views, and keeps the result, as it
-is or refined by ICP, where all the views agree with it better.
+``best_turn`` also turns the candidates that fit about as well as the best about that axis:
+every 30° (each with a short ICP), then halving steps down to 1.875°, judged on half the
+views, and keeps the result, as it is or refined by ICP, where all the views agree with it
+strictly better and its fitness stays within ``CLOSE_FITNESS`` of the choice's.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -97,10 +100,47 @@ def photometric_error(target_from_source: np.ndarray, src_views: Views, src, tgt
                   + one_way_error(np.linalg.inv(target_from_source), tgt_views, src))
 
 
-def axis_of_revolution(points: np.ndarray, min_ratio: float = AXIS_RATIO) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(centre [3], axis [3])`` of ``points [N, 3]`` when two of their principal moments agree
-    within ``min_ratio`` (the closest such pair): the third principal axis through their centroid,
-    about which a solid of revolution (a bucket, a lighthouse) turns onto itself; None otherwise."""
+@dataclass
+class Judge:
+    """The photos' error of a ``target_from_source`` (``photometric_error``) on these views of
+    the two captures."""
+
+    src_views: Views
+    src: object  # the source Field
+    tgt_views: Views
+    tgt: object  # the target Field
+
+    def error(self, target_from_source: np.ndarray) -> float:
+        return photometric_error(target_from_source, self.src_views, self.src, self.tgt_views, self.tgt)
+
+    def coarser(self) -> "Judge":
+        """The same on every other view: half the cost, for searches."""
+        return Judge(self.src_views.every(2), self.src, self.tgt_views.every(2), self.tgt)
+
+
+@dataclass
+class Axis:
+    """A line in the target frame: where a solid of revolution's axis may lie."""
+
+    centre: np.ndarray  # [3]
+    direction: np.ndarray  # [3], unit
+
+    def turn(self, deg: float) -> np.ndarray:
+        """``[4, 4]`` the rotation by ``deg`` about this line: a move within the target frame."""
+        from .rigid import make_transform
+
+        u, a = self.direction, np.radians(deg)
+        K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+        R = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+        return make_transform(R, self.centre - R @ self.centre)
+
+
+def axis_of_revolution(points: np.ndarray, min_ratio: float = AXIS_RATIO) -> Axis | None:
+    """The ``Axis`` of ``points [N, 3]`` (target frame) when two of their principal moments agree
+    within ``min_ratio`` (the closest such pair): the third principal axis through their
+    centroid, about which a solid of revolution (a bucket, a lighthouse) turns onto itself;
+    None otherwise. (Two equal moments do not make a solid of revolution: a square tower has
+    them too; the fitness and the photos judge each turn.)"""
     if len(points) < 3:
         return None
     c = points.mean(0)
@@ -109,41 +149,42 @@ def axis_of_revolution(points: np.ndarray, min_ratio: float = AXIS_RATIO) -> tup
     k = int(np.argmax(ratios))
     if ratios[k] < min_ratio:
         return None
-    return c, axes[:, 2] if k == 0 else axes[:, 0]
+    return Axis(c, axes[:, 2] if k == 0 else axes[:, 0])
 
 
-def turned(centre: np.ndarray, axis: np.ndarray, deg: float) -> np.ndarray:
-    """``[4, 4]`` the rotation by ``deg`` about the line through ``centre`` along ``axis`` (unit)."""
-    from .rigid import make_transform
+@dataclass
+class Swept:
+    """``about_axis``'s result: the pose found, its (coarser) error, the turn in degrees, and
+    whether it moved at all."""
 
-    a = np.radians(deg)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    R = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
-    return make_transform(R, centre - R @ centre)
+    target_from_source: np.ndarray  # [4, 4]
+    error: float
+    deg: float
+    moved: bool
 
 
-def about_axis(T: np.ndarray, error: float, rev, score, cs, ct, scale: bool) -> tuple[np.ndarray, float, float]:
-    """The turn of ``T`` about the axis of revolution ``rev`` (``axis_of_revolution``) that the
-    photos agree with best, ``(pose, its error, degrees turned)``: every ``SWEEP_DEG`` (each
-    turned pose given a short ICP on the coarse points: the axis through the centroid is only
-    near the object's own), then halving steps from ``SWEEP_DEG / 2`` down to ``FINEST_DEG``
-    either way about the best. ``error``: ``T``'s own; ``score``: a pose's error."""
+def about_axis(target_from_source: np.ndarray, error: float, axis: Axis, judge: Judge, cs, ct,
+               scale: bool) -> Swept:
+    """The turn of ``target_from_source`` about ``axis`` that ``judge`` agrees with best:
+    every ``SWEEP_DEG`` (each turned pose given a short ICP on the coarse points: the axis
+    through the centroid is only near the object's own), then halving steps from
+    ``SWEEP_DEG / 2`` down to ``FINEST_DEG`` either way about the best. ``error``: the
+    pose's own."""
     from .icp import icp
 
-    centre, axis = rev
     v = ct.voxel
-    best = (error, 0.0, T)
+    best = (error, 0.0, target_from_source)
     for deg in np.arange(SWEEP_DEG, 360 - 1e-9, SWEEP_DEG):
-        C = icp(cs.coarse, ct.coarse, turned(centre, axis, deg) @ T, [1.5 * v],
-                tgt_normals=None if scale else ct.normals, scale=scale, iterations=10).target_from_source
-        best = min(best, (score(C), float(deg), C), key=lambda b: b[0])
+        turned = icp(cs.coarse, ct.coarse, axis.turn(deg) @ target_from_source, [1.5 * v],
+                     tgt_normals=None if scale else ct.normals, scale=scale, iterations=10).target_from_source
+        best = min(best, (judge.error(turned), float(deg), turned), key=lambda b: b[0])
     step = SWEEP_DEG / 2
     while step >= FINEST_DEG:
-        moves = [(score(M), best[1] + d, M) for d in (step, -step) for M in [turned(centre, axis, d) @ best[2]]]
+        moves = [(judge.error(axis.turn(d) @ best[2]), best[1] + d, axis.turn(d) @ best[2]) for d in (step, -step)]
         best = min([best] + moves, key=lambda b: b[0])
         step /= 2
     error, deg, pose = best
-    return pose, error, (deg + 180) % 360 - 180
+    return Swept(pose, error, (deg + 180) % 360 - 180, pose is not target_from_source)
 
 
 def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, views: int = 8):
@@ -152,14 +193,12 @@ def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, view
     photos agree with best, with ``turn`` (0: ``est``, k: the half-turn about axis k) and
     ``photometric_error`` set; ``est`` itself when either field has no usable photos or no
     view shares a surface under any candidate. When the target has an axis of revolution
-    (``axis_of_revolution``), the choice is then turned about it as the photos say
-    (``about_axis``; ``axial_deg`` set), with ICP's refinement kept only where the photos
-    agree with it at least as well: about such an axis the geometry barely constrains the
-    pose, and the fine ICP can turn it where the surface's small departures pull. A turn's
-    ``inliers`` are ``est``'s: RANSAC's count for the hypothesis it came from."""
+    (``axis_of_revolution``), the candidates that fit about as well as the best are turned
+    about it (``turned_about_axis``). A turn's ``inliers`` are ``est``'s: RANSAC's count for
+    the hypothesis it came from."""
     from dataclasses import replace
 
-    from .classical import principal_flips, refine, scored
+    from .classical import principal_flips, refine
 
     if not (src.cameras and tgt.cameras):
         return est
@@ -172,62 +211,66 @@ def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, view
         return est
     if tv.own_error > MAX_OWN_ERROR:
         return est
-    score = lambda T: photometric_error(T, sv, src, tv, tgt)  # noqa: E731
+    judge = Judge(sv, src, tv, tgt)
+    flips = principal_flips(ct.coarse)
     turns = [(k + 1, refine(cs, ct, F @ est.target_from_source, scale, est.inliers, est.correspondences))
-             for k, F in enumerate(principal_flips(ct.coarse))]
+             for k, F in enumerate(flips)]
     candidates = [(0, est)] + [(k, e) for k, e in turns if e.fitness >= min_fitness]
-    errors = [score(e.target_from_source) for _, e in candidates]
+    errors = [judge.error(e.target_from_source) for _, e in candidates]
     if min(errors) >= NO_MATCH:  # no view shares a surface under any candidate: nothing measured
         return est
     k, best = candidates[int(np.argmin(errors))]
     best = replace(best, photometric_error=float(min(errors)), turn=k)
-    rev = axis_of_revolution(ct.coarse)
-    if rev is None:
+    axis = axis_of_revolution(ct.coarse)
+    if axis is None:
         return best
-    starts = sweep_starts(candidates, errors, rev, principal_flips(ct.coarse))
-    return turned_about_axis(best, starts, rev, (sv, src, tv, tgt), cs, ct, scale, min_fitness)
+    starts = sweep_starts(candidates, errors, axis, flips)
+    return turned_about_axis(best, starts, axis, judge, cs, ct, scale, min_fitness)
 
 
-def sweep_starts(candidates, errors, rev, flips) -> list:
-    """The ``(turn, estimate, degrees)`` to turn about the axis of revolution: of the pose with
-    its half-turn about that axis (one turn apart: that one is reported as the pose turned
-    by 180 degrees more), and of each other half-turn, the one the photos agree with better,
-    if its fitness is within ``CLOSE_FITNESS`` of the best one's (turns about the axis keep
-    the fitness: a far lower one is no symmetry of the shape)."""
-    axis = rev[1]
-    along = lambda k: k > 0 and axis @ (flips[k - 1][:3, :3] + np.eye(3)) @ axis / 2 > 0.98  # noqa: E731
+def sweep_starts(candidates, errors, axis: Axis, flips) -> list:
+    """The ``(turn, estimate, degrees)`` to turn about ``axis``: among the candidates whose
+    fitness is within ``CLOSE_FITNESS`` of the best one's (turns about the axis keep the
+    fitness: a far lower one is no symmetry of the shape), the one the photos agree with
+    best of the pose and its half-turn about that axis (one turn apart: that one counts as
+    the pose turned 180 degrees more), and each other half-turn. Never empty: the fittest
+    candidate is one of them."""
+    u = axis.direction
+    along = lambda k: k > 0 and u @ (flips[k - 1][:3, :3] + np.eye(3)) @ u / 2 > 0.98  # noqa: E731
+    top = max(e.fitness for _, e in candidates)
     groups: dict[int, tuple] = {}
     for (k, e), err in zip(candidates, errors):
         g = 0 if along(k) else k
-        if g not in groups or err < groups[g][0]:
+        if e.fitness >= CLOSE_FITNESS * top and (g not in groups or err < groups[g][0]):
             groups[g] = (err, k, e)
-    top = max(e.fitness for _, e in candidates)
-    return [(0 if along(k) else k, e, 180.0 if along(k) else 0.0) for _, k, e in groups.values()
-            if e.fitness >= CLOSE_FITNESS * top]
+    return [(0 if along(k) else k, e, 180.0 if along(k) else 0.0) for _, k, e in groups.values()]
 
 
-def turned_about_axis(best, starts, rev, judged, cs, ct, scale: bool, min_fitness: float):
-    """``best`` or the best of ``starts`` turned about ``rev`` by ``about_axis`` (judged on half
-    the views), as it is or refined by ICP, whichever the photos (all views) agree with best
-    among those that keep ``min_fitness``; ``judged``: ``(source views, source, target views,
-    target)``."""
+def turned_about_axis(best, starts, axis: Axis, judge: Judge, cs, ct, scale: bool, min_fitness: float):
+    """``best``, or the best of ``starts`` turned about ``axis`` by ``about_axis`` (on
+    ``judge.coarser()``), as it is or refined by ICP: whichever all the views agree with
+    strictly better, among those whose fitness keeps ``min_fitness`` and ``CLOSE_FITNESS`` of
+    ``best``'s (about such an axis the geometry barely constrains the pose, and the fine ICP
+    can turn it where the surface's small departures pull). ``axial_deg`` records how far it
+    was turned (0 when ``best`` stands)."""
     from dataclasses import replace
 
     from .classical import refine, scored
 
-    sv, src, tv, tgt = judged
-    score = lambda T: photometric_error(T, sv, src, tv, tgt)  # noqa: E731
-    quick = lambda T: photometric_error(T, sv.every(2), src, tv.every(2), tgt)  # noqa: E731
-    sweeps = [(k, e, offset) + about_axis(e.target_from_source, quick(e.target_from_source), rev, quick, cs, ct, scale)
-              for k, e, offset in starts]
-    k, e, offset, pose, _, deg = min(sweeps, key=lambda s: s[4])
-    if pose is best.target_from_source:
+    coarse = judge.coarser()
+    sweeps = [(k, e, offset, about_axis(e.target_from_source, coarse.error(e.target_from_source), axis, coarse,
+                                        cs, ct, scale)) for k, e, offset in starts]
+    k, e, offset, swept = min(sweeps, key=lambda s: s[3].error)
+    if not swept.moved:  # the best start's own pose stands: it is best or one best beat on all views
         return replace(best, axial_deg=0.0)
-    deg = (deg + offset + 180) % 360 - 180
-    options = [(best.photometric_error, best), (score(pose), scored(cs, ct, pose, e.inliers, e.correspondences))]
+    pose = swept.target_from_source
+    as_is = scored(cs, ct, pose, e.inliers, e.correspondences)
+    options = [(best.photometric_error, best), (judge.error(pose), as_is)]
     fine = refine(cs, ct, pose, scale, e.inliers, e.correspondences)
-    options.append((score(fine.target_from_source), fine))
-    error, chosen = min([(x, o) for x, o in options if o is best or o.fitness >= min_fitness], key=lambda o: o[0])
+    options.append((judge.error(fine.target_from_source), fine))
+    floor = max(min_fitness, CLOSE_FITNESS * best.fitness)
+    error, chosen = min([(x, o) for x, o in options if o is best or o.fitness >= floor], key=lambda o: o[0])
     if chosen is best:
         return replace(best, axial_deg=0.0)
+    deg = abs((swept.deg + offset + 180) % 360 - 180)
     return replace(chosen, photometric_error=float(error), turn=k, axial_deg=deg)

@@ -81,7 +81,8 @@ class Registration:
     fitness_voxels: float = 0.4  # the distance fitness was judged at (target voxels)
     photometric_error: float | None = None  # mean colour difference of the chosen pose (None: not compared)
     turn: int | None = None  # 0: the matcher's pose kept; k: its half-turn about the target's axis k
-    axial_deg: float | None = None  # then turned this much about the target's axis of revolution (None: it has none)
+    axial_deg: float | None = None  # then turned this far (degrees) about the target's axis of revolution;
+    # None where the photos' check did not run or the target has no such axis
 
     def to_json(self, cfg: RegisterConfig, src: Field, tgt: Field) -> dict:
         return {"target_from_source": self.target_from_source.tolist(), "method": str(self.method),

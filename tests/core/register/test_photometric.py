@@ -11,7 +11,7 @@ from core.gaussians import Gaussians, quat_from_rotation, rotation_from_quat
 from core.register.classical import make_cloud, principal_flips, refine
 from core.register.field import CleanConfig, load_field
 from core.register.carve import render
-from core.register.photometric import axis_of_revolution, best_turn, turned
+from core.register.photometric import axis_of_revolution, best_turn, sweep_starts
 from core.register.rigid import make_transform, rotation_error_deg
 from tests.core.register.test_carve import side_cameras
 from tests.helpers.fields import output_folder
@@ -33,12 +33,12 @@ def painted_box(n: int = 6000, seed: int = 0) -> Gaussians:
     return flat_gaussians(p, normals, colors)
 
 
-def painted_cylinder(n: int = 6000, seed: int = 0) -> Gaussians:
-    """Flat opaque Gaussians on a closed cylinder about z (radius 0.4, height 1.2): the same
+def painted_cylinder(n: int = 6000, seed: int = 0, h: float = 1.2) -> Gaussians:
+    """Flat opaque Gaussians on a closed cylinder about z (radius 0.4, height ``h``): the same
     shape under any turn about its axis, painted by the angle about it, which every turn
     changes."""
     rng = np.random.default_rng(seed)
-    r, h = 0.4, 1.2
+    r = 0.4
     areas = np.array([2 * np.pi * r * h, np.pi * r * r, np.pi * r * r])  # side, top, bottom
     part = rng.choice(3, size=n, p=areas / areas.sum())
     theta = rng.uniform(0, 2 * np.pi, n)
@@ -142,18 +142,20 @@ def test_photos_that_do_not_show_the_fields_leave_the_pose_as_it_is(tmp_path):
     assert kept is wrong and kept.photometric_error is None
 
 
-def test_the_axis_of_revolution_is_found_only_where_two_moments_agree():
-    c = painted_cylinder().means.astype(np.float64)
+@pytest.mark.parametrize("h", [1.2, 0.3])  # tall: the axis has the largest moment; squat: the smallest
+def test_the_axis_of_revolution_is_found_only_where_two_moments_agree(h):
+    c = painted_cylinder(h=h).means.astype(np.float64)
     R = rotation_from_quat([0.4, -0.3, 0.8, 0.2])
-    centre, axis = axis_of_revolution(c @ R.T + [1.0, 2.0, 3.0])
-    assert abs(abs(axis @ R[:, 2]) - 1) < 1e-3  # the cylinder's z, moved with it
-    assert np.linalg.norm(centre - [1.0, 2.0, 3.0]) < 0.02
+    axis = axis_of_revolution(c @ R.T + [1.0, 2.0, 3.0])
+    assert abs(abs(axis.direction @ R[:, 2]) - 1) < 1e-3  # the cylinder's z, moved with it
+    assert np.linalg.norm(axis.centre - [1.0, 2.0, 3.0]) < 0.02
     assert axis_of_revolution(painted_box().means.astype(np.float64)) is None  # moments 1 : 0.6² : 0.4²
 
 
-@pytest.fixture(scope="module")
-def cylinder(tmp_path_factory):
-    return two_captures(tmp_path_factory.mktemp("cylinder"), shape=painted_cylinder, sides=(-1.0, -1.0))
+@pytest.fixture(scope="module", params=[1.2, 0.3], ids=["tall", "squat"])
+def cylinder(tmp_path_factory, request):
+    shape = lambda seed: painted_cylinder(seed=seed, h=request.param)  # noqa: E731
+    return two_captures(tmp_path_factory.mktemp("cylinder"), shape=shape, sides=(-1.0, -1.0))
 
 
 @pytest.mark.parametrize("deg", [100.0, -12.0])
@@ -162,11 +164,27 @@ def test_the_photos_turn_a_solid_of_revolution_back_about_its_axis(cylinder, deg
     own turn), the half-turns do not undo it; the turns about the axis do, to a few degrees
     (the search halves its step down to 1.875°), where the paint agrees again."""
     T, src, tgt, cs, ct = cylinder
-    centre, axis = axis_of_revolution(ct.coarse)
-    wrong = refine(cs, ct, turned(centre, axis, deg) @ T, False, 10, 10)
-    assert rotation_error_deg(wrong.target_from_source, T) > 0.8 * abs(deg)
+    wrong = refine(cs, ct, axis_of_revolution(ct.coarse).turn(deg) @ T, False, 10, 10)
+    off = rotation_error_deg(wrong.target_from_source, T)  # what the turn about the axis must undo
+    assert off > 0.8 * abs(deg)
     chosen = best_turn(wrong, src, tgt, cs, ct, False)
     assert rotation_error_deg(chosen.target_from_source, T) < 2.0
-    off = rotation_error_deg(wrong.target_from_source, T)  # what the turn about the axis must undo
-    assert chosen.turn == 0 and abs(abs(chosen.axial_deg) - off) < 6.0  # ICP moves it a little too
-    assert np.sign(chosen.axial_deg) == -np.sign(deg)
+    assert chosen.turn == 0 and abs(chosen.axial_deg - off) < 6.0  # nominal: the ICPs move it a few degrees more
+
+
+def test_the_sweep_starts_from_the_fittest_candidates_only():
+    """Of the pose and its half-turn about the axis (one group) the photos' choice, of the
+    other half-turns those within CLOSE_FITNESS of the best fitness; never none."""
+    from core.register.classical import Estimate
+    from core.register.photometric import Axis
+
+    axis = Axis(np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    flips = [np.diag([-1.0, -1.0, 1.0, 1.0]), np.diag([1.0, -1.0, -1.0, 1.0]), np.diag([-1.0, 1.0, -1.0, 1.0])]
+    est = lambda f: Estimate(np.eye(4), 10, 20, f, 0.1, 0.5)  # noqa: E731
+    candidates = [(0, est(0.9)), (1, est(0.5)), (2, est(0.88)), (3, est(0.3))]  # flip 1 is about the axis
+    starts = sweep_starts(candidates, [0.2, 0.1, 0.3, 0.05], axis, flips)
+    assert [(k, e.fitness, off) for k, e, off in starts] == [(0, 0.9, 0.0), (2, 0.88, 0.0)]
+    starts = sweep_starts(candidates, [0.2, 0.1, 0.3, 0.05], axis, [flips[1]] * 3)
+    assert {k for k, _, _ in starts} == {0, 2}  # with no flip along the axis each half-turn is its own
+    fitter = [(0, est(0.5)), (1, est(0.9))]  # the half-turn about the axis fits far better
+    assert [(k, off) for k, _, off in sweep_starts(fitter, [0.1, 0.2], axis, flips)] == [(0, 180.0)]
