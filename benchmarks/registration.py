@@ -241,10 +241,12 @@ def pair_fields(obj: Path, args) -> list[Path]:
 
 
 def pair_folder(name: str, args) -> str:
-    """``name``, with ``_gap<deg>`` for partial pairs and ``_seen`` for seen points (each
-    such corpus has its own folder and fields)."""
+    """``name``, with ``_gap<deg>`` for partial pairs, ``_seen`` for seen points and ``_clean``
+    for clean renders (each such corpus has its own folder and fields); for the fields'
+    folder (``pairs``) also ``_steps<N>`` when they are trained other than 1000 steps."""
+    steps = f"_steps{args.pair_steps}" if name == "pairs" and args.pair_steps != 1000 else ""
     return (name + (f"_gap{args.pair_gap_deg:g}" if args.pair_gap_deg else "") + ("_seen" if args.pair_seen_points else "")
-            + ("_clean" if args.pair_clean_renders else ""))
+            + ("_clean" if args.pair_clean_renders else "") + steps)
 
 
 def pair_overlap(src, tgt, truth: np.ndarray) -> float:

@@ -19,7 +19,8 @@ such pixels counts as ``NO_MATCH``. ``best_turn`` keeps the pose or one of its I
 half-turns that still passes registration's fitness test, whichever has the smallest
 error; it keeps ``est`` when either field, rendered through its own cameras, differs from
 its own photos by more than ``MAX_OWN_ERROR`` (the photos do not show that field:
-renamed, retouched, another capture's).
+renamed, retouched, another capture's; or the field is too rough, e.g. trained too briefly,
+for its renderings to tell poses apart).
 
 A solid of revolution (a bucket, a lighthouse) fits its geometry under any turn about its
 axis, and ICP keeps whichever the matcher gave (datagen's pairs: a bucket 123° off, a
@@ -41,7 +42,9 @@ from .carve import camera_in_target, render, small_camera
 MIN_PIXELS = 20  # pixels compared in a view for its error to count
 NO_MATCH = 0.5  # a view's error when the two renderings do not share a surface there
 DEPTH_MARGIN = 0.03  # relative depth within which two renderings show the same surface
-MAX_OWN_ERROR = 0.2  # a field further than this from its own photos is not judged by them
+MAX_OWN_ERROR = 0.06  # a field further than this from its own photos is not judged by them: its renderings are
+# too rough to tell poses apart (datagen pairs: 1000-step fields median 0.044, every pair the check mends within
+# 0.06; 300-step ones median 0.085, where at 0.2 it turned 3 right poses wrong and mended none; README)
 AXIS_RATIO = 0.85  # two principal moments at least this close: the third axis may be one of revolution
 SWEEP_DEG = 30.0  # the turns tried about an axis of revolution (ICP's reach about it: about 15°)
 FINEST_DEG = 1.875  # the last halving step about it
