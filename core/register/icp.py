@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .rigid import apply, make_transform, procrustes
+from .rigid import apply, make_transform, procrustes, rotation_from_vector
 
 
 @dataclass
@@ -19,22 +19,12 @@ class IcpResult:
     iterations: int
 
 
-def _rotation(omega: np.ndarray) -> np.ndarray:
-    """Rodrigues: ``[3, 3]`` rotation of the rotation vector ``omega [3]``."""
-    a = float(np.linalg.norm(omega))
-    K = np.array([[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]])
-    if a < 1e-12:
-        return np.eye(3) + K
-    K /= a
-    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
-
-
 def _plane_step(p: np.ndarray, q: np.ndarray, n: np.ndarray) -> np.ndarray:
     """``[4, 4]`` increment minimising Σ ((R p + t − q)·n)² with R ≈ I + [ω]×."""
     A = np.c_[np.cross(p, n), n]  # [K, 6]
     b = ((q - p) * n).sum(1)
     x = np.linalg.lstsq(A.T @ A + 1e-9 * np.eye(6), A.T @ b, rcond=None)[0]
-    return make_transform(_rotation(x[:3]), x[3:])
+    return make_transform(rotation_from_vector(x[:3]), x[3:])
 
 
 def icp(src: np.ndarray, tgt: np.ndarray, init: np.ndarray, distances: list[float],

@@ -130,11 +130,9 @@ class Axis:
 
     def turn(self, deg: float) -> np.ndarray:
         """``[4, 4]`` the rotation by ``deg`` about this line: a move within the target frame."""
-        from .rigid import make_transform
+        from .rigid import make_transform, rotation_from_vector
 
-        u, a = self.direction, np.radians(deg)
-        K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
-        R = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+        R = rotation_from_vector(np.radians(deg) * self.direction)
         return make_transform(R, self.centre - R @ self.centre)
 
 
@@ -183,8 +181,8 @@ def about_axis(target_from_source: np.ndarray, error: float, axis: Axis, judge: 
         best = min(best, (judge.error(turned), float(deg), turned), key=lambda b: b[0])
     step = SWEEP_DEG / 2
     while step >= FINEST_DEG:
-        moves = [(judge.error(axis.turn(d) @ best[2]), best[1] + d, axis.turn(d) @ best[2]) for d in (step, -step)]
-        best = min([best] + moves, key=lambda b: b[0])
+        moved = [(best[1] + d, axis.turn(d) @ best[2]) for d in (step, -step)]
+        best = min([best] + [(judge.error(M), deg, M) for deg, M in moved], key=lambda b: b[0])
         step /= 2
     error, deg, pose = best
     return Swept(pose, error, (deg + 180) % 360 - 180, pose is not target_from_source)

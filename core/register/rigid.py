@@ -20,6 +20,16 @@ def make_transform(R: np.ndarray, t: np.ndarray, s: float = 1.0) -> np.ndarray:
     return T
 
 
+def rotation_from_vector(omega: np.ndarray) -> np.ndarray:
+    """Rodrigues: ``[3, 3]`` rotation of the rotation vector ``omega [3]`` (axis × radians)."""
+    a = float(np.linalg.norm(omega))
+    K = np.array([[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]])
+    if a < 1e-12:
+        return np.eye(3) + K
+    K /= a
+    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+
+
 def apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """``points [N, 3]`` mapped by ``T [4, 4]``."""
     return points @ T[:3, :3].T + T[:3, 3]
