@@ -1,8 +1,8 @@
 """``python -m core register --source A --target B``: ``target_from_source`` of two fields.
 
 A and B are Gaussians files (.ply/.splat) or trained output folders (their cameras then
-help the cleaning, see ``field``, and their photos choose between the pose and its
-half-turns, see ``photometric``). Writes, with ``--out``, ``registration.json`` (the 4×4
+help the cleaning, see ``field``, and their photos choose between the pose, its
+half-turns and its turns about an axis of revolution, see ``photometric``). Writes, with ``--out``, ``registration.json`` (the 4×4
 ``target_from_source``, method, overlap, fitness, timings) and with ``--apply`` also
 ``source_in_target.ply`` (every Gaussian of A moved into B's frame, SH rotated) and
 ``merged.ply`` (that and B). A registration that does not find enough agreeing structure
@@ -77,7 +77,7 @@ class Registration:
     inliers: int
     correspondences: int
     voxel: float  # target voxel size (target units)
-    seconds: dict  # load / sample / register
+    seconds: dict  # load / sample / register / turns (the photos' check)
     fitness_voxels: float = 0.4  # the distance fitness was judged at (target voxels)
     photometric_error: float | None = None  # mean colour difference of the chosen pose (None: not compared)
     turn: int | None = None  # 0: the matcher's pose kept; k: its half-turn about the target's axis k
