@@ -13,11 +13,17 @@ rendered through the camera moved by ``T`` (its inverse the other way) and compa
 the camera's photo (over white where the photo has alpha), on the pixels where the photo
 shows the object and the other field renders a surface (alpha > 0.5) at the depth of the
 camera's own field there (within 3 %; with a similarity, in one unit): elsewhere one field
-looks through a part its own cameras never saw. Mean absolute difference per pixel and
-channel, averaged over views and both directions; a view with fewer than ``MIN_PIXELS``
-such pixels counts as ``NO_MATCH``. ``best_turn`` keeps the pose or one of its ICP-refined
-half-turns that still passes registration's fitness test, whichever has the smallest
-error; it keeps ``est`` when either field, rendered through its own cameras, differs from
+looks through a part its own cameras never saw. Pixels where the other field shows a
+surface the camera saw to be empty — outside the photo's silhouette (dilated
+``SILHOUETTE_PX``), or more than ``FRONT_MARGIN`` in front of the camera's own surface —
+count too, each as ``EMPTY_ERROR``: a wrong pose of a nearly symmetric object whose colours
+happen to agree on the compared pixels still puts its unshared part there (datagen's
+partial pairs: the sofas turned 180° show a surface in front of the camera's own on 0.06
+of the object's pixels, at the truth 0.001). Mean absolute difference per pixel (over channels), averaged over views
+and both directions; a view with fewer than ``MIN_PIXELS`` compared pixels counts as
+``NO_MATCH``. ``best_turn`` keeps the pose or one of its half-turns (each drawn onto the
+target by a short coarse ICP, ``drawn_in``, then refined) that still passes registration's
+fitness test, whichever has the smallest error; it keeps ``est`` when either field, rendered through its own cameras, differs from
 its own photos by more than ``MAX_OWN_ERROR`` (the photos do not show that field:
 renamed, retouched, another capture's; or the field is too rough, e.g. trained too briefly,
 for its renderings to tell poses apart).
@@ -36,6 +42,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import binary_dilation
 
 from .carve import camera_in_target, render, small_camera
 
@@ -49,6 +56,10 @@ AXIS_RATIO = 0.85  # two principal moments at least this close: the third axis m
 SWEEP_DEG = 30.0  # the turns tried about an axis of revolution (ICP's reach about it: about 15°)
 FINEST_DEG = 1.875  # the last halving step about it
 CLOSE_FITNESS = 0.8  # a half-turn is turned about the axis too when its fitness is at least this share of the best
+EMPTY_ERROR = 1.0  # a pixel where the other field shows a surface this camera saw to be empty counts as this error
+SILHOUETTE_PX = 2  # ... outside the photo's object mask dilated by this many pixels (the fields' edges are soft), or
+FLIP_REACH = 3.0  # voxels: how far a half-turned pose is drawn onto the target before the fine ICP
+FRONT_MARGIN = 0.1  # ... in front of the camera's own surface by more than this (relative depth)
 
 
 def _photo(path, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -73,6 +84,8 @@ class Views:
         self.photos = [_photo(f.image_path, c.width, c.height) for f, c in zip(frames, self.cameras)]
         renders = [render(field.gaussians, c) for c in self.cameras]
         self.depths = [d for _, _, d in renders]
+        self.surfaces = [a > 0.5 for _, a, _ in renders]  # where the field itself shows a surface
+        self.outside = [~binary_dilation(mask, iterations=SILHOUETTE_PX) for _, mask in self.photos]
         fits = [np.abs(r - rgb)[mask & (a > 0.5)] for (r, a, _), (rgb, mask) in zip(renders, self.photos)]
         self.own_error = float(np.mean([f.mean() if f.size else NO_MATCH for f in fits]))  # the field on its photos
 
@@ -81,7 +94,8 @@ class Views:
         from copy import copy
 
         part = copy(self)
-        part.cameras, part.photos, part.depths = self.cameras[::k], self.photos[::k], self.depths[::k]
+        for name in ("cameras", "photos", "depths", "surfaces", "outside"):
+            setattr(part, name, getattr(self, name)[::k])
         return part
 
 
@@ -90,10 +104,15 @@ def one_way_error(other_from_this: np.ndarray, views: Views, other) -> float:
     against their photos (see the module doc)."""
     s = float(np.cbrt(np.linalg.det(other_from_this[:3, :3])))  # the other field's depths are s × this one's
     errors = []
-    for cam, (rgb, mask), depth in zip(views.cameras, views.photos, views.depths):
+    for cam, (rgb, mask), depth, own, outside in zip(views.cameras, views.photos, views.depths, views.surfaces,
+                                                     views.outside):
         r, a, d = render(other.gaussians, camera_in_target(cam, other_from_this))
-        same = mask & (a > 0.5) & (np.abs(d - s * depth) < DEPTH_MARGIN * s * np.maximum(depth, 1e-9))
-        errors.append(float(np.abs(r - rgb)[same].mean()) if same.sum() >= MIN_PIXELS else NO_MATCH)
+        surface, depth = a > 0.5, s * depth
+        same = mask & surface & (np.abs(d - depth) < DEPTH_MARGIN * np.maximum(depth, 1e-9))
+        empty = surface & (outside | (mask & own & (d < (1 - FRONT_MARGIN) * depth)))
+        n_same, n_empty = int(same.sum()), int(empty.sum())
+        diff = float(np.abs(r - rgb)[same].mean(-1).sum()) + EMPTY_ERROR * n_empty
+        errors.append(diff / (n_same + n_empty) if n_same >= MIN_PIXELS else NO_MATCH)
     return float(np.mean(errors))
 
 
@@ -214,8 +233,8 @@ def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, view
         return est
     judge = Judge(sv, src, tv, tgt)
     flips = principal_flips(ct.coarse)
-    turns = [(k + 1, refine(cs, ct, F @ est.target_from_source, scale, est.inliers, est.correspondences))
-             for k, F in enumerate(flips)]
+    turns = [(k + 1, refine(cs, ct, drawn_in(F @ est.target_from_source, cs, ct, scale), scale, est.inliers,
+                            est.correspondences)) for k, F in enumerate(flips)]
     candidates = [(0, est)] + [(k, e) for k, e in turns if e.fitness >= min_fitness]
     errors = [judge.error(e.target_from_source) for _, e in candidates]
     if min(errors) >= NO_MATCH:  # no view shares a surface under any candidate: nothing measured
@@ -227,6 +246,20 @@ def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, view
         return best
     starts = sweep_starts(candidates, errors, axis, flips)
     return turned_about_axis(best, starts, axis, judge, cs, ct, scale, min_fitness)
+
+
+def drawn_in(target_from_source: np.ndarray, cs, ct, scale: bool) -> np.ndarray:
+    """A half-turned pose pulled onto the target by a short ICP on the coarse points, from
+    ``FLIP_REACH`` voxels down: the half-turn is about the target cloud's centroid, and when
+    the target shows only part of the object that centroid is off the object's own centre,
+    so the turned source lands beside the true pose, beyond the fine ICP's 1.5 voxels
+    (datagen's partial pairs: sofas 160–180° off refined from such a start, within 1° from
+    this one)."""
+    from .icp import icp
+
+    v = ct.voxel
+    return icp(cs.coarse, ct.coarse, target_from_source, [FLIP_REACH * v, 1.5 * v],
+               tgt_normals=None if scale else ct.normals, scale=scale, iterations=15).target_from_source
 
 
 def sweep_starts(candidates, errors, axis: Axis, flips) -> list:

@@ -188,3 +188,71 @@ def test_the_sweep_starts_from_the_fittest_candidates_only():
     assert {k for k, _, _ in starts} == {0, 2}  # with no flip along the axis each half-turn is its own
     fitter = [(0, est(0.5)), (1, est(0.9))]  # the half-turn about the axis fits far better
     assert [(k, off) for k, _, off in sweep_starts(fitter, [0.1, 0.2], axis, flips)] == [(0, 180.0)]
+
+
+def bumped_box(n: int = 6000, seed: int = 0) -> Gaussians:
+    """A 1 × 0.6 × 0.4 box with a 0.2-unit block on top of its +x end, all one colour: its
+    half-turns about z or y move the block where the photos show nothing, and the colour
+    cannot tell them from the truth."""
+    rng = np.random.default_rng(seed)
+    box = painted_box(n, seed)
+    block = rng.uniform([0.3, -0.1, 0.2], [0.5, 0.1, 0.4], (n // 6, 3))
+    face = rng.integers(0, 3, len(block))  # a point on one of the block's faces (top, ±x, ±y)
+    sign = rng.choice([-1.0, 1.0], len(block))
+    block[face == 0, 2] = 0.4
+    block[face == 1, 0] = np.where(sign[face == 1] > 0, 0.5, 0.3)
+    block[face == 2, 1] = 0.1 * sign[face == 2]
+    normals = np.zeros_like(block)
+    normals[face == 0, 2] = 1.0
+    normals[face == 1, 0] = sign[face == 1]
+    normals[face == 2, 1] = sign[face == 2]
+    top = flat_gaussians(block, normals, np.full((len(block), 3), 0.6))
+    box.sh[:] = top.sh[0]
+    return Gaussians(*(np.concatenate([getattr(box, k), getattr(top, k)]) for k in
+                       ("means", "quats", "log_scales", "opacity_logits", "sh")))
+
+
+def test_a_surface_where_the_photos_saw_empty_space_counts_against_the_pose(tmp_path):
+    """One colour all over: the half-turn about z fits the colour as well as the truth does
+    (the compared pixels' error alone is the same), but it puts the block where the other
+    capture's cameras saw background, or in front of what they saw."""
+    from core.register.photometric import Judge, Views
+
+    T, src, tgt, cs, ct = two_captures(tmp_path, shape=bumped_box)
+    flips = principal_flips(ct.coarse)
+    z = int(np.argmax([abs(F[:3, :3] @ [0, 0, 1.0] @ [0, 0, 1.0]) for F in flips]))  # the half-turn about z
+    wrong = refine(cs, ct, flips[z] @ T, False, 10, 10)
+    assert rotation_error_deg(wrong.target_from_source, T) > 170
+    judge = Judge(Views(src, 6), src, Views(tgt, 6), tgt)
+    right = refine(cs, ct, T, False, 10, 10)
+    assert judge.error(right.target_from_source) < 0.5 * judge.error(wrong.target_from_source)
+    chosen = best_turn(wrong, src, tgt, cs, ct, False)
+    assert rotation_error_deg(chosen.target_from_source, T) < 1.0
+
+
+def test_a_turned_pose_beside_the_truth_is_drawn_onto_the_target():
+    """Two overlapping parts of one surface, sampled a third of a voxel thick as trained
+    fields are; the start turned 30° and moved 5 voxels, as a half-turn about a partial
+    target's centroid lands (datagen's partial sofas: 30–40°, 6–8 voxels): the fine ICP
+    alone stalls on the thick surfaces, drawn in first it comes back."""
+    from core.register.classical import cloud_from_points
+    from core.register.photometric import drawn_in
+    from core.register.rigid import apply, rotation_from_vector
+
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(-1, 1, (2, 16000)) * [[1.0], [0.6]]
+    p = np.c_[x, y, 0.15 * np.cos(3 * x) * np.cos(4 * y) + 0.1 * np.cos(5 * x * y)]  # target frame
+    T = make_transform(rotation_from_quat([0.4, -0.3, 0.8, 0.2]), [0.6, -0.2, 0.3])  # target_from_source
+    v = 0.03
+    thick = lambda q: q + rng.normal(0, 0.3 * v, q.shape)  # noqa: E731
+    src, tgt = apply(np.linalg.inv(T), thick(p[x < 0.3])), thick(p[x > -0.3])
+    cs = cloud_from_points(src[::4], np.zeros((len(src[::4]), 3)), src[::2], v)
+    ct = cloud_from_points(tgt[::4], np.zeros((len(tgt[::4]), 3)), tgt[::2], v)
+    c = tgt.mean(0)
+    R = rotation_from_vector(np.radians(30) * np.array([0, 0.6, 0.8]))
+    start = make_transform(R, c - R @ c + 5 * v * np.array([0.8, 0.6, 0])) @ T
+    alone = refine(cs, ct, start, False, 10, 10).target_from_source
+    drawn = refine(cs, ct, drawn_in(start, cs, ct, False), False, 10, 10).target_from_source
+    off = lambda M: np.linalg.norm(apply(M, src) - apply(T, src), axis=1).mean() / v  # noqa: E731  voxels
+    assert rotation_error_deg(alone, T) > 5 and off(alone) > 3  # out of the fine ICP's reach (15°, 5.7 v)
+    assert rotation_error_deg(drawn, T) < 2 and off(drawn) < 1.5  # as ICP from the truth ends: 1.2° (thick)
