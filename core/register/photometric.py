@@ -19,14 +19,18 @@ surface the camera saw to be empty — outside the photo's silhouette (dilated
 count too, each as ``EMPTY_ERROR``: a wrong pose of a nearly symmetric object whose colours
 happen to agree on the compared pixels still puts its unshared part there (datagen's
 partial pairs: the sofas turned 180° show a surface in front of the camera's own on 0.06
-of the object's pixels, at the truth 0.001). Mean absolute difference per pixel (over channels), averaged over views
-and both directions; a view with fewer than ``MIN_PIXELS`` compared pixels counts as
-``NO_MATCH``. ``best_turn`` keeps the pose or one of its half-turns (each drawn onto the
-target by a short coarse ICP, ``drawn_in``, then refined) that still passes registration's
-fitness test, whichever has the smallest error; it keeps ``est`` when either field, rendered through its own cameras, differs from
-its own photos by more than ``MAX_OWN_ERROR`` (the photos do not show that field:
-renamed, retouched, another capture's; or the field is too rough, e.g. trained too briefly,
-for its renderings to tell poses apart).
+of the object's pixels, at the truth 0.001). Mean absolute difference per pixel (over
+channels), averaged over views and both directions; a view with fewer than ``MIN_PIXELS``
+compared pixels counts as ``NO_MATCH``, or as its share of surfaces seen to be empty where
+that is more (``view_error``). (For photos without alpha only the depth test finds empty
+space.)
+
+``best_turn`` keeps the pose or one of its half-turns (each drawn onto the target by a
+short coarse ICP, ``drawn_in``, then refined) that still passes registration's fitness
+test, whichever has the smallest error; it keeps ``est`` when either field, rendered
+through its own cameras, differs from its own photos by more than ``MAX_OWN_ERROR`` (the
+photos do not show that field: renamed, retouched, another capture's; or the field is too
+rough, e.g. trained too briefly, for its renderings to tell poses apart).
 
 A solid of revolution (a bucket, a lighthouse) fits its geometry under any turn about its
 axis, and ICP keeps whichever the matcher gave (datagen's pairs: a bucket 123° off, a
@@ -58,8 +62,9 @@ FINEST_DEG = 1.875  # the last halving step about it
 CLOSE_FITNESS = 0.8  # a half-turn is turned about the axis too when its fitness is at least this share of the best
 EMPTY_ERROR = 1.0  # a pixel where the other field shows a surface this camera saw to be empty counts as this error
 SILHOUETTE_PX = 2  # ... outside the photo's object mask dilated by this many pixels (the fields' edges are soft), or
-FLIP_REACH = 3.0  # voxels: how far a half-turned pose is drawn onto the target before the fine ICP
 FRONT_MARGIN = 0.1  # ... in front of the camera's own surface by more than this (relative depth)
+SURFACE_ALPHA = 0.5  # a rendering shows a surface where its alpha exceeds this
+FLIP_REACH = 3.0  # voxels: how far a half-turned pose is drawn onto the target before the fine ICP
 
 
 def _photo(path, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -74,8 +79,12 @@ def _photo(path, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 class Views:
-    """A field's ``count`` training cameras (every len // count-th) with their photos and the field's
-    own depth through each, made once for every candidate pose."""
+    """A field's ``count`` training cameras (every len // count-th), made once for every
+    candidate pose, each with: its photo (``photos``: ``rgb [H, W, 3]`` over white, object
+    mask ``[H, W]`` bool, all true for photos without alpha, so that nothing lies outside
+    them), the field's own depth through it (``depths [H, W]``) and where the field shows a
+    surface (``surfaces [H, W]`` bool), and where the photo shows none (``outside [H, W]``
+    bool: beyond its mask dilated ``SILHOUETTE_PX`` pixels, 4-connected steps)."""
 
     def __init__(self, field, count: int):
         frames = [f for f in field.frames or () if f.split == "train"]
@@ -84,9 +93,10 @@ class Views:
         self.photos = [_photo(f.image_path, c.width, c.height) for f, c in zip(frames, self.cameras)]
         renders = [render(field.gaussians, c) for c in self.cameras]
         self.depths = [d for _, _, d in renders]
-        self.surfaces = [a > 0.5 for _, a, _ in renders]  # where the field itself shows a surface
+        self.surfaces = [a > SURFACE_ALPHA for _, a, _ in renders]
         self.outside = [~binary_dilation(mask, iterations=SILHOUETTE_PX) for _, mask in self.photos]
-        fits = [np.abs(r - rgb)[mask & (a > 0.5)] for (r, a, _), (rgb, mask) in zip(renders, self.photos)]
+        fits = [np.abs(r - rgb)[mask & own] for (r, _, _), (rgb, mask), own in zip(renders, self.photos,
+                                                                                      self.surfaces)]
         self.own_error = float(np.mean([f.mean() if f.size else NO_MATCH for f in fits]))  # the field on its photos
 
     def every(self, k: int) -> "Views":
@@ -99,27 +109,43 @@ class Views:
         return part
 
 
-def one_way_error(other_from_this: np.ndarray, views: Views, other) -> float:
-    """``other`` (a field) rendered through ``views``' cameras moved by ``other_from_this``,
-    against their photos (see the module doc)."""
+def view_error(rgb, mask, depth, own, outside, r, a, d) -> tuple[float, bool]:
+    """One view's error: the camera's photo (``rgb [H, W, 3]``, ``mask [H, W]``), its own
+    field's depth and surface there (``depth`` in the other field's unit, ``own``) and where
+    the photo shows none (``outside``), against the other field's rendering through it (``r``,
+    alpha ``a``, depth ``d``); and whether the two share a surface there (``MIN_PIXELS``
+    compared). Without one the error is ``NO_MATCH``, or the share of surfaces seen to be
+    empty (at ``EMPTY_ERROR``, out of at least ``MIN_PIXELS``) where that is larger: a pose
+    that lays the other field where the camera saw nothing is no better than one that
+    shares a little."""
+    surface = a > SURFACE_ALPHA
+    same = mask & surface & (np.abs(d - depth) < DEPTH_MARGIN * np.maximum(depth, 1e-9))
+    empty = surface & (outside | (mask & own & (d < (1 - FRONT_MARGIN) * depth)))
+    n_same, n_empty = int(same.sum()), int(empty.sum())
+    if n_same < MIN_PIXELS:
+        return max(NO_MATCH, EMPTY_ERROR * n_empty / max(n_same + n_empty, MIN_PIXELS)), False
+    diff = float(np.abs(r - rgb)[same].mean(-1).sum()) + EMPTY_ERROR * n_empty
+    return diff / (n_same + n_empty), True
+
+
+def one_way_error(other_from_this: np.ndarray, views: Views, other) -> tuple[float, bool]:
+    """``other`` (a field) rendered through ``views``' cameras moved by ``other_from_this``
+    (``[4, 4]``, a rigid move or a similarity from ``views``' field's frame into ``other``'s),
+    against their photos: the mean ``view_error``, and whether any view shares a surface."""
     s = float(np.cbrt(np.linalg.det(other_from_this[:3, :3])))  # the other field's depths are s × this one's
-    errors = []
-    for cam, (rgb, mask), depth, own, outside in zip(views.cameras, views.photos, views.depths, views.surfaces,
-                                                     views.outside):
-        r, a, d = render(other.gaussians, camera_in_target(cam, other_from_this))
-        surface, depth = a > 0.5, s * depth
-        same = mask & surface & (np.abs(d - depth) < DEPTH_MARGIN * np.maximum(depth, 1e-9))
-        empty = surface & (outside | (mask & own & (d < (1 - FRONT_MARGIN) * depth)))
-        n_same, n_empty = int(same.sum()), int(empty.sum())
-        diff = float(np.abs(r - rgb)[same].mean(-1).sum()) + EMPTY_ERROR * n_empty
-        errors.append(diff / (n_same + n_empty) if n_same >= MIN_PIXELS else NO_MATCH)
-    return float(np.mean(errors))
+    scores = [view_error(rgb, mask, s * depth, own, outside,
+                         *render(other.gaussians, camera_in_target(cam, other_from_this)))
+              for cam, (rgb, mask), depth, own, outside in zip(views.cameras, views.photos, views.depths,
+                                                              views.surfaces, views.outside)]
+    return float(np.mean([e for e, _ in scores])), any(shared for _, shared in scores)
 
 
-def photometric_error(target_from_source: np.ndarray, src_views: Views, src, tgt_views: Views, tgt) -> float:
-    """Both directions' ``one_way_error``, averaged."""
-    return 0.5 * (one_way_error(target_from_source, src_views, tgt)
-                  + one_way_error(np.linalg.inv(target_from_source), tgt_views, src))
+def photometric_error(target_from_source: np.ndarray, src_views: Views, src, tgt_views: Views,
+                      tgt) -> tuple[float, bool]:
+    """Both directions' ``one_way_error``, averaged, and whether either shares a surface."""
+    there, there_shared = one_way_error(target_from_source, src_views, tgt)
+    back, back_shared = one_way_error(np.linalg.inv(target_from_source), tgt_views, src)
+    return 0.5 * (there + back), there_shared or back_shared
 
 
 @dataclass
@@ -133,6 +159,10 @@ class Judge:
     tgt: object  # the target Field
 
     def error(self, target_from_source: np.ndarray) -> float:
+        return self.measured(target_from_source)[0]
+
+    def measured(self, target_from_source: np.ndarray) -> tuple[float, bool]:
+        """The error, and whether any view shares a surface under this pose."""
         return photometric_error(target_from_source, self.src_views, self.src, self.tgt_views, self.tgt)
 
     def coarser(self) -> "Judge":
@@ -190,13 +220,9 @@ def about_axis(target_from_source: np.ndarray, error: float, axis: Axis, judge: 
     through the centroid is only near the object's own), then halving steps from
     ``SWEEP_DEG / 2`` down to ``FINEST_DEG`` either way about the best. ``error``: the
     pose's own."""
-    from .icp import icp
-
-    v = ct.voxel
     best = (error, 0.0, target_from_source)
     for deg in np.arange(SWEEP_DEG, 360 - 1e-9, SWEEP_DEG):
-        turned = icp(cs.coarse, ct.coarse, axis.turn(deg) @ target_from_source, [1.5 * v],
-                     tgt_normals=None if scale else ct.normals, scale=scale, iterations=10).target_from_source
+        turned = coarse_icp(axis.turn(deg) @ target_from_source, cs, ct, scale, [1.5], iterations=10)
         best = min(best, (judge.error(turned), float(deg), turned), key=lambda b: b[0])
     step = SWEEP_DEG / 2
     while step >= FINEST_DEG:
@@ -209,8 +235,8 @@ def about_axis(target_from_source: np.ndarray, error: float, axis: Axis, judge: 
 
 def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, views: int = 8):
     """``est`` (a ``classical.Estimate``) or one of its half-turns about the target cloud's
-    principal axes (each refined by ICP; those below ``min_fitness`` left out), whichever the
-    photos agree with best, with ``turn`` (0: ``est``, k: the half-turn about axis k) and
+    principal axes (each ``drawn_in``, then refined by ICP; those below ``min_fitness`` left
+    out), whichever the photos agree with best, with ``turn`` (0: ``est``, k: the half-turn about axis k) and
     ``photometric_error`` set; ``est`` itself when either field has no usable photos or no
     view shares a surface under any candidate. When the target has an axis of revolution
     (``axis_of_revolution``), the candidates that fit about as well as the best are turned
@@ -233,12 +259,15 @@ def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, view
         return est
     judge = Judge(sv, src, tv, tgt)
     flips = principal_flips(ct.coarse)
-    turns = [(k + 1, refine(cs, ct, drawn_in(F @ est.target_from_source, cs, ct, scale), scale, est.inliers,
-                            est.correspondences)) for k, F in enumerate(flips)]
+    turns = []
+    for k, F in enumerate(flips):
+        start = drawn_in(F @ est.target_from_source, cs, ct, scale)
+        turns.append((k + 1, refine(cs, ct, start, scale, est.inliers, est.correspondences)))
     candidates = [(0, est)] + [(k, e) for k, e in turns if e.fitness >= min_fitness]
-    errors = [judge.error(e.target_from_source) for _, e in candidates]
-    if min(errors) >= NO_MATCH:  # no view shares a surface under any candidate: nothing measured
+    measured = [judge.measured(e.target_from_source) for _, e in candidates]
+    if not any(shared for _, shared in measured):  # no view shares a surface under any candidate
         return est
+    errors = [e for e, _ in measured]
     k, best = candidates[int(np.argmin(errors))]
     best = replace(best, photometric_error=float(min(errors)), turn=k)
     axis = axis_of_revolution(ct.coarse)
@@ -249,17 +278,23 @@ def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, view
 
 
 def drawn_in(target_from_source: np.ndarray, cs, ct, scale: bool) -> np.ndarray:
-    """A half-turned pose pulled onto the target by a short ICP on the coarse points, from
-    ``FLIP_REACH`` voxels down: the half-turn is about the target cloud's centroid, and when
-    the target shows only part of the object that centroid is off the object's own centre,
-    so the turned source lands beside the true pose, beyond the fine ICP's 1.5 voxels
-    (datagen's partial pairs: sofas 160–180° off refined from such a start, within 1° from
-    this one)."""
+    """``target_from_source`` pulled onto the target by a short ICP on the coarse points, from
+    ``FLIP_REACH`` voxels down: for the half-turns, which are about the target cloud's
+    centroid; when the target shows only part of the object that centroid is off the
+    object's own centre, so the turned source lands beside the true pose, beyond the fine
+    ICP's 1.5 voxels (datagen's partial pairs: sofas 160–180° off refined from such a start,
+    within 1° from this one)."""
+    return coarse_icp(target_from_source, cs, ct, scale, [FLIP_REACH, 1.5], iterations=15)
+
+
+def coarse_icp(target_from_source: np.ndarray, cs, ct, scale: bool, reaches: list[float],
+               iterations: int) -> np.ndarray:
+    """``[4, 4]`` ICP on the clouds' coarse points from ``target_from_source``, at each of
+    ``reaches`` (target voxels) in turn: point-to-plane, or point-to-point with a similarity."""
     from .icp import icp
 
-    v = ct.voxel
-    return icp(cs.coarse, ct.coarse, target_from_source, [FLIP_REACH * v, 1.5 * v],
-               tgt_normals=None if scale else ct.normals, scale=scale, iterations=15).target_from_source
+    return icp(cs.coarse, ct.coarse, target_from_source, [r * ct.voxel for r in reaches],
+               tgt_normals=None if scale else ct.normals, scale=scale, iterations=iterations).target_from_source
 
 
 def sweep_starts(candidates, errors, axis: Axis, flips) -> list:

@@ -79,7 +79,8 @@ class Registration:
     voxel: float  # target voxel size (target units)
     seconds: dict  # load / sample / register / turns (the photos' check)
     fitness_voxels: float = 0.4  # the distance fitness was judged at (target voxels)
-    photometric_error: float | None = None  # mean colour difference of the chosen pose (None: not compared)
+    photometric_error: float | None = None  # the photos' error of the chosen pose: mean colour difference,
+    # surfaces where the cameras saw empty space counted at 1 (photometric.view_error; None: not compared)
     turn: int | None = None  # 0: the matcher's pose kept; k: its half-turn about the target's axis k
     axial_deg: float | None = None  # then turned this far (degrees) about the target's axis of revolution;
     # None where the photos' check did not run or the target has no such axis

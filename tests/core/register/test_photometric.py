@@ -220,7 +220,7 @@ def test_a_surface_where_the_photos_saw_empty_space_counts_against_the_pose(tmp_
 
     T, src, tgt, cs, ct = two_captures(tmp_path, shape=bumped_box)
     flips = principal_flips(ct.coarse)
-    z = int(np.argmax([abs(F[:3, :3] @ [0, 0, 1.0] @ [0, 0, 1.0]) for F in flips]))  # the half-turn about z
+    z = int(np.argmax([F[2, 2] for F in flips]))  # the half-turn about z (it keeps z: F[2, 2] = 1)
     wrong = refine(cs, ct, flips[z] @ T, False, 10, 10)
     assert rotation_error_deg(wrong.target_from_source, T) > 170
     judge = Judge(Views(src, 6), src, Views(tgt, 6), tgt)
@@ -256,3 +256,32 @@ def test_a_turned_pose_beside_the_truth_is_drawn_onto_the_target():
     off = lambda M: np.linalg.norm(apply(M, src) - apply(T, src), axis=1).mean() / v  # noqa: E731  voxels
     assert rotation_error_deg(alone, T) > 5 and off(alone) > 3  # out of the fine ICP's reach (15°, 5.7 v)
     assert rotation_error_deg(drawn, T) < 2 and off(drawn) < 1.5  # as ICP from the truth ends: 1.2° (thick)
+
+
+def test_a_view_where_the_other_field_lies_only_in_empty_space_is_no_better_than_one_it_shares():
+    """Counted by hand on a 40 × 40 view whose photo shows a disc at depth 1: the other
+    field laid entirely outside the disc shares nothing but must score worse than a pose
+    that shares 30 pixels and shows 500 beside them, and nothing rendered at all is
+    ``NO_MATCH`` (no surface shared, nothing seen to be empty)."""
+    from core.register.photometric import NO_MATCH, SILHOUETTE_PX, view_error
+
+    yy, xx = np.mgrid[:40, :40]
+    mask = (yy - 20) ** 2 + (xx - 20) ** 2 < 8 ** 2
+    from scipy.ndimage import binary_dilation
+
+    outside = ~binary_dilation(mask, iterations=SILHOUETTE_PX)
+    rgb, depth = np.full((40, 40, 3), 0.5, np.float32), np.ones((40, 40), np.float32)
+
+    def other(alpha):
+        return np.full((40, 40, 3), 0.6, np.float32), alpha.astype(np.float32), np.ones((40, 40), np.float32)
+
+    args = (rgb, mask, depth, mask, outside)
+    beside, shared = view_error(*args, *other(outside))
+    assert not shared and beside == pytest.approx(1.0)  # every rendered pixel is empty space
+    little = outside & (yy < 20)
+    little[np.nonzero(mask)[0][:30], np.nonzero(mask)[1][:30]] = True
+    n_empty = int((little & outside).sum())
+    partly, shared = view_error(*args, *other(little))
+    assert shared and partly == pytest.approx((30 * 0.1 + n_empty) / (30 + n_empty), rel=1e-5)
+    assert beside > partly
+    assert view_error(*args, *other(np.zeros((40, 40), bool))) == (NO_MATCH, False)
