@@ -16,13 +16,14 @@ Needs ../shared/data/lego beside the checkout.
 Case ``lego_scale``: the lego halves as bare PLY files (no cameras, so no cleaning by
 them), rigid and with half 0 scaled by 1.7 (registered with ``--scale``).
 
-Case ``pairs`` (``--pairs N``, ``--methods fpfh,learned``): N datagen objects of categories held out of any training
-(every 4th category), rendered small (``--pair-resolution`` px, ``--pair-views`` views)
+Case ``pairs`` (``--pairs N``, ``--methods recipe,fpfh,learned``): N datagen objects of categories held out of
+any training (every 4th category), rendered small (``--pair-resolution`` px, ``--pair-views`` views)
 into ``OUT/corpus`` unless already there; each of an object's two registration blocks is
 trained by Tessera in its own perturbed frame from the block's sparse points (datagen's
 surface samples, standing in for what SfM gives a real capture: from random points, a
 1000-step field of these small renders is too rough for any registration),
-then block 1 (source) is registered to block 0 (target) by each method (trained blocks are
+then block 1 (source) is registered to block 0 (target) by each method (``recipe``: the plain
+FPFH + RANSAC + ICP of Open3D's tutorial, ``recipe_pose``; trained blocks are
 kept under OUT/pairs and reused by later runs). Printed per method: rotation error (mean,
 median, 90th percentile), translation error as % of the object's box diagonal (at its centre), success
 at (5°, 5 %) and (10°, 10 %), seconds per pair (sampling + registration) and the same
@@ -273,9 +274,46 @@ def seen_overlap(obj: Path) -> float:
     return float((cKDTree(world[0]).query(world[1])[0] < 1e-4 * scale).mean())
 
 
+RECIPE = "recipe"  # the issue's classical baseline as Open3D's tutorial has it (``recipe_pose``)
+
+
+def recipe_pose(source: Path, target: Path, seed: int = 0) -> np.ndarray:
+    """``target_from_source [4, 4]`` by FPFH + RANSAC + ICP as Open3D's global-registration
+    tutorial runs them, the baseline #13 names: on Tessera's cleaned surface points (voxel v =
+    0.02 of the target's robust diagonal, normals at 2 v, FPFH at 5 v), each source point
+    matched to its nearest target FPFH (no colour, one way), RANSAC's most-inlier hypothesis
+    at 1.5 v (edge-length check 0.9, up to 100 000 triples), point-to-plane ICP at 0.4 v. None
+    of what ``register`` adds: colour in the descriptors, matches both ways, hypotheses judged
+    on the whole surface, half-turns, the photos' check, the success gate."""
+    from scipy.spatial import cKDTree
+
+    from core.register.classical import make_cloud
+    from core.register.field import CleanConfig, load_field
+    from core.register.icp import icp
+    from core.register.ransac import ransac
+
+    src, tgt = load_field(source), load_field(target)
+    v = 0.02 * tgt.diagonal
+    cs, ct = make_cloud(src, v, CleanConfig.surface_opacity), make_cloud(tgt, v, CleanConfig.surface_opacity)
+    corr = np.c_[np.arange(len(cs.coarse)), cKDTree(ct.features).query(cs.features, k=1)[1]]
+    coarse = ransac(cs.coarse, ct.coarse, corr, 1.5 * v, np.random.default_rng(seed), max_hypotheses=100_000)
+    return icp(cs.fine, ct.fine, coarse.target_from_source, [0.4 * v], tgt_normals=ct.fine_normals).target_from_source
+
+
+def registered_pose(source: Path, target: Path, method: str, args) -> np.ndarray:
+    """``target_from_source`` by ``method`` (``RECIPE`` or a ``register`` method);
+    ``RegistrationFailed`` where ``register`` refuses."""
+    from core.register.pipeline import Method
+
+    if method == RECIPE:
+        return recipe_pose(source, target)
+    return register(RegisterConfig(source=source, target=target, method=Method(method),
+                                   turns=not args.no_turns)).target_from_source
+
+
 def pair_row(obj: Path, args, methods: list[str]) -> dict:
     from core.register.field import load_field
-    from core.register.pipeline import Method, RegistrationFailed
+    from core.register.pipeline import RegistrationFailed
 
     fields = pair_fields(obj, args)
     truth = pair_truth(obj)
@@ -288,8 +326,7 @@ def pair_row(obj: Path, args, methods: list[str]) -> dict:
     for m in methods:
         t0 = time.perf_counter()
         try:
-            reg = register(RegisterConfig(source=fields[1], target=fields[0], method=Method(m), turns=not args.no_turns))
-            est = reg.target_from_source
+            est = registered_pose(fields[1], fields[0], m, args)
             res = dict(rotation_deg=rotation_error_deg(est, truth), **translation_errors(est, truth, centre, diag),
                        failed=False)
         except RegistrationFailed as e:
@@ -352,7 +389,8 @@ def main():
                     help="render the pairs with 32 samples, denoised (default: 8 samples, not denoised)")
     ap.add_argument("--pair-seen-points", action="store_true",
                     help="each block's sparse points only those its views see (datagen --seen-points), as SfM gives")
-    ap.add_argument("--methods", default=None, help="default: fpfh, and learned when its weights exist")
+    ap.add_argument("--methods", default=None, help=f"default: {RECIPE} (the plain FPFH recipe, pairs only), fpfh, "
+                    "and learned when its weights exist")
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_registration")
     args = ap.parse_args()
@@ -360,7 +398,7 @@ def main():
     if args.methods is None:
         from core.register.train_config import WEIGHTS
 
-        args.methods = "fpfh,learned" if WEIGHTS.is_file() else "fpfh"
+        args.methods = f"{RECIPE},fpfh,learned" if WEIGHTS.is_file() else f"{RECIPE},fpfh"
     rows = {}
     if "lego" in cases:
         if not args.data.is_dir():
