@@ -48,6 +48,17 @@ def test_a_moved_field_registers_back_to_the_identity(tmp_path, seed):
     assert reg.overlap > 0.9 and reg.fitness > 0.8
 
 
+def test_the_recipe_baseline_registers_a_moved_field_back(tmp_path):
+    """benchmarks.registration's plain FPFH + RANSAC + ICP (the baseline #13 names) is no
+    straw man: on an asymmetric field moved at random it finds the pose as ``register`` does."""
+    from benchmarks.registration import recipe_pose
+
+    rng = np.random.default_rng(5)
+    T = make_transform(rotation_from_quat(rng.normal(size=4)), rng.normal(size=3) * 2)
+    a, b, _ = moved_pair(tmp_path, T, seed=5)
+    check_inverse(recipe_pose(a, b), T)
+
+
 @pytest.mark.parametrize("method", list(Method))
 def test_a_faint_field_registers_like_an_opaque_one(tmp_path, method):
     """A field of faint Gaussians only (opacity 0.06-0.25; a datagen bicycle at 96 px has a
