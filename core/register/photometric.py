@@ -28,7 +28,8 @@ space.)
 ``best_turn`` keeps the pose or one of its half-turns (each drawn onto the target by a
 short coarse ICP, ``drawn_in``, then refined) that still passes registration's fitness
 test, whichever has the smallest error; it keeps ``est`` when either field, rendered
-through its own cameras, differs from its own photos by more than ``MAX_OWN_ERROR`` (the
+through its own cameras, differs from its own photos by more than ``MAX_OWN_RATIO`` of those
+photos' contrast (mean absolute difference from their mean colour, on the object) (the
 photos do not show that field: renamed, retouched, another capture's; or the field is too
 rough, e.g. trained too briefly, for its renderings to tell poses apart).
 
@@ -53,9 +54,11 @@ from .carve import camera_in_target, render, small_camera
 MIN_PIXELS = 20  # pixels compared in a view for its error to count
 NO_MATCH = 0.5  # a view's error when the two renderings do not share a surface there
 DEPTH_MARGIN = 0.03  # relative depth within which two renderings show the same surface
-MAX_OWN_ERROR = 0.06  # a field further than this from its own photos is not judged by them: its renderings are
-# too rough to tell poses apart (datagen pairs: 1000-step fields median 0.044, every pair the check mends within
-# 0.06; 300-step ones median 0.085, where at 0.2 it turned 3 right poses wrong and mended none; README)
+MAX_OWN_RATIO = 0.5  # a field whose error on its own photos is more than this share of the photos' contrast is
+# not judged by them: its renderings are too rough to tell poses apart. Relative, because a finely textured
+# object has a larger error at the same quality: lego's 3000-step halves (31 dB) differ from their photos by
+# 0.077, 0.37-0.45 of the contrast; datagen's 1000-step fields 0.30-0.49 (bicycles 1.1), 300-step ones
+# 0.49-1.12, where judging them turned right poses wrong and mended none (README)
 AXIS_RATIO = 0.85  # two principal moments at least this close: the third axis may be one of revolution
 SWEEP_DEG = 30.0  # the turns tried about an axis of revolution (ICP's reach about it: about 15°)
 FINEST_DEG = 1.875  # the last halving step about it
@@ -98,6 +101,13 @@ class Views:
         fits = [np.abs(r - rgb)[mask & own] for (r, _, _), (rgb, mask), own in zip(renders, self.photos,
                                                                                       self.surfaces)]
         self.own_error = float(np.mean([f.mean() if f.size else NO_MATCH for f in fits]))  # the field on its photos
+        self.contrast = float(np.mean([np.abs(rgb[m] - rgb[m].mean(0)).mean() if m.any() else 0.0
+                                       for rgb, m in self.photos]))  # the photos' own: mean |photo - its mean colour|
+
+    @property
+    def too_rough(self) -> bool:
+        """The field is too far from its own photos, for their contrast, to be judged by them."""
+        return self.own_error > MAX_OWN_RATIO * self.contrast
 
     def every(self, k: int) -> "Views":
         """Every ``k``-th of these views (a cheaper, coarser judge)."""
@@ -250,12 +260,12 @@ def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, view
         return est
     try:
         sv = Views(src, views)
-        if sv.own_error > MAX_OWN_ERROR:  # the photos do not show this field
+        if sv.too_rough:  # or the photos do not show this field
             return est
         tv = Views(tgt, views)
     except Exception:  # noqa: BLE001 - a photo moved, unreadable or odd: the geometric choice stands
         return est
-    if tv.own_error > MAX_OWN_ERROR:
+    if tv.too_rough:
         return est
     judge = Judge(sv, src, tv, tgt)
     flips = principal_flips(ct.coarse)

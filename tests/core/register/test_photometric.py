@@ -64,9 +64,9 @@ def flat_gaussians(p: np.ndarray, normals: np.ndarray, colors: np.ndarray) -> Ga
                      ((colors - 0.5) / 0.28209479177387814)[:, None, :].astype(np.float32))
 
 
-def capture(root, g: Gaussians, cameras, name: str, noise: bool = False):
-    """A trained output folder whose photos are ``g`` rendered through ``cameras`` (RGBA), or
-    random noise with ``noise``."""
+def capture(root, g: Gaussians, cameras, name: str, noise: bool = False, photos_of: Gaussians | None = None):
+    """A trained output folder of ``g`` whose photos are ``g`` (or ``photos_of``) rendered
+    through ``cameras`` (RGBA), or random noise with ``noise``."""
     from PIL import Image
 
     from core.io.transforms import Frame, write_transforms
@@ -75,7 +75,7 @@ def capture(root, g: Gaussians, cameras, name: str, noise: bool = False):
     (scene / "images").mkdir(parents=True)
     frames = []
     for i, cam in enumerate(cameras):
-        rgb, alpha, _ = render(g, cam)
+        rgb, alpha, _ = render(g if photos_of is None else photos_of, cam)
         rgba = np.dstack([rgb, alpha]) if not noise else np.random.default_rng(i).random((cam.height, cam.width, 4))
         path = scene / "images" / f"{i}.png"
         Image.fromarray((255 * np.clip(rgba, 0, 1) + 0.5).astype(np.uint8), "RGBA").save(path)
@@ -285,3 +285,39 @@ def test_a_view_where_the_other_field_lies_only_in_empty_space_is_no_better_than
     assert shared and partly == pytest.approx((30 * 0.1 + n_empty) / (30 + n_empty), rel=1e-5)
     assert beside > partly
     assert view_error(*args, *other(np.zeros((40, 40), bool))) == (NO_MATCH, False)
+
+
+def checkered_box(n: int = 6000, seed: int = 0) -> Gaussians:
+    """``painted_box`` with a fine checker of ±0.3 over its paint, fixed in space (both
+    captures see the same texture): photos of high contrast."""
+    g = painted_box(n, seed)
+    checker = np.sign(np.sin(40 * g.means).prod(1))[:, None]
+    g.sh[:, 0] += (0.3 * checker / 0.28209479177387814).astype(np.float32)
+    return g
+
+
+def test_a_finely_textured_field_is_judged_though_it_differs_from_its_photos_more(tmp_path):
+    """Fields whose colours are off their photos by a noise of ±0.6 a Gaussian (own error above 0.06,
+    the absolute bound of before: lego's 31 dB halves sit at 0.077) but small beside the
+    photos' contrast: the photos still turn a half-turned box back. Noise photos, whose
+    field is far off them for any contrast, still leave the pose as it is (the test above)."""
+    from core.register.photometric import Views
+
+    T = make_transform(rotation_from_quat([0.4, -0.3, 0.8, 0.2]), [0.6, -0.2, 0.3])  # target_from_source
+    rng = np.random.default_rng(7)
+    folders = []
+    for name, side, seed, move in (("a", -1.0, 1, np.linalg.inv(T)), ("b", 1.0, 2, np.eye(4))):
+        truth = checkered_box(seed=seed)
+        field = checkered_box(seed=seed)
+        field.sh[:, 0] += (rng.uniform(-0.6, 0.6, (len(field), 3)) / 0.28209479177387814).astype(np.float32)
+        cams = side_cameras(side) if name == "b" else [camera_in_source(c, T) for c in side_cameras(side)]
+        folders.append(capture(tmp_path, field.transformed(move), cams, name, photos_of=truth.transformed(move)))
+    src, tgt = load_field(folders[0]), load_field(folders[1])
+    v = 0.02 * tgt.diagonal
+    cs, ct = make_cloud(src, v, CleanConfig.surface_opacity), make_cloud(tgt, v, CleanConfig.surface_opacity)
+    views = Views(src, 8)
+    assert views.own_error > 0.06 and not views.too_rough
+    wrong = refine(cs, ct, principal_flips(ct.coarse)[2] @ T, False, 10, 10)
+    assert rotation_error_deg(wrong.target_from_source, T) > 170
+    chosen = best_turn(wrong, src, tgt, cs, ct, False)
+    assert rotation_error_deg(chosen.target_from_source, T) < 1.0
