@@ -124,9 +124,7 @@ def pick(candidates: list[np.ndarray], src: Cloud, tgt: Cloud, refine_best: int 
     flipped = [F @ T for _, _, T in scored[:flip_best] for F in flips]
     pool = scored[:refine_best] + [(score(T), len(candidates) + k, T) for k, T in enumerate(flipped)]
     ranked = [T for _, _, T in sorted(pool, key=lambda x: (-x[0], x[1]))[:refine_best]]
-    v = tgt.voxel
-    refined = [icp(src.coarse, tgt.coarse, T, [1.5 * v], tgt_normals=tgt.normals, iterations=10).target_from_source
-               for T in ranked]
+    refined = [coarse_icp(T, src, tgt, False, [1.5], iterations=10) for T in ranked]
     return max(refined, key=score)
 
 
@@ -161,6 +159,14 @@ def fitness_voxels(src: Cloud, tgt: Cloud) -> float:
     if max(fs, ft) >= MAX_FLATNESS:
         return 0.4
     return float(np.clip(3 * min(ts, tt) / v, 0.4, 1.0))
+
+
+def coarse_icp(target_from_source: np.ndarray, src: Cloud, tgt: Cloud, scale: bool, reaches: list[float],
+               iterations: int) -> np.ndarray:
+    """``[4, 4]`` ICP on the clouds' coarse points from ``target_from_source``, at each of
+    ``reaches`` (target voxels) in turn: point-to-plane, or point-to-point with a similarity."""
+    return icp(src.coarse, tgt.coarse, target_from_source, [r * tgt.voxel for r in reaches],
+               tgt_normals=None if scale else tgt.normals, scale=scale, iterations=iterations).target_from_source
 
 
 def refine(src: Cloud, tgt: Cloud, coarse: np.ndarray, scale: bool, inliers: int, correspondences: int) -> Estimate:

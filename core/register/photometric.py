@@ -230,6 +230,8 @@ def about_axis(target_from_source: np.ndarray, error: float, axis: Axis, judge: 
     through the centroid is only near the object's own), then halving steps from
     ``SWEEP_DEG / 2`` down to ``FINEST_DEG`` either way about the best. ``error``: the
     pose's own."""
+    from .classical import coarse_icp
+
     best = (error, 0.0, target_from_source)
     for deg in np.arange(SWEEP_DEG, 360 - 1e-9, SWEEP_DEG):
         turned = coarse_icp(axis.turn(deg) @ target_from_source, cs, ct, scale, [1.5], iterations=10)
@@ -246,8 +248,8 @@ def about_axis(target_from_source: np.ndarray, error: float, axis: Axis, judge: 
 def best_turn(est, src, tgt, cs, ct, scale: bool, min_fitness: float = 0.0, views: int = 8):
     """``est`` (a ``classical.Estimate``) or one of its half-turns about the target cloud's
     principal axes (each ``drawn_in``, then refined by ICP; those below ``min_fitness`` left
-    out), whichever the photos agree with best, with ``turn`` (0: ``est``, k: the half-turn about axis k) and
-    ``photometric_error`` set; ``est`` itself when either field has no usable photos or no
+    out), whichever the photos agree with best, with ``turn`` (0: ``est``, k: the half-turn
+    about axis k) and ``photometric_error`` set; ``est`` itself when either field has no usable photos or no
     view shares a surface under any candidate. When the target has an axis of revolution
     (``axis_of_revolution``), the candidates that fit about as well as the best are turned
     about it (``turned_about_axis``). A turn's ``inliers`` are ``est``'s: RANSAC's count for
@@ -294,17 +296,9 @@ def drawn_in(target_from_source: np.ndarray, cs, ct, scale: bool) -> np.ndarray:
     object's own centre, so the turned source lands beside the true pose, beyond the fine
     ICP's 1.5 voxels (datagen's partial pairs: sofas 160–180° off refined from such a start,
     within 1° from this one)."""
+    from .classical import coarse_icp
+
     return coarse_icp(target_from_source, cs, ct, scale, [FLIP_REACH, 1.5], iterations=15)
-
-
-def coarse_icp(target_from_source: np.ndarray, cs, ct, scale: bool, reaches: list[float],
-               iterations: int) -> np.ndarray:
-    """``[4, 4]`` ICP on the clouds' coarse points from ``target_from_source``, at each of
-    ``reaches`` (target voxels) in turn: point-to-plane, or point-to-point with a similarity."""
-    from .icp import icp
-
-    return icp(cs.coarse, ct.coarse, target_from_source, [r * ct.voxel for r in reaches],
-               tgt_normals=None if scale else ct.normals, scale=scale, iterations=iterations).target_from_source
 
 
 def sweep_starts(candidates, errors, axis: Axis, flips) -> list:

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from core.gaussians import Gaussians, quat_from_rotation, rotation_from_quat
+from core.gaussians import SH_C0, Gaussians, quat_from_rotation, rotation_from_quat
 from core.register.classical import make_cloud, principal_flips, refine
 from core.register.field import CleanConfig, load_field
 from core.register.carve import render
@@ -61,7 +61,7 @@ def flat_gaussians(p: np.ndarray, normals: np.ndarray, colors: np.ndarray) -> Ga
     n = len(p)
     return Gaussians(p.astype(np.float32), np.array(frames, np.float32),
                      np.log(np.tile([0.02, 0.02, 0.002], (n, 1))).astype(np.float32), np.full(n, 3.0, np.float32),
-                     ((colors - 0.5) / 0.28209479177387814)[:, None, :].astype(np.float32))
+                     ((colors - 0.5) / SH_C0)[:, None, :].astype(np.float32))
 
 
 def capture(root, g: Gaussians, cameras, name: str, noise: bool = False, photos_of: Gaussians | None = None):
@@ -292,7 +292,7 @@ def checkered_box(n: int = 6000, seed: int = 0) -> Gaussians:
     captures see the same texture): photos of high contrast."""
     g = painted_box(n, seed)
     checker = np.sign(np.sin(40 * g.means).prod(1))[:, None]
-    g.sh[:, 0] += (0.3 * checker / 0.28209479177387814).astype(np.float32)
+    g.sh[:, 0] += (0.3 * checker / SH_C0).astype(np.float32)
     return g
 
 
@@ -309,7 +309,7 @@ def test_a_finely_textured_field_is_judged_though_it_differs_from_its_photos_mor
     for name, side, seed, move in (("a", -1.0, 1, np.linalg.inv(T)), ("b", 1.0, 2, np.eye(4))):
         truth = checkered_box(seed=seed)
         field = checkered_box(seed=seed)
-        field.sh[:, 0] += (rng.uniform(-0.6, 0.6, (len(field), 3)) / 0.28209479177387814).astype(np.float32)
+        field.sh[:, 0] += (rng.uniform(-0.6, 0.6, (len(field), 3)) / SH_C0).astype(np.float32)
         cams = side_cameras(side) if name == "b" else [camera_in_source(c, T) for c in side_cameras(side)]
         folders.append(capture(tmp_path, field.transformed(move), cams, name, photos_of=truth.transformed(move)))
     src, tgt = load_field(folders[0]), load_field(folders[1])
