@@ -6,8 +6,9 @@ scored against the truth and against training on the true poses (same process, s
 Tiers: ``zero`` the true poses themselves refined (how far refinement drifts from the truth);
 ``a`` every training camera rotated by 3° and moved by 3 % of the extent (SfM-like;
 ``a6``, ``a10``: 6° / 6 % and 10° / 10 %, the basin between a and b);
-``b`` BARF's protocol (se(3) noise, σ 0.15 per rotation component, 0.15 × extent per
-translation component: about 15° RMS). Every 8th view is held out; held-out PSNR is given
+``b`` BARF's protocol (se(3) noise, σ 0.15 per component: rotation in radians, about 15°
+RMS, translation in the scene's own units, as BARF perturbs NeRF-synthetic; about 4 % of
+lego's extent). Every 8th view is held out; held-out PSNR is given
 with the test poses as they are and after test-time pose fitting (BARF's protocol).
 The true-pose run also prints its localization floor: every 4th training camera fitted
 alone from its true pose against the model trained on the true poses (``localization_floor``).
@@ -43,10 +44,13 @@ TIERS = {"a": dict(rotation_deg=3.0, translation=0.03, protocol="fixed"),
          "a6": dict(rotation_deg=6.0, translation=0.06, protocol="fixed"),  # the basin, between a and b
          "a10": dict(rotation_deg=10.0, translation=0.10, protocol="fixed"),
          "zero": dict(rotation_deg=0.0, translation=0.0, protocol="fixed"),
-         "b": dict(rotation_deg=0.15, translation=0.15, protocol="barf")}
+         # BARF's σ 0.15 per component, the translation in NeRF-synthetic's own units (its
+         # cameras 4.03 from the object), not × extent (5.1 on lego: 4.6 times BARF's noise)
+         "b": dict(rotation_deg=0.15, translation_world=0.15, protocol="barf")}
 
 
-POSE_ARGS = ("solver", "start", "relax", "direct_blur", "opacity_reset", "sh_hold", "blur_steps", "sweeps")
+POSE_ARGS = ("solver", "start", "relax", "direct_blur", "features", "opacity_reset", "sh_hold", "blur_steps",
+             "sweeps")
 
 
 def noisy_scene(data: Path, out: Path, tier: str, seed: int = 0) -> tuple[Path, dict, dict]:
@@ -57,7 +61,8 @@ def noisy_scene(data: Path, out: Path, tier: str, seed: int = 0) -> tuple[Path, 
     V = np.stack([f.camera.cam_from_world for f in train])
     extent = scene_extent([f.camera for f in train])
     t = TIERS[tier]
-    Vn = perturb(V, t["rotation_deg"], t["translation"] * extent, seed=seed, protocol=t["protocol"])
+    translation = t["translation_world"] if "translation_world" in t else t["translation"] * extent
+    Vn = perturb(V, t["rotation_deg"], translation, seed=seed, protocol=t["protocol"])
     frames = [dataclasses.replace(f, camera=dataclasses.replace(f.camera, cam_from_world=v), split="train")
               for f, v in zip(train, Vn)] + [dataclasses.replace(f, split="test") for f in test]
     write_transforms(out / "transforms.json", frames)
@@ -140,7 +145,10 @@ def main():
     ap.add_argument("--init-points", type=int, default=20_000)
     for name in POSE_ARGS:  # PoseConfig's defaults unless given
         typ = type(getattr(PoseConfig(), name))
-        ap.add_argument("--" + name.replace("_", "-"), type=str if typ.__module__ != "builtins" else typ)
+        if typ is bool:
+            ap.add_argument("--" + name.replace("_", "-"), action="store_true", default=None)
+        else:
+            ap.add_argument("--" + name.replace("_", "-"), type=str if typ.__module__ != "builtins" else typ)
     ap.add_argument("--lr-means-final", type=float, help="final position lr of the training (× extent)")
     ap.add_argument("--test-pose-iters", type=int, default=4)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")

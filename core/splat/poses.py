@@ -52,6 +52,9 @@ class PoseConfig:
     start: int = field(200, "direct: steps before the first pose update (the scene takes shape)", ge=0)
     direct_blur: float = field(2.0, "direct: blur of render and photo at the start, pixels; decays "
                                "linearly to 0 at half the steps", ge=0)
+    features: bool = field(False, "direct: align smooth feature maps (a pyramid of the blurred colour and "
+                           "gradient magnitudes, DBARF-like) instead of the blurred colour while the "
+                           "coarse-to-fine blur is 1 px or more")
     relax: float = field(1.5, "direct: each step × this (over-relaxation against the Gaussians' "
                          "co-adaptation to a wrong pose)", gt=0)
     max_step: float = field(0.02, "direct: the largest change per visit (radians; × extent)", gt=0)
@@ -177,7 +180,7 @@ class CameraPoses:
             return
         sigma = c.direct_blur * max(0.0, 1 - step / (0.5 * self.total))
         eps = c.relax * direct_step(out.rgb, out.depth, out.alpha, target, K, self.extent, sigma=sigma,
-                                    min_alpha=self.min_alpha).float()
+                                    min_alpha=self.min_alpha, features=c.features).float()
         eps = eps * torch.clamp(c.max_step / eps.abs().max().clamp(min=1e-12), max=1.0)
         with torch.no_grad():
             self.rot[i] += eps[:3].to(self.rot[i].device)
@@ -301,9 +304,9 @@ def perturb(cam_from_world: np.ndarray, rotation_deg: float, translation: float,
 
 
 def image_jacobian(rgb: Tensor, depth: Tensor, alpha: Tensor, K: Tensor, extent: float) -> Tensor:
-    """``J [H, W, 3, 6]``: d rendered colour / d x for the increment x = (ω, ν / extent) of
+    """``J [H, W, C, 6]``: d rendered colour / d x for the increment x = (ω, ν / extent) of
     ``exp(ω, ν) · cam_from_world``, the direct-alignment Jacobian of photometric SLAM: the
-    image gradient of ``rgb [H, W, 3]`` times the pixel's motion ∂u/∂x, from the point
+    image gradient of ``rgb [H, W, C]`` (colour, or any maps that move with the image) times the pixel's motion ∂u/∂x, from the point
     X_c = Z K⁻¹ (u, v, 1) at the rendered ``depth [H, W]`` (pixels with ``alpha`` < 0.5, i.e.
     background and silhouettes, take the median depth of the object's pixels). A scene
     point moves by dX_c = ω × X_c + ν, so its pixel by (du/dX_c) [−[X_c]× | I], and the
@@ -323,19 +326,51 @@ def image_jacobian(rgb: Tensor, depth: Tensor, alpha: Tensor, K: Tensor, extent:
     return -(gx[..., None] * du[:, :, None] + gy[..., None] * dv[:, :, None])
 
 
+# the pyramid of ``smooth_features``: blurs of σ × these
+FEATURE_OCTAVES = (1.0, 2.0, 4.0)
+
+
+def smooth_features(image: Tensor, sigma: float) -> Tensor:
+    """DBARF-like smooth feature maps ``[H, W, 5 L]`` of ``image [H, W, 3]``, built by hand
+    (no pretrained network is reachable): for each level s = σ × ``FEATURE_OCTAVES``
+    the colour blurred by s, and the magnitudes of the grey image's x and y gradients blurred
+    by s and scaled by 2 s (an edge of contrast c peaks near c at every level). Blurred
+    gradient magnitudes form a smooth ridge along each edge whatever its polarity or the
+    colours beside it, so they pull a misplaced edge in from about s pixels away where the
+    colour residual of a blurred, not yet consistent render and a photo may not; the coarse
+    levels give the wide basin, the finer ones keep the precision. Below σ = 1 px (the end of
+    the coarse-to-fine schedule) the image itself, for the colour's full precision."""
+    if sigma < 1.0:
+        return image
+    grey = image.mean(-1)
+    gy, gx = torch.gradient(grey, dim=(0, 1))
+    edges = torch.stack([gx.abs(), gy.abs()], -1)
+    maps = []
+    for octave in FEATURE_OCTAVES:
+        s = sigma * octave
+        maps += [blur(image, s), 2 * s * blur(edges, s)]
+    return torch.cat(maps, -1)
+
+
 def direct_step(rgb: Tensor, depth: Tensor, alpha: Tensor, target: Tensor, K: Tensor, extent: float,
-                damping: float = 1e-2, huber: float = 0.1, sigma: float = 0.0, min_alpha: float = 0.0) -> Tensor:
+                damping: float = 1e-2, huber: float = 0.1, sigma: float = 0.0, min_alpha: float = 0.0,
+                features: bool = False) -> Tensor:
     """The Gauss–Newton increment ``ε [6]`` (ω, ν / extent) that best explains ``target`` from
     one render (``rgb``, ``depth``, ``alpha`` at the current camera): min Σ ρ(r + J ε) with
     r = rgb − target, Huber weights (IRLS, threshold ``huber``) and Levenberg damping of
-    the diagonal; both images blurred by ``sigma`` pixels first (coarse to fine). Pixels
-    whose rendered alpha is at or below ``min_alpha`` are left out."""
-    rgb, target = blur(rgb.detach(), sigma), blur(target, sigma)
+    the diagonal; both images blurred by ``sigma`` pixels first (coarse to fine), or with
+    ``features`` both turned into ``smooth_features`` at ``sigma`` (a blur and its motion
+    commute, so the Jacobian is the features' gradient times each pixel's motion, as for the
+    colour). Pixels whose rendered alpha is at or below ``min_alpha`` are left out."""
+    if features:
+        rgb, target = smooth_features(rgb.detach(), sigma), smooth_features(target, sigma)
+    else:
+        rgb, target = blur(rgb.detach(), sigma), blur(target, sigma)
     J = image_jacobian(rgb, depth.detach(), alpha.detach(), K.detach(), extent).reshape(-1, 6).double()
     r = (rgb - target).reshape(-1).double()
     w = torch.clamp(huber / r.abs().clamp(min=1e-12), max=1.0)
     if min_alpha > 0:  # only where the render has content
-        w = w * (alpha.detach() > min_alpha).double()[..., None].expand(-1, -1, 3).reshape(-1)
+        w = w * (alpha.detach() > min_alpha).double()[..., None].expand(-1, -1, rgb.shape[-1]).reshape(-1)
     A = J.T @ (w[:, None] * J)
     return -torch.linalg.solve(A + damping * torch.diag(torch.diag(A) + 1e-12), J.T @ (w * r))
 

@@ -10,7 +10,8 @@ import torch
 
 from core.io.scene import read_scene
 from core.splat.data import load_views
-from core.splat.poses import align_camera, direct_step, gauss_newton, image_jacobian, perturb, se3_exp
+from core.splat.poses import (FEATURE_OCTAVES, align_camera, direct_step, gauss_newton, image_jacobian, perturb,
+                              se3_exp, smooth_features)
 from core.splat.render import rasterize
 from tests.helpers.splat_scene import ground_truth, make_scene
 
@@ -49,6 +50,58 @@ def test_image_jacobian_matches_finite_differences_of_the_render(scene):
         a, b = J[..., k].reshape(-1), fd.reshape(-1).float()
         assert float(a @ b / (a.norm() * b.norm())) > 0.8, k
         assert 0.5 < float(a.norm() / b.norm()) < 1.5, k
+
+
+def test_smooth_features_match_scipy_filters():
+    """Each level: the colour and the grey image's gradient magnitudes (× 2 s) blurred as
+    scipy's Gaussian filter blurs them (edges replicated, 3 σ radius); the image itself below 1 px."""
+    from scipy.ndimage import gaussian_filter
+
+    image = torch.rand(24, 30, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    sigma = 1.5
+    F = smooth_features(image, sigma).numpy()
+    assert F.shape == (24, 30, 5 * len(FEATURE_OCTAVES))
+    gy, gx = np.gradient(image.numpy().mean(-1))
+    for k, octave in enumerate(FEATURE_OCTAVES):
+        s = sigma * octave
+        f = lambda a: gaussian_filter(a, s, mode="nearest", truncate=np.ceil(3 * s) / s)  # noqa: E731
+        ref = np.concatenate([np.stack([f(image.numpy()[..., c]) for c in range(3)], -1),
+                              2 * s * np.stack([f(np.abs(gx)), f(np.abs(gy))], -1)], -1)
+        np.testing.assert_allclose(F[..., 5 * k:5 * k + 5], ref, atol=1e-10)
+    assert torch.equal(smooth_features(image, 0.5), image)
+
+
+def test_feature_jacobian_matches_finite_differences_of_the_features(scene):
+    """The direct step's Jacobian on smooth features (their gradient times each pixel's
+    motion) points where a small camera motion moves the features of the render."""
+    render, v = scene
+    V = v.cam_from_world.double()
+    out = render(v.K, V)
+    J = image_jacobian(smooth_features(out.rgb, 2.0), out.depth, out.alpha, v.K, EXTENT)
+    scale = torch.tensor([1, 1, 1, EXTENT, EXTENT, EXTENT], dtype=torch.float64)
+    h = 1e-3
+    for k in range(6):
+        e = torch.zeros(6, dtype=torch.float64)
+        e[k] = h
+        moved = [smooth_features(render(v.K, se3_exp(sign * e * scale) @ V).rgb, 2.0) for sign in (1, -1)]
+        a, b = J[..., k].reshape(-1), ((moved[0] - moved[1]) / (2 * h)).reshape(-1).float()
+        assert float(a @ b / (a.norm() * b.norm())) > 0.8, k
+        assert 0.5 < float(a.norm() / b.norm()) < 1.5, k
+
+
+def test_direct_steps_on_features_end_as_precise_as_on_colour(scene):
+    """Coarse features first, then (blur below 1 px) the colour: a camera 3° / 3 % off ends
+    at the truth as with the colour alone."""
+    render, v = scene
+    true = v.camera.cam_from_world
+    off = torch.from_numpy(perturb(true[None], 3.0, 0.03 * EXTENT, seed=2)[0])
+    scale = torch.tensor([1, 1, 1, EXTENT, EXTENT, EXTENT], dtype=torch.float64)
+    x = torch.zeros(6, dtype=torch.float64)
+    for k in range(12):
+        out = render(v.K, se3_exp(x * scale) @ off)
+        x = x + direct_step(out.rgb, out.depth, out.alpha, v.image, v.K, EXTENT, sigma=2.0 if k < 6 else 0.0,
+                            features=True)
+    assert rotation_error_deg(se3_exp(x * scale) @ off, true) < 0.3
 
 
 def test_levenberg_marquardt_matches_scipy_on_a_curve_fit():
