@@ -164,6 +164,28 @@ def test_refinement_reduces_pose_error_and_writes_the_cameras(noisy, tmp_path):
     assert np.linalg.norm((c1 - c0).mean(0)) < 0.01 * np.linalg.norm(c0 - c0.mean(0), axis=1).max()
 
 
+def test_smooth_features_refine_the_cameras_in_training(noisy, tmp_path, monkeypatch):
+    """``--pose-features``: the direct steps align the feature pyramid while the blur is 1 px
+    or more (the colour after), and the cameras still come in."""
+    from core.splat import poses
+    from tests.helpers.splat_scene import ground_truth
+
+    pyramids = []
+    plain = poses.smooth_features
+    monkeypatch.setattr(poses, "smooth_features",
+                        lambda image, sigma: pyramids.append(plain(image, sigma).shape[-1]) or plain(image, sigma))
+    scene, truth = noisy
+    before = compare_poses({f.name: f.camera.cam_from_world for f in read_scene(scene).split("train")}, truth)
+    cfg = config(scene, tmp_path / "out", steps=300, pose=PoseConfig(start=0, direct_blur=2.0, features=True))
+    t = Trainer(cfg, init=ground_truth())
+    while t.step_count < cfg.steps:
+        t.step()
+    assert 5 * len(poses.FEATURE_OCTAVES) in pyramids and 3 in pyramids  # the pyramid early, the colour late
+    names = [v.frame.name for v in t.train_views]
+    after = compare_poses(dict(zip(names, t.refined_cameras())), truth)
+    assert np.median(after["rotation_deg"]) < 0.55 * np.median(before["rotation_deg"])
+
+
 def test_resume_with_poses_is_exact(noisy, tmp_path):
     scene, _ = noisy
     short = dict(steps=120, checkpoint_every=60, pose=PoseConfig(start=30))
