@@ -89,21 +89,6 @@ def test_feature_jacobian_matches_finite_differences_of_the_features(scene):
         assert 0.5 < float(a.norm() / b.norm()) < 1.5, k
 
 
-def test_direct_steps_on_features_end_as_precise_as_on_colour(scene):
-    """Coarse features first, then (blur below 1 px) the colour: a camera 3° / 3 % off ends
-    at the truth as with the colour alone."""
-    render, v = scene
-    true = v.camera.cam_from_world
-    off = torch.from_numpy(perturb(true[None], 3.0, 0.03 * EXTENT, seed=2)[0])
-    scale = torch.tensor([1, 1, 1, EXTENT, EXTENT, EXTENT], dtype=torch.float64)
-    x = torch.zeros(6, dtype=torch.float64)
-    for k in range(12):
-        out = render(v.K, se3_exp(x * scale) @ off)
-        x = x + direct_step(out.rgb, out.depth, out.alpha, v.image, v.K, EXTENT, sigma=2.0 if k < 6 else 0.0,
-                            features=True)
-    assert rotation_error_deg(se3_exp(x * scale) @ off, true) < 0.3
-
-
 def test_levenberg_marquardt_matches_scipy_on_a_curve_fit():
     from scipy.optimize import least_squares
 
@@ -115,8 +100,10 @@ def test_levenberg_marquardt_matches_scipy_on_a_curve_fit():
     np.testing.assert_allclose(ours.numpy(), ref, atol=1e-6)
 
 
-def test_direct_steps_recover_a_perturbed_camera(scene):
-    """Steps from one render each (as in training) bring a camera 3° / 3 % off to the truth."""
+@pytest.mark.parametrize("features", [False, True])
+def test_direct_steps_recover_a_perturbed_camera(scene, features):
+    """Steps from one render each (as in training) bring a camera 3° / 3 % off to the truth;
+    on smooth features while blurred (the colour after), as precisely as on the colour."""
     render, v = scene
     true = v.camera.cam_from_world
     off = torch.from_numpy(perturb(true[None], 3.0, 0.03 * EXTENT, seed=2)[0])
@@ -125,7 +112,8 @@ def test_direct_steps_recover_a_perturbed_camera(scene):
     for k in range(12):
         V = se3_exp(x * scale) @ off
         out = render(v.K, V)
-        x = x + direct_step(out.rgb, out.depth, out.alpha, v.image, v.K, EXTENT, sigma=2.0 if k < 6 else 0.0)
+        x = x + direct_step(out.rgb, out.depth, out.alpha, v.image, v.K, EXTENT, sigma=2.0 if k < 6 else 0.0,
+                            features=features)
     assert rotation_error_deg(off, true) > 2.9
     assert rotation_error_deg(se3_exp(x * scale) @ off, true) < 0.3
 
