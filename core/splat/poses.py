@@ -215,7 +215,7 @@ class CameraPoses:
 
 
 def blur(image: Tensor, sigma: float) -> Tensor:
-    """``image [H, W, 3]`` blurred by a separable Gaussian of ``sigma`` pixels (differentiable)."""
+    """``image [H, W, C]`` blurred by a separable Gaussian of ``sigma`` pixels (differentiable)."""
     if sigma <= 0.25:
         return image
     r = max(1, int(math.ceil(3 * sigma)))
@@ -284,7 +284,9 @@ def perturb(cam_from_world: np.ndarray, rotation_deg: float, translation: float,
     ``fixed``: each camera rotated by exactly ``rotation_deg`` about a random axis and moved
     by exactly ``translation`` (world units) in a random direction. ``barf``: BARF's
     protocol, δ ~ N(0, σ²) per se(3) component with σ = ``rotation_deg`` in radians (0.15 in
-    BARF) for ω and ``translation`` for ν, then cam_from_world ← exp(δ) · cam_from_world."""
+    BARF) for ω and ``translation`` for ν, applied on the world side as BARF composes it
+    (its ``compose([noise, pose])`` is pose ∘ noise): cam_from_world ← cam_from_world ·
+    exp(δ), each camera turned about the world's origin (the object) rather than about itself."""
     rng = np.random.default_rng(seed)
     n = len(cam_from_world)
     if protocol == "barf":
@@ -295,7 +297,8 @@ def perturb(cam_from_world: np.ndarray, rotation_deg: float, translation: float,
         move = rng.normal(size=(n, 3))
         move /= np.linalg.norm(move, axis=1, keepdims=True)
         delta = np.concatenate([axis * np.deg2rad(rotation_deg), np.zeros((n, 3))], 1)
-    out = se3_exp(torch.from_numpy(delta)).numpy() @ cam_from_world
+    noise = se3_exp(torch.from_numpy(delta)).numpy()
+    out = cam_from_world @ noise if protocol == "barf" else noise @ cam_from_world
     if protocol != "barf":  # move the centre by exactly ``translation``
         world_from_cam = np.linalg.inv(out)
         world_from_cam[:, :3, 3] += translation * move
@@ -304,7 +307,7 @@ def perturb(cam_from_world: np.ndarray, rotation_deg: float, translation: float,
 
 
 def image_jacobian(rgb: Tensor, depth: Tensor, alpha: Tensor, K: Tensor, extent: float) -> Tensor:
-    """``J [H, W, C, 6]``: d rendered colour / d x for the increment x = (ω, ν / extent) of
+    """``J [H, W, C, 6]``: d rendered colour (or feature maps) / d x for the increment x = (ω, ν / extent) of
     ``exp(ω, ν) · cam_from_world``, the direct-alignment Jacobian of photometric SLAM: the
     image gradient of ``rgb [H, W, C]`` (colour, or any maps that move with the image) times the pixel's motion ∂u/∂x, from the point
     X_c = Z K⁻¹ (u, v, 1) at the rendered ``depth [H, W]`` (pixels with ``alpha`` < 0.5, i.e.
@@ -339,9 +342,11 @@ def smooth_features(image: Tensor, sigma: float) -> Tensor:
     colours beside it, so they pull a misplaced edge in from about s pixels away where the
     colour residual of a blurred, not yet consistent render and a photo may not; the coarse
     levels give the wide basin, the finer ones keep the precision. Below σ = 1 px (the end of
-    the coarse-to-fine schedule) the image itself, for the colour's full precision."""
+    the coarse-to-fine schedule) the colour alone, blurred as ``blur`` blurs it. L is
+    ``len(FEATURE_OCTAVES)``. The channels are not normalised: in texture the edge channels
+    grow with s (about 2 s × the mean gradient), beyond the colour's range."""
     if sigma < 1.0:
-        return image
+        return blur(image, sigma)
     grey = image.mean(-1)
     gy, gx = torch.gradient(grey, dim=(0, 1))
     edges = torch.stack([gx.abs(), gy.abs()], -1)

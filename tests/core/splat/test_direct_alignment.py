@@ -10,7 +10,7 @@ import torch
 
 from core.io.scene import read_scene
 from core.splat.data import load_views
-from core.splat.poses import (FEATURE_OCTAVES, align_camera, direct_step, gauss_newton, image_jacobian, perturb,
+from core.splat.poses import (FEATURE_OCTAVES, align_camera, blur, direct_step, gauss_newton, image_jacobian, perturb,
                               se3_exp, smooth_features)
 from core.splat.render import rasterize
 from tests.helpers.splat_scene import ground_truth, make_scene
@@ -68,7 +68,7 @@ def test_smooth_features_match_scipy_filters():
         ref = np.concatenate([np.stack([f(image.numpy()[..., c]) for c in range(3)], -1),
                               2 * s * np.stack([f(np.abs(gx)), f(np.abs(gy))], -1)], -1)
         np.testing.assert_allclose(F[..., 5 * k:5 * k + 5], ref, atol=1e-10)
-    assert torch.equal(smooth_features(image, 0.5), image)
+    assert torch.equal(smooth_features(image, 0.5), blur(image, 0.5))  # below 1 px the colour path
 
 
 def test_feature_jacobian_matches_finite_differences_of_the_features(scene):
@@ -87,6 +87,8 @@ def test_feature_jacobian_matches_finite_differences_of_the_features(scene):
         a, b = J[..., k].reshape(-1), ((moved[0] - moved[1]) / (2 * h)).reshape(-1).float()
         assert float(a @ b / (a.norm() * b.norm())) > 0.8, k
         assert 0.5 < float(a.norm() / b.norm()) < 1.5, k
+    eps = direct_step(out.rgb, out.depth, out.alpha, v.image, v.K, EXTENT, sigma=2.0, min_alpha=0.1, features=True)
+    assert eps.shape == (6,) and bool(torch.isfinite(eps).all())  # the alpha mask spans all 15 channels
 
 
 def test_levenberg_marquardt_matches_scipy_on_a_curve_fit():
@@ -103,7 +105,7 @@ def test_levenberg_marquardt_matches_scipy_on_a_curve_fit():
 @pytest.mark.parametrize("features", [False, True])
 def test_direct_steps_recover_a_perturbed_camera(scene, features):
     """Steps from one render each (as in training) bring a camera 3° / 3 % off to the truth;
-    on smooth features while blurred (the colour after), as precisely as on the colour."""
+    on smooth features while blurred (the colour after), within the same bound."""
     render, v = scene
     true = v.camera.cam_from_world
     off = torch.from_numpy(perturb(true[None], 3.0, 0.03 * EXTENT, seed=2)[0])

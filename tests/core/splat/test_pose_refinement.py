@@ -172,8 +172,13 @@ def test_smooth_features_refine_the_cameras_in_training(noisy, tmp_path, monkeyp
 
     pyramids = []
     plain = poses.smooth_features
-    monkeypatch.setattr(poses, "smooth_features",
-                        lambda image, sigma: pyramids.append(plain(image, sigma).shape[-1]) or plain(image, sigma))
+
+    def counted(image, sigma):
+        maps = plain(image, sigma)
+        pyramids.append(maps.shape[-1])
+        return maps
+
+    monkeypatch.setattr(poses, "smooth_features", counted)
     scene, truth = noisy
     before = compare_poses({f.name: f.camera.cam_from_world for f in read_scene(scene).split("train")}, truth)
     cfg = config(scene, tmp_path / "out", steps=300, pose=PoseConfig(start=0, direct_blur=2.0, features=True))
