@@ -7,8 +7,8 @@ Tiers: ``zero`` the true poses themselves refined (how far refinement drifts fro
 ``a`` every training camera rotated by 3° and moved by 3 % of the extent (SfM-like;
 ``a6``, ``a10``: 6° / 6 % and 10° / 10 %, the basin between a and b);
 ``b`` BARF's protocol (se(3) noise, σ 0.15 per component: rotation in radians, about 15°
-RMS, translation in the scene's own units, as BARF perturbs NeRF-synthetic; about 4 % of
-lego's extent). Every 8th view is held out; held-out PSNR is given
+RMS, translation in the scene's own units, composed on the world side as BARF perturbs
+NeRF-synthetic: each camera turned about the object; ``perturb``). Every 8th view is held out; held-out PSNR is given
 with the test poses as they are and after test-time pose fitting (BARF's protocol).
 The true-pose run also prints its localization floor: every 4th training camera fitted
 alone from its true pose against the model trained on the true poses (``localization_floor``).
@@ -44,8 +44,8 @@ TIERS = {"a": dict(rotation_deg=3.0, translation=0.03, protocol="fixed"),
          "a6": dict(rotation_deg=6.0, translation=0.06, protocol="fixed"),  # the basin, between a and b
          "a10": dict(rotation_deg=10.0, translation=0.10, protocol="fixed"),
          "zero": dict(rotation_deg=0.0, translation=0.0, protocol="fixed"),
-         # BARF's σ 0.15 per component, the translation in NeRF-synthetic's own units (its
-         # cameras 4.03 from the object), not × extent (5.1 on lego: 4.6 times BARF's noise)
+         # BARF's σ 0.15 per component (``rotation_deg`` holds radians here), the translation
+         # in NeRF-synthetic's own units (its cameras 4.03 from the object), not × extent (5.1)
          "b": dict(rotation_deg=0.15, translation_world=0.15, protocol="barf")}
 
 
