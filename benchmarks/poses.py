@@ -8,8 +8,8 @@ Tiers: ``zero`` the true poses themselves refined (how far refinement drifts fro
 ``a6``, ``a10``: 6° / 6 % and 10° / 10 %, the basin between a and b);
 ``b`` BARF's protocol (se(3) noise, σ 0.15 per component: rotation in radians, about 15°
 RMS, translation in the scene's own units, composed on the world side as BARF perturbs
-NeRF-synthetic: each camera turned about the object; ``perturb``). Every 8th view is held out; held-out PSNR is given
-with the test poses as they are and after test-time pose fitting (BARF's protocol).
+NeRF-synthetic: each camera turned about the object; ``perturb``). Every 8th view is held
+out; held-out PSNR is given with the test poses as they are and after test-time pose fitting (BARF's protocol).
 The true-pose run also prints its localization floor: every 4th training camera fitted
 alone from its true pose against the model trained on the true poses (``localization_floor``).
 Needs ../shared/data/lego beside the checkout.

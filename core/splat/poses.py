@@ -307,9 +307,10 @@ def perturb(cam_from_world: np.ndarray, rotation_deg: float, translation: float,
 
 
 def image_jacobian(rgb: Tensor, depth: Tensor, alpha: Tensor, K: Tensor, extent: float) -> Tensor:
-    """``J [H, W, C, 6]``: d rendered colour (or feature maps) / d x for the increment x = (ω, ν / extent) of
-    ``exp(ω, ν) · cam_from_world``, the direct-alignment Jacobian of photometric SLAM: the
-    image gradient of ``rgb [H, W, C]`` (colour, or any maps that move with the image) times the pixel's motion ∂u/∂x, from the point
+    """``J [H, W, C, 6]``: d rendered colour (or feature maps) / d x for the increment
+    x = (ω, ν / extent) of ``exp(ω, ν) · cam_from_world``, the direct-alignment Jacobian of
+    photometric SLAM: the image gradient of ``rgb [H, W, C]`` (colour, or maps that move
+    with the image) times the pixel's motion ∂u/∂x, from the point
     X_c = Z K⁻¹ (u, v, 1) at the rendered ``depth [H, W]`` (pixels with ``alpha`` < 0.5, i.e.
     background and silhouettes, take the median depth of the object's pixels). A scene
     point moves by dX_c = ω × X_c + ν, so its pixel by (du/dX_c) [−[X_c]× | I], and the
@@ -367,10 +368,8 @@ def direct_step(rgb: Tensor, depth: Tensor, alpha: Tensor, target: Tensor, K: Te
     ``features`` both turned into ``smooth_features`` at ``sigma`` (a blur and its motion
     commute, so the Jacobian is the features' gradient times each pixel's motion, as for the
     colour). Pixels whose rendered alpha is at or below ``min_alpha`` are left out."""
-    if features:
-        rgb, target = smooth_features(rgb.detach(), sigma), smooth_features(target, sigma)
-    else:
-        rgb, target = blur(rgb.detach(), sigma), blur(target, sigma)
+    maps = smooth_features if features else blur
+    rgb, target = maps(rgb.detach(), sigma), maps(target, sigma)
     J = image_jacobian(rgb, depth.detach(), alpha.detach(), K.detach(), extent).reshape(-1, 6).double()
     r = (rgb - target).reshape(-1).double()
     w = torch.clamp(huber / r.abs().clamp(min=1e-12), max=1.0)
