@@ -1,1 +1,2 @@
-"""Blockwise training of one scene with ADMM consensus over torch.distributed (DOGS)."""
+"""Blockwise training of one scene with consensus of the shared Gaussians (averaging, or ADMM) over
+torch.distributed (DOGS)."""

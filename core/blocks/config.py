@@ -22,10 +22,10 @@ class BlockwiseConfig:
     view_share: float = field(0.2, "blockwise training: a photo trains every block holding this share of the "
                                     "sparse points it sees, and the block holding most", gt=0, le=1)
     own_pixels: bool = field(False, "blockwise training: a block's loss reads only the pixels of its photos that "
-                             "show its own box (from the sparse points; see core/blocks/consensus.py for what it "
-                             "changed on a town and a strip)")
+                             "show its own box (from the sparse points; measured in core/blocks/consensus.py and "
+                             "the README: it cost a 200-photo town 0.53 dB)")
     timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this", gt=0)
-    consensus: ConsensusConfig = field(ConsensusConfig, "consensus of the shared Gaussians (ADMM, or weighted averaging)")
+    consensus: ConsensusConfig = field(ConsensusConfig, "consensus of the shared Gaussians (weighted averaging, or ADMM)")
 
     @property
     def blockwise(self) -> bool:

@@ -1,39 +1,46 @@
 """Consensus on the Gaussians shared by several blocks (DOGS, NeurIPS 2024).
 
 Each block k holds a local copy x_k of the shared Gaussians it contains (rows indexed by
-global shared id). Two ways to make the copies agree, a round every ``interval`` steps:
+global shared id). Two ways to make the copies agree, a round every ``interval`` steps from
+step ``start``:
 
-ADMM (the default), with scaled duals u_k and penalty ρ:
+Averaging (``averaging``, the default; from the first steps): z = Σ_k w_k x_k / Σ_k w_k,
+then every x_k ← z; between rounds each copy follows its block's photometric gradient
+alone; the last step is always a round, so when training ends every copy is z, the value
+written. ``weighting``: w_k = 1 for the block whose own box holds the Gaussian and 0 for the
+others (owner, the default: the others follow it), or how many of block k's photos see it
+(views), or 1 (equal).
+
+ADMM (``--no-consensus-averaging``; from the end of densification), with scaled duals u_k
+and penalty ρ:
     local:   min_x  loss_k(x) + ρ/2 ‖x_k − z + u_k‖²         (the penalty term below)
     global:  x̂_k = α x_k + (1 − α) z_prev  (over-relaxation);  z = mean_k (x̂_k + u_k)
     dual:    u_k ← u_k + x̂_k − z
     ρ by residual balancing: primal r = ‖x − z‖, dual s = ρ‖z − z_prev‖; if r > μ s then
     ρ ← τ ρ, u ← u / τ; if s > μ r then ρ ← ρ / τ, u ← τ u.
 
-Averaging (``averaging``): z = Σ_k w_k x_k / Σ_k w_k, then every x_k ← z; between rounds
-each copy follows its block's photometric gradient alone; the last step is always a round,
-so when training ends every copy is z, the value written. ``weighting``: w_k = 1 for the block whose own box holds the
-Gaussian and 0 for the others (owner: the others follow it), or how many of block k's
-photos see it (views), or 1 (equal).
-
-Measured (2026-12-18, this 2-core machine; held-out PSNR against no consensus, seam views
-in brackets). benchmarks.blocks' strip, 600 steps, seeds 0–2: ADMM −0.06 to −0.12 dB;
-averaging by views +0.08 to +0.14 (+0.10 to +0.24), by owner +0.06 to +0.16 (+0.09 to
-+0.27). Under ADMM, residual balancing raised ρ a thousandfold (0.01 → 10.24) because
-Adam's decaying steps could not close the copies' gap (primal residual 25 → 6): the penalty
-(2.5 at the first round, 108 at step 500, against a photometric loss near 0.03) outweighs
-the photometric loss of the shared Gaussians. But on the 200-photo datagen town (1000
-steps, 4 blocks on 2 workers) every consensus cost quality: none 28.69 dB, ADMM 28.32,
-averaging by views 27.40, by owner 26.84. There the photos are oblique and every block's
-photos show its neighbours' boxes; given the neighbour's values for the shared Gaussians,
-a block bends its own Gaussians to make up for them in its own photos (the merged model's
-loss sat in one block's box: that block's part alone, swapped into the no-consensus merge,
-took it from 28.69 to 26.78 dB). With ``--own-pixels`` (a block's loss reads only the
-pixels that show its own box) averaging by owner came to 28.13 dB and ADMM to 28.35 against
-28.16 without consensus; on the strip, against own pixels without consensus, averaging by
-owner +0.02 to +0.05 dB (+0.04 to +0.09), ADMM −0.16 to −0.21. Own pixels cost the town
-0.53 dB against whole photos. ADMM on whole photos stays the default: of the consensus
-modes on whole photos, the least loss on the town.
+Measured (this 2-core machine; held-out PSNR against no consensus, seam views in
+brackets). When consensus starts matters most. Begun when densification stops (the default
+until 2026-12-22; the benchmark densifies for half the steps), every block has long fitted
+its own copies; handed the owner's values then, a block bends its own Gaussians to make up
+for them in its photos. On the 200-photo datagen town (oblique photos: every block's
+photos show its neighbours' boxes; 1000 steps, 4 blocks on 2 workers, 2026-12-18) every
+late consensus cost quality: none 28.69 dB, ADMM 28.32, averaging by views 27.40, by owner
+26.84; in that last run the loss sat in one block's box, and that block's part alone,
+swapped into the no-consensus merge, took it to 26.78 dB. Averaging by owner from the
+start (2026-12-22) sets the copies to one value every 20 steps while the blocks densify
+around them: town seeds 0–2 28.66, 28.05, 28.20 dB against none 28.69, 27.97, 28.54 (−0.10
+dB on average; ADMM late 28.32, 28.43, 28.15, the same mean); benchmarks.blocks' strip
+(600 steps) seeds 0–2 34.18, 34.20, 34.20 dB (34.30, 34.07, 33.99) against none 33.82,
+33.99, 33.68 (33.70, 33.89, 33.78). ADMM from the start, seed 0: strip 33.85 (33.60), town
+27.15. Late, on the strip (2026-12-18), residual balancing raised ρ a thousandfold (0.01 →
+10.24) because Adam's decaying steps could not close the copies' gap (primal residual 25 →
+6): the penalty (2.5 at the first round, 108 at step 500, against a photometric loss near
+0.03) outweighs the photometric loss of the shared Gaussians (ADMM −0.06 to −0.12 dB).
+``--own-pixels`` (a block's loss reads only the pixels that show its own box) costs the
+town 0.53 dB against whole photos. All these runs train without opacity resets (the
+benchmark's schedule); with resets, every block resets at the same step, so the copies
+stay one value.
 
 The global step is one all-reduce of [S, P] sums and [S] counts over ``torch.distributed``
 (gloo on CPU, nccl on GPU); with one process the same code runs without it.
@@ -47,7 +54,7 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
-from ..config import field
+from ..config import field, to_jsonable
 from ..splat.choices import Choice
 from ..splat.model import PARAM_NAMES
 
@@ -60,23 +67,30 @@ class Weighting(Choice):
     EQUAL = "equal"
 
 
+RESUME_KEYS = ("averaging", "start", "interval", "weighting")  # a resumed run must keep these
+OLD_DEFAULTS = dict(averaging=False, start=-1, interval=50, weighting="owner")  # before 2026-12-22
+
+
 @dataclass
 class ConsensusConfig:
-    """Consensus of shared Gaussians: ADMM, or averaging."""
+    """Consensus of shared Gaussians: averaging (the default), or ADMM."""
 
-    interval: int = field(50, "steps between consensus rounds", ge=1)
-    start: int = field(-1, "first consensus step (−1: when densification stops)", ge=-1)
+    interval: int = field(20, "steps between consensus rounds", ge=1)
+    start: int = field(-1, "first consensus step (−1: by the method: averaging from the first steps, ADMM when "
+                           "densification stops; see the module's measurements)", ge=-1)
     rho: float = field(1e-2, "initial penalty ρ", gt=0)
     over_relaxation: float = field(1.5, "α of the over-relaxed global step (1: none)", gt=0, le=2)
     balance_mu: float = field(10.0, "residual ratio that triggers a change of ρ", gt=1)
     balance_tau: float = field(2.0, "factor by which ρ changes", gt=1)
-    averaging: bool = field(False, "each round sets every copy to z, the weighted mean of the copies (no "
-                            "penalty, no duals) instead of ADMM's penalty (see the module's measurements)")
+    averaging: bool = field(True, "each round sets every copy to z, the weighted mean of the copies (no "
+                            "penalty, no duals); --no-consensus-averaging: ADMM's penalty, from the end of "
+                            "densification (see the module's measurements)")
     weighting: Weighting = field(Weighting.OWNER, "averaging: the weight of each block's copy in z. owner: the "
                                  "copy of the block whose own box holds the Gaussian (the others follow it); "
                                  "views: how many of the block's photos see it; equal: the plain mean")
-    lr_decay: float = field(1.0, "once consensus starts, every lr shrinks to this fraction by the end (1: kept; "
-                            "a shrink to 0.3 cost 1.1 dB held out on benchmarks.blocks' strip)", gt=0, le=1)
+    lr_decay: float = field(1.0, "from the consensus start on, every lr shrinks to this fraction by the end (1: "
+                            "kept; a shrink to 0.3 from the end of densification cost 1.1 dB held out on "
+                            "benchmarks.blocks' strip)", gt=0, le=1)
 
 
 def shared_width(params: dict[str, torch.Tensor]) -> int:
@@ -215,7 +229,20 @@ class Consensus:
                 d.u = d.u / scale
 
     def state_dict(self) -> dict:
-        return dict(rho=self.rho, z_prev=self.z_prev, history=self.history)
+        return dict(rho=self.rho, z_prev=self.z_prev, history=self.history, config=to_jsonable(self.cfg))
+
+    def resume_conflicts(self, state: dict) -> list[str]:
+        """The consensus settings a checkpoint's ``state`` was trained with that differ from
+        this run's, as options (a checkpoint from before they were saved: the defaults then)."""
+        saved = {**OLD_DEFAULTS, **(state.get("config") or {})}
+        now = to_jsonable(self.cfg)
+        out = []
+        for k in RESUME_KEYS:
+            if saved[k] != now[k]:
+                opt = "--consensus-" + k.replace("_", "-")
+                was = (opt if saved[k] else "--no-consensus-averaging") if k == "averaging" else f"{opt} {saved[k]}"
+                out.append(f"{was} (now {now[k]})" if k != "averaging" else was)
+        return out
 
     def load_state_dict(self, s: dict) -> None:
         self.rho, self.z_prev, self.history = s["rho"], s["z_prev"], s["history"]

@@ -2,9 +2,9 @@
 
 A photo of an oblique survey shows more than the block it trains. Learnt whole, the block
 also fits its neighbours' content, and where consensus gives the shared Gaussians the
-neighbour's values, the block bends its own Gaussians to make up for them (measured on a
-200-photo town: with averaging the merged model lost 1.3-1.9 dB against no consensus, with
-ADMM 0.4 dB). Here each photo's
+neighbour's values after densification, the block bends its own Gaussians to make up for
+them (measured on a 200-photo town with consensus from the end of densification: with
+averaging the merged model lost 1.3-1.9 dB against no consensus, with ADMM 0.4 dB). Here each photo's
 16×16 tiles are labelled from the sparse points: a tile is the block's when one of the
 points nearest the camera in it (within ``DEPTH_BAND`` of the nearest) lies in the block's
 own box; a tile without points takes its neighbours' label (and is kept when none has

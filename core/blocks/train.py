@@ -2,10 +2,10 @@
 
 The scene is split into K overlapping blocks (``partition``); Gaussians initialised from
 points inside two or more enlarged boxes are *shared*: every block containing them holds
-a copy, frozen against densification, made one value by ``consensus`` (ADMM, or
-weighted averaging) once densification has stopped. Blocks are dealt round-robin to N worker processes (spawned
-here for one machine; under ``torchrun`` the same ``worker`` runs in each launched
-process). At the end each block is cropped to its original box, shared Gaussians are
+a copy, frozen against densification, made one value by ``consensus`` (by default the
+owner block's value, every 20 steps from the start; or ADMM). Blocks are dealt
+round-robin to N worker processes (spawned here for one machine; under ``torchrun`` the
+same ``worker`` runs in each launched process). At the end each block is cropped to its original box, shared Gaussians are
 taken from the consensus z, and one ``gaussians.ply`` is written and evaluated.
 """
 
@@ -93,7 +93,7 @@ def block_trainer(cfg: BlockwiseConfig, scene, train_frames, plan: Plan, b: int,
 
 
 # direct pose steps in a block use only the pixels its Gaussians cover (alpha above this):
-# strip, 2 blocks, 30 views at 48 px, 2° / 5 % off: 1.97° -> 1.25° (1.96° with all pixels)
+# strip, 2 blocks, 30 views at 48 px, 2° / 5 % off: 1.97° -> 1.25° (1.96° with all pixels; ADMM then)
 BLOCK_POSE_MIN_ALPHA = 0.9
 
 
@@ -109,7 +109,11 @@ def _dual(trainer: Trainer, dual: BlockDual | None) -> BlockDual:
 
 
 def consensus_start(cfg: BlockwiseConfig) -> int:
-    return cfg.consensus.start if cfg.consensus.start >= 0 else cfg.train.densify.refine_stop
+    """The first consensus step: ``--consensus-start``, or by the method (averaging from the
+    first steps; ADMM when densification stops, as the trainer clamps it to the run)."""
+    if cfg.consensus.start >= 0:
+        return cfg.consensus.start
+    return 0 if cfg.consensus.averaging else min(cfg.train.densify.refine_stop, cfg.train.steps - 1)
 
 
 def worker(rank: int, world: int, cfg: BlockwiseConfig, init_method: str | None, claim: bool = False) -> None:
@@ -389,9 +393,12 @@ def _restore(trainers, duals, consensus, state_path: Path):
     step = _common_step([*blocks.values(), states], consensus.distributed, state_path.parent)
     if step is None:
         return
+    state = torch.load(states[step], weights_only=False)
+    if conflicts := consensus.resume_conflicts(state["consensus"]):
+        raise TesseraError("cannot resume: the checkpoint was trained with " + ", ".join(conflicts)
+                           + "; use the same settings or a new --out", states[step])
     for b, t in trainers.items():
         t.restore(blocks[b][step])
-    state = torch.load(states[step], weights_only=False)
     consensus.load_state_dict(state["consensus"])
     for b, d in duals.items():
         _dual(trainers[b], d)

@@ -39,7 +39,7 @@ def config(scene, out, blocks=1, workers=1, consensus=None, own_pixels=False, **
                 densify=DensifyConfig(refine_start=10, refine_every=10, refine_stop=60, reset_every=10**6))
     base.update(kw)
     return BlockwiseConfig(TrainConfig(**base), blocks=blocks, workers=workers, own_pixels=own_pixels,
-                           consensus=consensus or ConsensusConfig(interval=10, rho=0.05))
+                           consensus=consensus or ConsensusConfig(interval=10))
 
 
 def test_partition_balances_points_and_overlaps():
@@ -106,10 +106,12 @@ def shared_copies(out: Path, blocks: int) -> list[torch.Tensor]:
 
 
 def test_two_workers_gloo_averaging_leaves_one_value_per_shared_gaussian(scene, tmp_path):
-    # consensus by averaging (--consensus-averaging) over gloo: when training ends, the two
-    # workers' copies of every Gaussian both blocks hold are one value, and it is the merged one
-    # (with --own-pixels: each block learns from the pixels of its own box)
-    avg = ConsensusConfig(interval=10, averaging=True)
+    # consensus by averaging (the default: rounds from the first steps, while the blocks
+    # densify) over gloo: when training ends, the two workers' copies of every Gaussian both
+    # blocks hold are one value, and it is the merged one (with --own-pixels: each block
+    # learns from the pixels of its own box)
+    avg = ConsensusConfig(interval=10)
+    assert avg.averaging
     cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2, consensus=avg, own_pixels=True)
     sc = read_scene(scene)
     train_f = split_train_test(sc, cfg.train.test_every)[0]
@@ -121,6 +123,8 @@ def test_two_workers_gloo_averaging_leaves_one_value_per_shared_gaussian(scene, 
     both, i0, i1 = np.intersect1d(ids0.numpy(), ids1.numpy(), return_indices=True)
     assert len(both) > 20
     torch.testing.assert_close(x0[i0], x1[i1], rtol=0, atol=1e-6)
+    hist = torch.load(tmp_path / "two" / "blocks" / "consensus_rank0.pt", weights_only=False)["consensus"]["history"]
+    assert [h["step"] for h in hist] == list(range(10, 241, 10))  # from step 10, densification included
     merged = read_ply(tmp_path / "two" / "gaussians.ply")
     means0 = x0[i0, :3].numpy()
     dist = np.linalg.norm(merged.means[None, :, :] - means0[:, None, :], axis=-1).min(axis=1)
@@ -133,9 +137,10 @@ def test_two_workers_gloo_averaging_leaves_one_value_per_shared_gaussian(scene, 
 
 
 def test_two_workers_gloo_admm_pulls_the_copies_together(scene, tmp_path):
-    # ADMM's penalty (the default) with shrinking local steps (its convergence
-    # condition; off by default, it costs PSNR): the two workers' copies are pulled together
-    admm = ConsensusConfig(interval=10, rho=0.05, lr_decay=0.3)
+    # ADMM's penalty (--no-consensus-averaging) from the end of densification, with shrinking
+    # local steps (its convergence condition; off by default, it costs PSNR): the two workers'
+    # copies are pulled together
+    admm = ConsensusConfig(interval=10, start=-1, averaging=False, rho=0.05, lr_decay=0.3)
     cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2, consensus=admm)
     train_blocks(cfg)
     hist = torch.load(tmp_path / "two" / "blocks" / "consensus_rank0.pt", weights_only=False)["consensus"]["history"]
@@ -203,15 +208,18 @@ def test_ctrl_c_stops_every_worker_at_one_step_and_resume_equals_an_uninterrupte
     assert (out / "gaussians.ply").read_bytes() == (tmp_path / "straight" / "gaussians.ply").read_bytes()
 
 
-def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(scene, tmp_path):
+@pytest.mark.parametrize("method", [[], ["--no-consensus-averaging"]], ids=["averaging", "admm"])
+def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(scene, tmp_path, method):
     """A machine lost while writing step N leaves some block files at N and others at the
     step before: --resume takes the newest step every file holds (the previous versions are
-    kept) and ends with the uninterrupted run's PLY."""
+    kept) and ends with the uninterrupted run's PLY. With ADMM (rounds from step 40) the
+    resume restarts mid-consensus (duals, ρ, z); a resume with the other method is refused."""
     import shutil
 
     args = lambda out: [sys.executable, "-m", "core", "train", "--scene", str(scene), "--out", str(out),  # noqa: E731
                         "--steps", "60", "--blocks", "2", "--workers", "1", "--sh-degree", "1",
-                        "--checkpoint-every", "20", "--densify-refine-stop", "40", "--consensus-interval", "10"]
+                        "--checkpoint-every", "20", "--densify-refine-stop", "40", "--consensus-interval", "10",
+                        *method]
     straight = subprocess.run(args(tmp_path / "straight"), cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert straight.returncode == 0, straight.stderr[-2000:]
     cut = tmp_path / "cut"
@@ -221,6 +229,13 @@ def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(s
     shutil.copy(block_1 / "checkpoint.prev.pt", block_1 / "checkpoint.pt")  # its step-60 write never happened
     steps = {b: torch.load(cut / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False)["step"] for b in (0, 1)}
     assert steps == {0: 60, 1: 40}
+    if method:
+        before = {q: q.read_bytes() for q in cut.rglob("*") if q.is_file()}
+        other = [a for a in args(cut) if a not in method] + ["--resume"]
+        r = subprocess.run(other, cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 2 and "--no-consensus-averaging" in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert {q: q.read_bytes() for q in cut.rglob("*") if q.is_file() and ".lock" not in q.name} == {
+            q: b for q, b in before.items() if ".lock" not in q.name}
     r = subprocess.run(args(cut) + ["--resume"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert (cut / "gaussians.ply").read_bytes() == (tmp_path / "straight" / "gaussians.ply").read_bytes()
@@ -230,7 +245,8 @@ def test_snapshots_of_two_workers_merge_every_block_at_their_step(scene, tmp_pat
     from core.splat.snapshots import read_times
 
     out = tmp_path / "snap"
-    train_blocks(config(scene, out, steps=120, blocks=2, workers=2, snapshot_every=40))
+    late = ConsensusConfig(interval=10, start=60)  # the step-40 snapshot holds each block's own shared copies
+    train_blocks(config(scene, out, steps=120, blocks=2, workers=2, snapshot_every=40, consensus=late))
     times = read_times(out)
     assert [t["step"] for t in times] == [40, 80, 120]
     assert np.all(np.diff([t["wall_s"] for t in times]) > 0)

@@ -67,3 +67,14 @@ def test_owner_weights_pick_the_copy_of_the_block_whose_box_holds_the_gaussian()
     w1 = _copy_weights(Weighting.OWNER, plan, 1, None, dual)
     assert w0.tolist() == [0.0, 1.0, 0.0] and w1.tolist() == [1.0, 1.0, 1.0]  # id 2: no owner, averaged
     assert _copy_weights(Weighting.EQUAL, plan, 0, None, dual) is None
+
+
+def test_a_resume_names_the_consensus_settings_that_changed():
+    # a checkpoint written before the settings were saved was trained with the defaults then
+    # (ADMM, rounds every 50 steps): resuming it under today's defaults names both
+    now = Consensus(ConsensusConfig(), n_shared=2, width=4, distributed=False)
+    assert now.resume_conflicts(dict(rho=0.01, z_prev=None, history=[])) == [
+        "--no-consensus-averaging", "--consensus-interval 50 (now 20)"]
+    assert now.resume_conflicts(now.state_dict()) == []
+    admm = Consensus(ConsensusConfig(averaging=False, start=100), n_shared=2, width=4, distributed=False)
+    assert admm.resume_conflicts(now.state_dict()) == ["--consensus-averaging", "--consensus-start -1 (now 100)"]
