@@ -1,5 +1,7 @@
 """Blockwise training: 1 process × 2 threads against 2 processes × 1 thread (4 blocks),
-seam quality with and without consensus (ADMM, the default; averaging by owner or views;
+seam quality with and without consensus (averaging by owner from the start, the default:
+``p2t1``, and ``average_early``, the same settings; ADMM and averaging begun when
+densification stops, ``late``: ``admm``, ``average``, ``average_views``; ADMM from the start;
 with and without ``--own-pixels``), the single trainer on the whole scene (DOGS's baseline:
 the same steps, and the blocks' total steps), and a projection to several machines.
 
@@ -188,8 +190,8 @@ def projection(step_s: float, steps: int, rounds: int, payload: float, reduce_s:
     return wall
 
 
-CONFIGS = ("p1t2", "p2t1", "nocons", "average", "average_views", "nocons_own", "average_own", "admm_own", "single",
-           "single4")
+CONFIGS = ("p1t2", "p2t1", "nocons", "admm", "average", "average_views", "nocons_own", "average_own", "admm_own",
+           "average_early", "admm_early", "single", "single4")
 
 
 def main():
@@ -221,22 +223,30 @@ def main():
                     snapshot_every=snap, densify=DensifyConfig(refine_start=100, refine_every=50,
                                                                refine_stop=steps // 2, reset_every=10**6))
 
-    def blockwise(out_dir, workers, threads, consensus=ConsensusConfig(interval=20), own_pixels=False):
+    def blockwise(out_dir, workers, threads, consensus=ConsensusConfig(), own_pixels=False):
         return BlockwiseConfig(TrainConfig(out=out_dir, threads=threads, **schedule(args.steps)), blocks=4,
                                workers=workers, consensus=consensus, own_pixels=own_pixels)
 
-    none, average = ConsensusConfig(start=10**9), ConsensusConfig(interval=20, averaging=True)
+    none = ConsensusConfig(start=10**9)
+    late = dict(interval=20, start=args.steps // 2)  # rounds from the end of densification (schedule above)
+    average, admm = ConsensusConfig(averaging=True, **late), ConsensusConfig(averaging=False, **late)
 
     configs = {
         "p1t2": ("1 process x 2 threads", blockwise(out / "p1t2", 1, 2)),
         "p2t1": ("2 processes x 1 thread", blockwise(out / "p2t1", 2, 1)),
         "nocons": ("2 processes, no consensus", blockwise(out / "nocons", 2, 1, none)),
-        "average": ("2 processes, averaging (owner)", blockwise(out / "average", 2, 1, average)),
-        "average_views": ("2 processes, averaging (views)", blockwise(out / "average_views", 2, 1, ConsensusConfig(
-            interval=20, averaging=True, weighting=Weighting.VIEWS))),
+        "admm": ("2 processes, ADMM (late)", blockwise(out / "admm", 2, 1, admm)),
+        "average": ("2 processes, averaging (owner, late)", blockwise(out / "average", 2, 1, average)),
+        "average_views": ("2 processes, averaging (views, late)", blockwise(
+            out / "average_views", 2, 1, ConsensusConfig(averaging=True, weighting=Weighting.VIEWS, **late))),
         "nocons_own": ("2 processes, own pixels, no consensus", blockwise(out / "nocons_own", 2, 1, none, True)),
-        "average_own": ("2 processes, own pixels, averaging", blockwise(out / "average_own", 2, 1, average, True)),
-        "admm_own": ("2 processes, own pixels, ADMM", blockwise(out / "admm_own", 2, 1, own_pixels=True)),
+        "average_own": ("2 processes, own pixels, averaging (late)", blockwise(out / "average_own", 2, 1, average,
+                                                                              True)),
+        "admm_own": ("2 processes, own pixels, ADMM (late)", blockwise(out / "admm_own", 2, 1, admm, True)),
+        "average_early": ("2 processes, averaging (owner) from the start", blockwise(
+            out / "average_early", 2, 1, ConsensusConfig(interval=20, averaging=True, start=0))),
+        "admm_early": ("2 processes, ADMM from the start", blockwise(out / "admm_early", 2, 1, ConsensusConfig(
+            interval=20, averaging=False, start=0))),
         "single": (f"single trainer, {args.steps} steps", TrainConfig(out=out / "single", threads=2,
                                                                       **schedule(args.steps))),
         "single4": (f"single trainer, {single_steps} steps", TrainConfig(out=out / "single4", threads=2,
