@@ -39,8 +39,8 @@ dB on average; ADMM late 28.32, 28.43, 28.15, the same mean); benchmarks.blocks'
 0.03) outweighs the photometric loss of the shared Gaussians (ADMM −0.06 to −0.12 dB).
 ``--own-pixels`` (a block's loss reads only the pixels that show its own box) costs the
 town 0.53 dB against whole photos. All these runs train without opacity resets (the
-benchmark's schedule); with resets, every block resets at the same step, so the copies
-stay one value.
+benchmark's schedule; with resets, which are not measured here, every block resets at the
+same step).
 
 The global step is one all-reduce of [S, P] sums and [S] counts over ``torch.distributed``
 (gloo on CPU, nccl on GPU); with one process the same code runs without it.
@@ -67,8 +67,36 @@ class Weighting(Choice):
     EQUAL = "equal"
 
 
-RESUME_KEYS = ("averaging", "start", "interval", "weighting")  # a resumed run must keep these
-OLD_DEFAULTS = dict(averaging=False, start=-1, interval=50, weighting="owner")  # before 2026-12-22
+RESUME_KEYS = ("averaging", "interval", "weighting")  # a resumed run keeps these and its first round
+
+
+def resume_conflicts(state: dict, cfg: "ConsensusConfig", start_step: int) -> list[str]:
+    """The consensus settings a checkpoint's consensus ``state`` was trained with that differ
+    from ``cfg`` (and ``start_step``, the first round's step), as options. A state from before
+    the settings were saved tells its method and interval by its rounds (ADMM's have ρ > 0);
+    one with no rounds carries nothing over, and a plan without shared Gaussians has none."""
+    if state.get("n_shared") == 0:
+        return []
+    now = to_jsonable(cfg)
+    if "config" in state:
+        saved = {k: state["config"][k] for k in RESUME_KEYS}
+        if state.get("start_step") is not None:
+            saved["start"] = state["start_step"]
+    else:
+        steps = [h["step"] for h in state.get("history", [])]
+        saved = {} if not steps else dict(averaging=all(h["rho"] == 0.0 for h in state["history"]))
+        if len(steps) >= 2:
+            saved["interval"] = steps[1] - steps[0]
+    now = {**now, "start": start_step}
+    out = []
+    for k, was in saved.items():
+        if was == now[k]:
+            continue
+        if k == "averaging":
+            out.append("--consensus-averaging" if was else "--no-consensus-averaging")
+        else:
+            out.append(f"--consensus-{k} {was} (now {now[k]})")
+    return out
 
 
 @dataclass
@@ -149,6 +177,7 @@ class Consensus:
         self.rho = cfg.rho
         self.z_prev: torch.Tensor | None = None  # [S, P] global consensus of the previous round
         self.history: list[dict] = []
+        self.start_step: int | None = None  # the first round's step, as the trainer resolves it (saved)
 
     def _reduce(self, *tensors):
         if self.distributed:
@@ -229,20 +258,8 @@ class Consensus:
                 d.u = d.u / scale
 
     def state_dict(self) -> dict:
-        return dict(rho=self.rho, z_prev=self.z_prev, history=self.history, config=to_jsonable(self.cfg))
-
-    def resume_conflicts(self, state: dict) -> list[str]:
-        """The consensus settings a checkpoint's ``state`` was trained with that differ from
-        this run's, as options (a checkpoint from before they were saved: the defaults then)."""
-        saved = {**OLD_DEFAULTS, **(state.get("config") or {})}
-        now = to_jsonable(self.cfg)
-        out = []
-        for k in RESUME_KEYS:
-            if saved[k] != now[k]:
-                opt = "--consensus-" + k.replace("_", "-")
-                was = (opt if saved[k] else "--no-consensus-averaging") if k == "averaging" else f"{opt} {saved[k]}"
-                out.append(f"{was} (now {now[k]})" if k != "averaging" else was)
-        return out
+        return dict(rho=self.rho, z_prev=self.z_prev, history=self.history, config=to_jsonable(self.cfg),
+                    start_step=self.start_step, n_shared=self.n_shared)
 
     def load_state_dict(self, s: dict) -> None:
         self.rho, self.z_prev, self.history = s["rho"], s["z_prev"], s["history"]

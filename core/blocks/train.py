@@ -39,7 +39,8 @@ from ..splat.choices import Device
 from ..splat.snapshots import Snapshots
 from ..splat.trainer import StepRecord, Trainer, TrainHooks, background_of, check_random_background
 from .config import BlockwiseConfig
-from .consensus import BlockDual, Consensus, Weighting, shared_width, unflatten
+from .consensus import (BlockDual, Consensus, ConsensusConfig, Weighting, resume_conflicts, shared_width,
+                        unflatten)
 from .partition import Block, Partition, partition
 from .poses import PoseAgreement
 from .regions import block_tiles, pixel_mask
@@ -182,6 +183,7 @@ def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> Non
     duals.update({b: _dual(t, None) for b, t in trainers.items()})
     width = shared_width(next(iter(trainers.values())).params)
     consensus = Consensus(cfg.consensus, plan.n_shared, width, distributed)
+    consensus.start_step = consensus_start(cfg)
     agreement = (PoseAgreement([blk.cameras for blk in plan.blocks], trainers, len(train_frames), distributed)
                  if cfg.train.refine_poses else None)
     state_path = Path(cfg.train.out) / "blocks" / f"consensus_rank{rank}.pt"
@@ -343,6 +345,22 @@ def _checkpoint(trainers, duals, consensus, state_path: Path):
         torch.save(state, f)
 
 
+def _refuse_other_consensus(state: dict, cfg: ConsensusConfig, start_step: int, path: Path) -> None:
+    if conflicts := resume_conflicts(state, cfg, start_step):
+        raise TesseraError("cannot resume: the checkpoint was trained with " + ", ".join(conflicts)
+                           + "; use the same settings or a new --out", path)
+
+
+def _check_resumable(cfg: BlockwiseConfig) -> None:
+    """Before any worker starts (and before ``_spawn`` clears the merged model): a resume
+    whose consensus settings differ from the checkpoint's is refused here, on rank 0's state."""
+    path = Path(cfg.train.out) / "blocks" / "consensus_rank0.pt"
+    path = path if path.is_file() else _previous(path)
+    if cfg.train.resume and path.is_file():
+        state = torch.load(path, weights_only=False)["consensus"]
+        _refuse_other_consensus(state, cfg.consensus, consensus_start(cfg), path)
+
+
 def _keep_previous(path: Path) -> None:
     if path.is_file():
         os.replace(path, _previous(path))
@@ -394,9 +412,7 @@ def _restore(trainers, duals, consensus, state_path: Path):
     if step is None:
         return
     state = torch.load(states[step], weights_only=False)
-    if conflicts := consensus.resume_conflicts(state["consensus"]):
-        raise TesseraError("cannot resume: the checkpoint was trained with " + ", ".join(conflicts)
-                           + "; use the same settings or a new --out", states[step])
+    _refuse_other_consensus(state["consensus"], consensus.cfg, consensus.start_step, states[step])
     for b, t in trainers.items():
         t.restore(blocks[b][step])
     consensus.load_state_dict(state["consensus"])
@@ -472,6 +488,7 @@ def train_blocks(cfg: BlockwiseConfig) -> Path:
     if world == 1:
         worker(0, 1, cfg, None, claim=True)
         return Path(cfg.train.out) / "gaussians.ply"
+    _check_resumable(cfg)
     with claim_output(cfg.train.out, "train", [cfg.train.scene]):
         return _spawn(cfg, world)
 

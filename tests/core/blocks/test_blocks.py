@@ -229,13 +229,15 @@ def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(s
     shutil.copy(block_1 / "checkpoint.prev.pt", block_1 / "checkpoint.pt")  # its step-60 write never happened
     steps = {b: torch.load(cut / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False)["step"] for b in (0, 1)}
     assert steps == {0: 60, 1: 40}
-    if method:
-        before = {q: q.read_bytes() for q in cut.rglob("*") if q.is_file()}
-        other = [a for a in args(cut) if a not in method] + ["--resume"]
-        r = subprocess.run(other, cwd=ROOT, capture_output=True, text=True, timeout=600)
-        assert r.returncode == 2 and "--no-consensus-averaging" in r.stderr and "Traceback" not in r.stderr, r.stderr
-        assert {q: q.read_bytes() for q in cut.rglob("*") if q.is_file() and ".lock" not in q.name} == {
-            q: b for q, b in before.items() if ".lock" not in q.name}
+    if method:  # resumed with the other method: refused, nothing changed (the finished model kept)
+        for folder, workers in ((cut, "1"), (tmp_path / "straight", "2")):  # in the worker; before spawning
+            files = lambda: {q: q.read_bytes() for q in folder.rglob("*") if q.is_file()}  # noqa: E731
+            before = files()
+            other = [a for a in args(folder) if a not in method] + ["--resume", "--workers", workers]
+            r = subprocess.run(other, cwd=ROOT, capture_output=True, text=True, timeout=600)
+            assert r.returncode == 2 and "cannot resume" in r.stderr and "--no-consensus-averaging" in r.stderr
+            assert "Traceback" not in r.stderr and "rerun with --resume" not in r.stderr, r.stderr
+            assert files() == before
     r = subprocess.run(args(cut) + ["--resume"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert (cut / "gaussians.ply").read_bytes() == (tmp_path / "straight" / "gaussians.ply").read_bytes()

@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
-from core.blocks.consensus import BlockDual, Consensus, ConsensusConfig, flat_shared, shared_width
+from core.blocks.consensus import BlockDual, Consensus, ConsensusConfig, flat_shared, resume_conflicts, shared_width
 from core.blocks.train import Plan, _copy_weights, _views_seeing
 from core.blocks.consensus import Weighting
 from core.cameras import Camera, intrinsics
@@ -70,11 +70,16 @@ def test_owner_weights_pick_the_copy_of_the_block_whose_box_holds_the_gaussian()
 
 
 def test_a_resume_names_the_consensus_settings_that_changed():
-    # a checkpoint written before the settings were saved was trained with the defaults then
-    # (ADMM, rounds every 50 steps): resuming it under today's defaults names both
-    now = Consensus(ConsensusConfig(), n_shared=2, width=4, distributed=False)
-    assert now.resume_conflicts(dict(rho=0.01, z_prev=None, history=[])) == [
+    now = ConsensusConfig()  # averaging, every 20 steps, from step 0
+    cons = Consensus(now, n_shared=2, width=4, distributed=False)
+    cons.start_step = 0
+    assert resume_conflicts(cons.state_dict(), now, 0) == []
+    admm = ConsensusConfig(averaging=False)
+    assert resume_conflicts(cons.state_dict(), admm, 500) == ["--consensus-averaging", "--consensus-start 0 (now 500)"]
+    # a checkpoint from before the settings were saved tells its method and interval by its rounds
+    rounds = lambda rho, steps: dict(rho=rho, z_prev=None, history=[dict(step=s, rho=rho) for s in steps])  # noqa: E731
+    assert resume_conflicts(rounds(0.01, [50, 100, 150]), now, 0) == [
         "--no-consensus-averaging", "--consensus-interval 50 (now 20)"]
-    assert now.resume_conflicts(now.state_dict()) == []
-    admm = Consensus(ConsensusConfig(averaging=False, start=100), n_shared=2, width=4, distributed=False)
-    assert admm.resume_conflicts(now.state_dict()) == ["--consensus-averaging", "--consensus-start -1 (now 100)"]
+    assert resume_conflicts(rounds(0.0, [20, 40, 60]), now, 0) == []
+    assert resume_conflicts(rounds(0.01, []), now, 0) == []  # no round yet: nothing carries over
+    assert resume_conflicts({**cons.state_dict(), "n_shared": 0}, admm, 500) == []  # nothing is shared
