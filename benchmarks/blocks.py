@@ -1,8 +1,9 @@
 """Blockwise training: 1 process × 2 threads against 2 processes × 1 thread (4 blocks),
 seam quality with and without consensus (averaging by owner from the start, the default:
-``p2t1``, and ``average_early``, the same settings; ADMM and averaging begun when
-densification stops, ``late``: ``admm``, ``average``, ``average_views``; ADMM from the start;
-with and without ``--own-pixels``), the single trainer on the whole scene (DOGS's baseline:
+``p2t1``, and ``average_early``, the same settings spelled out; ``average_hold``, with
+``--consensus-hold``; ADMM and averaging begun when densification stops, ``late``: ``admm``,
+``average``, ``average_views``; ADMM from the start; with and without ``--own-pixels``),
+the single trainer on the whole scene (DOGS's baseline:
 the same steps, and the blocks' total steps), and a projection to several machines.
 
     .venv/bin/python -m benchmarks.blocks [--scene DIR] [--steps N] [--single-steps N] [--seed S]
@@ -191,7 +192,7 @@ def projection(step_s: float, steps: int, rounds: int, payload: float, reduce_s:
 
 
 CONFIGS = ("p1t2", "p2t1", "nocons", "admm", "average", "average_views", "nocons_own", "average_own", "admm_own",
-           "average_early", "admm_early", "single", "single4")
+           "average_early", "average_hold", "admm_early", "single", "single4")
 
 
 def main():
@@ -229,7 +230,7 @@ def main():
 
     none = ConsensusConfig(start=10**9)
     late = dict(interval=20, start=args.steps // 2)  # rounds from the end of densification (schedule above)
-    average, admm = ConsensusConfig(averaging=True, **late), ConsensusConfig(averaging=False, **late)
+    average, admm = ConsensusConfig(averaging=True, hold=False, **late), ConsensusConfig(averaging=False, **late)
 
     configs = {
         "p1t2": ("1 process x 2 threads", blockwise(out / "p1t2", 1, 2)),
@@ -243,8 +244,10 @@ def main():
         "average_own": ("2 processes, own pixels, averaging (late)", blockwise(out / "average_own", 2, 1, average,
                                                                               True)),
         "admm_own": ("2 processes, own pixels, ADMM (late)", blockwise(out / "admm_own", 2, 1, admm, True)),
-        "average_early": ("2 processes, averaging (owner) from the start", blockwise(
-            out / "average_early", 2, 1, ConsensusConfig(interval=20, averaging=True, start=0))),
+        "average_early": ("2 processes, averaging (owner, trained) from the start", blockwise(
+            out / "average_early", 2, 1, ConsensusConfig(interval=20, averaging=True, start=0, hold=False))),
+        "average_hold": ("2 processes, averaging (owner, held) from the start", blockwise(
+            out / "average_hold", 2, 1, ConsensusConfig(interval=20, averaging=True, start=0, hold=True))),
         "admm_early": ("2 processes, ADMM from the start", blockwise(out / "admm_early", 2, 1, ConsensusConfig(
             interval=20, averaging=False, start=0))),
         "single": (f"single trainer, {args.steps} steps", TrainConfig(out=out / "single", threads=2,

@@ -9,7 +9,10 @@ then every x_k ← z; between rounds each copy follows its block's photometric g
 alone; the last step is always a round, so when training ends every copy is z, the value
 written. ``weighting``: w_k = 1 for the block whose own box holds the Gaussian and 0 for the
 others (owner, the default: the others follow it), or how many of block k's photos see it
-(views), or 1 (equal).
+(views), or 1 (equal). ``hold`` (owner only): a block leaves the copies other blocks own as
+the last round set them, from the first round's step (with start 0: at their initial values
+until the first round, at step ``interval``); each shared Gaussian is then trained by its
+owner alone and seen by the others at most interval − 1 steps late.
 
 ADMM (``--no-consensus-averaging``; from the end of densification), with scaled duals u_k
 and penalty ρ:
@@ -19,28 +22,28 @@ and penalty ρ:
     ρ by residual balancing: primal r = ‖x − z‖, dual s = ρ‖z − z_prev‖; if r > μ s then
     ρ ← τ ρ, u ← u / τ; if s > μ r then ρ ← ρ / τ, u ← τ u.
 
-Measured (this 2-core machine; held-out PSNR against no consensus, seam views in
-brackets). When consensus starts matters most. Begun when densification stops (the default
-until 2026-12-22; the benchmark densifies for half the steps), every block has long fitted
-its own copies; handed the owner's values then, a block bends its own Gaussians to make up
-for them in its photos. On the 200-photo datagen town (oblique photos: every block's
-photos show its neighbours' boxes; 1000 steps, 4 blocks on 2 workers, 2026-12-18) every
-late consensus cost quality: none 28.69 dB, ADMM 28.32, averaging by views 27.40, by owner
-26.84; in that last run the loss sat in one block's box, and that block's part alone,
-swapped into the no-consensus merge, took it to 26.78 dB. Averaging by owner from the
-start (2026-12-22) sets the copies to one value every 20 steps while the blocks densify
-around them: town seeds 0–2 28.66, 28.05, 28.20 dB against none 28.69, 27.97, 28.54 (−0.10
-dB on average; ADMM late 28.32, 28.43, 28.15, the same mean); benchmarks.blocks' strip
-(600 steps) seeds 0–2 34.18, 34.20, 34.20 dB (34.30, 34.07, 33.99) against none 33.82,
-33.99, 33.68 (33.70, 33.89, 33.78). ADMM from the start, seed 0: strip 33.85 (33.60), town
-27.15. Late, on the strip (2026-12-18), residual balancing raised ρ a thousandfold (0.01 →
-10.24) because Adam's decaying steps could not close the copies' gap (primal residual 25 →
-6): the penalty (2.5 at the first round, 108 at step 500, against a photometric loss near
-0.03) outweighs the photometric loss of the shared Gaussians (ADMM −0.06 to −0.12 dB).
-``--own-pixels`` (a block's loss reads only the pixels that show its own box) costs the
-town 0.53 dB against whole photos. All these runs train without opacity resets (the
-benchmark's schedule; with resets, which are not measured here, every block resets at the
-same step).
+Measured (this 2-core machine; held-out PSNR; ``benchmarks.blocks``). Begun when
+densification stops (the default until 2026-12-22), every block has long fitted its own
+copies, and handed the owner's values it bends its own Gaussians to make up for them: on
+the 200-photo datagen town (1000 steps, 4 blocks on 2 workers, 2026-12-18) none 28.69 dB,
+ADMM late 28.32, averaging late by views 27.40, by owner 26.84. From the start (2026-12-22
+and 23), strip (600 steps) seeds 0–2, seams in brackets: none 33.82 (33.70), 33.99 (33.89),
+33.68 (33.78); averaging by owner (default) 34.18 (34.30), 34.20 (34.07), 34.20 (33.99);
+held 33.94 (33.97), 33.90 (33.92), 33.77 (33.78); ADMM late 33.76, 33.87, 33.61. Town seeds
+0–5: none 28.69, 27.97, 28.54, 27.89, 28.90, 24.92 (mean 27.82); averaging (default)
+28.66, 28.05, 28.20, 25.15, 27.96, 25.29 (27.22); held 28.49, 27.43, 27.78, 28.14, 28.05,
+26.34 (27.71); ADMM late 28.32, 28.43, 28.15, 27.29, 28.48, 26.54 (27.87). About one town run
+in six collapses by ~3 dB, without consensus too (seed 5); on seeds 0–4, 12 of the 15
+differences to none are losses: consensus costs the oblique town, ADMM late least. A likely
+reason (untested): a follower handed the owner's values for the initial points in the
+overlap lacks the owner's densified Gaussians around them, sees an incomplete neighbour in
+its oblique photos and fills it in with Gaussians of its own, some in its own box.
+Late, on the strip, residual balancing raised ρ a thousandfold (0.01 → 10.24) because
+Adam's decaying steps could not close the copies' gap: the penalty (108 at step 500,
+against a photometric loss near 0.03) outweighs the photometric loss of the shared
+Gaussians. ``--own-pixels`` (a block's loss reads only the pixels that show its own box)
+costs the town 0.53 dB against whole photos. All these runs train without opacity resets
+(the benchmark's schedule; with resets every block resets at the same step).
 
 The global step is one all-reduce of [S, P] sums and [S] counts over ``torch.distributed``
 (gloo on CPU, nccl on GPU); with one process the same code runs without it.
@@ -67,33 +70,43 @@ class Weighting(Choice):
     EQUAL = "equal"
 
 
-RESUME_KEYS = ("averaging", "interval", "weighting")  # a resumed run keeps these and its first round
+RESUME_KEYS = ("averaging", "interval", "weighting", "hold")  # a resumed run keeps these and its first round
+
+
+def _saved_settings(state: dict) -> dict:
+    """The consensus settings (``RESUME_KEYS`` and ``start``) a checkpoint's consensus state
+    was trained with, as far as it tells them. One from before the settings were saved tells
+    its method and interval by its rounds (ADMM's have ρ > 0) and held nothing; ``hold`` came
+    later still (a saved config without it held nothing); one with no rounds tells nothing."""
+    if "config" in state:
+        saved = {k: state["config"][k] for k in RESUME_KEYS if k != "hold"}
+        saved["hold"] = state["config"].get("hold", False)
+        if state.get("start_step") is not None:
+            saved["start"] = state["start_step"]
+        return saved
+    steps = [h["step"] for h in state.get("history", [])]
+    saved = {} if not steps else dict(averaging=all(h["rho"] == 0.0 for h in state["history"]), hold=False)
+    if len(steps) >= 2:
+        saved["interval"] = steps[1] - steps[0]
+    return saved
 
 
 def resume_conflicts(state: dict, cfg: "ConsensusConfig", start_step: int) -> list[str]:
     """The consensus settings a checkpoint's consensus ``state`` was trained with that differ
-    from ``cfg`` (and ``start_step``, the first round's step), as options. A state from before
-    the settings were saved tells its method and interval by its rounds (ADMM's have ρ > 0);
-    one with no rounds carries nothing over, and a plan without shared Gaussians has none."""
+    from ``cfg`` (and ``start_step``, the first round's step), as options; none where the plan
+    shares no Gaussians. ``hold`` is compared where the checkpoint averaged by owner (elsewhere
+    it acted on nothing)."""
     if state.get("n_shared") == 0:
         return []
-    now = to_jsonable(cfg)
-    if "config" in state:
-        saved = {k: state["config"][k] for k in RESUME_KEYS}
-        if state.get("start_step") is not None:
-            saved["start"] = state["start_step"]
-    else:
-        steps = [h["step"] for h in state.get("history", [])]
-        saved = {} if not steps else dict(averaging=all(h["rho"] == 0.0 for h in state["history"]))
-        if len(steps) >= 2:
-            saved["interval"] = steps[1] - steps[0]
-    now = {**now, "start": start_step}
+    now, saved = {**to_jsonable(cfg), "start": start_step}, _saved_settings(state)
+    if "hold" in saved and not (saved["averaging"] and saved.get("weighting", "owner") == Weighting.OWNER.value):
+        del saved["hold"]
     out = []
     for k, was in saved.items():
         if was == now[k]:
             continue
-        if k == "averaging":
-            out.append("--consensus-averaging" if was else "--no-consensus-averaging")
+        if k in ("averaging", "hold"):
+            out.append(f"--consensus-{k}" if was else f"--no-consensus-{k}")
         else:
             out.append(f"--consensus-{k} {was} (now {now[k]})")
     return out
@@ -112,10 +125,14 @@ class ConsensusConfig:
     balance_tau: float = field(2.0, "factor by which ρ changes", gt=1)
     averaging: bool = field(True, "each round sets every copy to z, the weighted mean of the copies (no "
                             "penalty, no duals); --no-consensus-averaging: ADMM's penalty, from the end of "
-                            "densification (see the module's measurements)")
+                            "densification, which lost least on an oblique aerial town (see the module's "
+                            "measurements)")
     weighting: Weighting = field(Weighting.OWNER, "averaging: the weight of each block's copy in z. owner: the "
                                  "copy of the block whose own box holds the Gaussian (the others follow it); "
                                  "views: how many of the block's photos see it; equal: the plain mean")
+    hold: bool = field(False, "averaging by owner: a block leaves the copies other blocks own as the last round "
+                       "set them, from the first round's step (the default: it trains them and each round resets "
+                       "them; see the module's measurements)")
     lr_decay: float = field(1.0, "from the consensus start on, every lr shrinks to this fraction by the end (1: "
                             "kept; a shrink to 0.3 from the end of densification cost 1.1 dB held out on "
                             "benchmarks.blocks' strip)", gt=0, le=1)
@@ -172,12 +189,13 @@ class BlockDual:
 class Consensus:
     """Global step over the blocks of this process; ``all_reduce`` joins the other processes."""
 
-    def __init__(self, cfg: ConsensusConfig, n_shared: int, width: int, distributed: bool):
+    def __init__(self, cfg: ConsensusConfig, n_shared: int, width: int, distributed: bool,
+                 start_step: int | None = None):
         self.cfg, self.n_shared, self.width, self.distributed = cfg, n_shared, width, distributed
         self.rho = cfg.rho
         self.z_prev: torch.Tensor | None = None  # [S, P] global consensus of the previous round
         self.history: list[dict] = []
-        self.start_step: int | None = None  # the first round's step, as the trainer resolves it (saved)
+        self.start_step = start_step  # the first round's step, as the trainer resolves it (saved)
 
     def _reduce(self, *tensors):
         if self.distributed:

@@ -3,10 +3,12 @@
 The scene is split into K overlapping blocks (``partition``); Gaussians initialised from
 points inside two or more enlarged boxes are *shared*: every block containing them holds
 a copy, frozen against densification, made one value by ``consensus`` (by default the
-owner block's value, every 20 steps from the start; or ADMM). Blocks are dealt
-round-robin to N worker processes (spawned here for one machine; under ``torchrun`` the
-same ``worker`` runs in each launched process). At the end each block is cropped to its original box, shared Gaussians are
-taken from the consensus z, and one ``gaussians.ply`` is written and evaluated.
+owner block's value every 20 steps from the start; ``--consensus-hold``: the other blocks
+leave their copies as it set them; or ADMM). Blocks are dealt round-robin to N worker processes (spawned here
+for one machine; under ``torchrun`` the same ``worker`` runs in each launched process, and
+every launcher must be given the same command). At the end each block is cropped to its
+original box, shared Gaussians are taken from the consensus z, and one ``gaussians.ply`` is
+written and evaluated.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import contextlib
 import dataclasses
 import json
 import os
+import re
 import socket
 from dataclasses import dataclass
 from datetime import timedelta
@@ -24,7 +27,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from ..config import validate
+from ..config import to_jsonable, validate
 from ..errors import Interrupted, TesseraError
 from ..interrupt import stop_requests
 from ..launch import peers_reported, torchrun
@@ -109,6 +112,22 @@ def _dual(trainer: Trainer, dual: BlockDual | None) -> BlockDual:
     return dual
 
 
+def _held_rows(cfg: BlockwiseConfig, plan: Plan, b: int, duals: dict[int, BlockDual]):
+    """With ``hold`` (averaging by owner): step -> the rows of block ``b``'s copies that
+    another block owns, from the first round's step on (None: no rows held)."""
+    c = cfg.consensus
+    if not (c.hold and c.averaging and Weighting(c.weighting) is Weighting.OWNER and plan.n_shared > 0):
+        return None
+    owner = torch.from_numpy(plan.owner_of_shared)
+    start = consensus_start(cfg)
+
+    def rows(step: int) -> torch.Tensor | None:
+        d = duals[b]
+        o = owner[d.ids]
+        return d.rows[(o >= 0) & (o != b)] if step >= start else None
+    return rows
+
+
 def consensus_start(cfg: BlockwiseConfig) -> int:
     """The first consensus step: ``--consensus-start``, or by the method (averaging from the
     first steps; ADMM when densification stops, as the trainer clamps it to the run)."""
@@ -125,8 +144,40 @@ def worker(rank: int, world: int, cfg: BlockwiseConfig, init_method: str | None,
         if distributed:
             dist.init_process_group("gloo", rank=rank, world_size=world, init_method=init_method,
                                     timeout=timedelta(seconds=cfg.timeout_s))
+            _refuse_other_commands(cfg)
         with _claimed(cfg, rank, distributed, claim):
             _work(rank, world, cfg, distributed)
+
+
+PER_MACHINE = ("scene", "out", "init", "threads", "workers", "progress_json", "progress_every")  # may differ
+
+
+def _options(settings: dict, prefix: str = "") -> dict[str, object]:
+    """``to_jsonable(BlockwiseConfig)`` flattened to its command-line options (``train.densify.
+    refine_stop`` -> ``--densify-refine-stop``), less ``PER_MACHINE``."""
+    out = {}
+    for k, v in settings.items():
+        if isinstance(v, dict):
+            out.update(_options(v, "" if k == "train" and not prefix else f"{prefix}{k}-"))
+        elif k not in PER_MACHINE:
+            out["--" + (prefix + k).replace("_", "-")] = v
+    return out
+
+
+def _refuse_other_commands(cfg: BlockwiseConfig) -> None:
+    """Every rank (torchrun: every launcher) must run the same settings, or the ranks would
+    wait for each other at different collectives: refused on every rank, naming them. Paths,
+    threads and progress output may differ by machine."""
+    mine = _options(to_jsonable(cfg))
+    every = [None] * dist.get_world_size()
+    dist.all_gather_object(every, mine)
+    differ = sorted({k for e in every for k in {*e, *mine} if e.get(k) != mine.get(k)})
+    if differ:
+        dist.destroy_process_group()
+        shown = "; ".join(f"{k} " + ", ".join(f"{e.get(k)} on rank {r}" for r, e in enumerate(every))
+                          for k in differ[:3])
+        raise TesseraError(f"the ranks were given different settings ({shown}); start every launcher with the "
+                           "same command", cfg.train.out)
 
 
 def _resume_hint(cfg: BlockwiseConfig, rank: int) -> str:
@@ -170,6 +221,10 @@ def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> Non
     scene = read_scene(cfg.train.scene)
     train_frames, test_frames = split_train_test(scene, cfg.train.test_every)
     plan = make_plan(cfg, scene, train_frames)
+    if cfg.train.resume:
+        _refuse_other_world(cfg, world)
+    elif rank == 0:
+        _remove_other_ranks(cfg, world)
     mine = [b for b in range(len(plan.blocks)) if b % world == rank]
     duals: dict[int, BlockDual] = {}
     consensus: Consensus | None = None
@@ -177,13 +232,13 @@ def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> Non
     def hooks(b: int) -> TrainHooks:  # the penalty reads this block's dual and ρ at each step
         decay_from = consensus_start(cfg) if plan.n_shared > 0 else None
         return TrainHooks(extra_loss=lambda params: duals[b].penalty(params, consensus.rho),
-                          decay_from=decay_from, decay_to=cfg.consensus.lr_decay)
+                          decay_from=decay_from, decay_to=cfg.consensus.lr_decay,
+                          held_rows=_held_rows(cfg, plan, b, duals))
 
     trainers = {b: block_trainer(cfg, scene, train_frames, plan, b, hooks(b)) for b in mine}
     duals.update({b: _dual(t, None) for b, t in trainers.items()})
     width = shared_width(next(iter(trainers.values())).params)
-    consensus = Consensus(cfg.consensus, plan.n_shared, width, distributed)
-    consensus.start_step = consensus_start(cfg)
+    consensus = Consensus(cfg.consensus, plan.n_shared, width, distributed, consensus_start(cfg))
     agreement = (PoseAgreement([blk.cameras for blk in plan.blocks], trainers, len(train_frames), distributed)
                  if cfg.train.refine_poses else None)
     state_path = Path(cfg.train.out) / "blocks" / f"consensus_rank{rank}.pt"
@@ -351,9 +406,39 @@ def _refuse_other_consensus(state: dict, cfg: ConsensusConfig, start_step: int, 
                            + "; use the same settings or a new --out", path)
 
 
-def _check_resumable(cfg: BlockwiseConfig) -> None:
+def _ranks_with_state(cfg: BlockwiseConfig) -> set[int]:
+    """The ranks whose consensus state (``consensus_rank{r}[.prev].pt``) is in the output."""
+    found = (re.fullmatch(r"consensus_rank(\d+)(\.prev)?\.pt", p.name)
+             for p in (Path(cfg.train.out) / "blocks").glob("consensus_rank*.pt"))
+    return {int(m.group(1)) for m in found if m}
+
+
+def _refuse_other_world(cfg: BlockwiseConfig, world: int) -> None:
+    """Each rank keeps its own blocks' (b ≡ rank mod world) checkpoints and consensus state:
+    a resume needs as many workers as wrote them (a fresh run removes other ranks' states)."""
+    wrote = _ranks_with_state(cfg)
+    if wrote and max(wrote) + 1 != world:
+        n = max(wrote) + 1
+        how = f"{n} processes in all" if torchrun() else f"--workers {n}"
+        raise TesseraError(f"cannot resume: the checkpoints were written by {n} worker(s), this run has {world}; "
+                           f"resume with {how}", Path(cfg.train.out))
+
+
+def _remove_other_ranks(cfg: BlockwiseConfig, world: int) -> None:
+    """A fresh run (rank 0): consensus states of ranks it does not have, left by an earlier
+    run with more workers, would make its own resume look like another run's."""
+    for r in _ranks_with_state(cfg) - set(range(world)):
+        path = Path(cfg.train.out) / "blocks" / f"consensus_rank{r}.pt"
+        path.unlink(missing_ok=True)
+        _previous(path).unlink(missing_ok=True)
+
+
+def _check_resumable(cfg: BlockwiseConfig, world: int) -> None:
     """Before any worker starts (and before ``_spawn`` clears the merged model): a resume
-    whose consensus settings differ from the checkpoint's is refused here, on rank 0's state."""
+    with another number of workers, or whose consensus settings differ from the checkpoint's
+    (rank 0's state), is refused here."""
+    if cfg.train.resume:
+        _refuse_other_world(cfg, world)
     path = Path(cfg.train.out) / "blocks" / "consensus_rank0.pt"
     path = path if path.is_file() else _previous(path)
     if cfg.train.resume and path.is_file():
@@ -488,7 +573,7 @@ def train_blocks(cfg: BlockwiseConfig) -> Path:
     if world == 1:
         worker(0, 1, cfg, None, claim=True)
         return Path(cfg.train.out) / "gaussians.ply"
-    _check_resumable(cfg)
+    _check_resumable(cfg, world)
     with claim_output(cfg.train.out, "train", [cfg.train.scene]):
         return _spawn(cfg, world)
 

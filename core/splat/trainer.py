@@ -106,6 +106,7 @@ class TrainHooks:
     extra_loss: Callable[[dict], torch.Tensor] | None = None  # params -> scalar added to the loss
     decay_from: int | None = None  # from this step every lr decays exponentially ...
     decay_to: float = 0.1  # ... to this fraction of itself by the last step
+    held_rows: Callable[[int], torch.Tensor | None] | None = None  # step -> rows Adam must leave as they are
 
 
 @dataclass
@@ -315,8 +316,7 @@ class Trainer:
         self.strategy.pre_backward(out)
         loss = self.loss(out.rgb, target, s, view.mask)
         loss.backward()
-        for opt in self.optimizers.values():
-            opt.step()
+        self._adam_step(s)
         if self.poses is not None:
             self._pose_update(index, view, out, s, target)
         self.step_count = s + 1
@@ -331,6 +331,17 @@ class Trainer:
                          len(self.params["means"]), **refined, seconds=time.perf_counter() - t0)
         self.log.append(rec)
         return rec
+
+    @torch.no_grad()
+    def _adam_step(self, step: int) -> None:
+        """Adam on the Gaussians, leaving the rows ``hooks.held_rows(step)`` names as they were
+        (their values come from outside: blockwise consensus)."""
+        held = self.hooks.held_rows(step) if self.hooks.held_rows is not None else None
+        kept = None if held is None else {n: p[held].clone() for n, p in self.params.items()}
+        for opt in self.optimizers.values():
+            opt.step()
+        for n, value in (kept or {}).items():
+            self.params[n][held] = value
 
     def _pose_update(self, index: int, view: View, out, step: int, target: torch.Tensor) -> None:
         if self.pose_solver is PoseSolver.DIRECT:

@@ -28,14 +28,16 @@ def torchrun(nnodes: int, nproc: int, port: int, args: list[str], new_session: b
                             start_new_session=new_session)
 
 
-def ranks(args: list[str], world: int) -> list[subprocess.Popen]:
-    """The processes torchrun would start, without it: same command, env:// variables."""
+def ranks(args: list[str], world: int, per_rank: dict[int, list[str]] | None = None) -> list[subprocess.Popen]:
+    """The processes torchrun would start, without it: same command (``per_rank``: a rank's
+    own command in its place, as launchers given different ones), env:// variables."""
     port = free_port()
     procs = []
     for rank in range(world):
         env = dict(os.environ, RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
                    MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
-        procs.append(subprocess.Popen([sys.executable, "-m", "core", *args], cwd=ROOT, env=env,
+        cmd = (per_rank or {}).get(rank, args)
+        procs.append(subprocess.Popen([sys.executable, "-m", "core", *cmd], cwd=ROOT, env=env,
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     return procs
 

@@ -24,6 +24,7 @@ from core.splat.evaluate import EvalConfig, evaluate_file
 from core.splat.strategy import DensifyConfig
 from core.splat.trainer import TrainConfig, train
 from tests.conftest import ROOT
+from tests.helpers.launch import ranks
 from tests.helpers.scenes import look_at, ring_cameras
 from tests.helpers.splat_scene import make_scene
 
@@ -136,6 +137,32 @@ def test_two_workers_gloo_averaging_leaves_one_value_per_shared_gaussian(scene, 
     assert single.step_count == 240
 
 
+@pytest.mark.parametrize("hold", [True, False], ids=["held", "trained"])
+def test_between_rounds_a_block_leaves_the_copies_its_neighbour_owns(scene, tmp_path, hold):
+    # averaging by owner, held (the default): 5 steps after the round at step 20 (and after
+    # densification moved the rows) a block's copies of its neighbour's Gaussians are still
+    # what the round set them to, its own copies have trained on; --no-consensus-hold trains both
+    from core.blocks.consensus import flat_shared
+
+    cfg = config(scene, tmp_path, steps=30, blocks=2, checkpoint_every=25,
+                 consensus=ConsensusConfig(interval=20, hold=hold))
+    train_blocks(cfg)
+    sc = read_scene(scene)
+    plan = make_plan(cfg, sc, split_train_test(sc, cfg.train.test_every)[0])
+    state = torch.load(tmp_path / "blocks" / "consensus_rank0.prev.pt", weights_only=False)
+    assert state["step"] == 25 and state["consensus"]["history"][-1]["step"] == 20
+    for b in range(2):
+        block = torch.load(tmp_path / "blocks" / f"block_{b}" / "checkpoint.prev.pt", weights_only=False)
+        rows = torch.nonzero(block["tags"] >= 0).squeeze(1)
+        owner = torch.from_numpy(plan.owner_of_shared)[block["tags"][rows]]
+        others, own = (owner >= 0) & (owner != b), owner == b
+        assert block["step"] == 25 and others.sum() > 10 and own.sum() > 10
+        assert len(block["tags"]) != len(plan.blocks[b].points)  # densification changed the rows
+        x, z = flat_shared(block["params"], rows), state["duals"][b]["z"]
+        assert torch.equal(x[others], z[others]) == hold
+        assert not torch.equal(x[own], z[own])
+
+
 def test_two_workers_gloo_admm_pulls_the_copies_together(scene, tmp_path):
     # ADMM's penalty (--no-consensus-averaging) from the end of densification, with shrinking
     # local steps (its convergence condition; off by default, it costs PSNR): the two workers'
@@ -213,11 +240,12 @@ def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(s
     """A machine lost while writing step N leaves some block files at N and others at the
     step before: --resume takes the newest step every file holds (the previous versions are
     kept) and ends with the uninterrupted run's PLY. With ADMM (rounds from step 40) the
-    resume restarts mid-consensus (duals, ρ, z); a resume with the other method is refused."""
+    resume restarts mid-consensus (duals, ρ, z); a resume with the other method (on one
+    launcher, or on one of two torchrun ranks) or another number of workers is refused."""
     import shutil
 
     args = lambda out: [sys.executable, "-m", "core", "train", "--scene", str(scene), "--out", str(out),  # noqa: E731
-                        "--steps", "60", "--blocks", "2", "--workers", "1", "--sh-degree", "1",
+                        "--steps", "60", "--blocks", "2", "--workers", "2", "--sh-degree", "1",
                         "--checkpoint-every", "20", "--densify-refine-stop", "40", "--consensus-interval", "10",
                         *method]
     straight = subprocess.run(args(tmp_path / "straight"), cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -229,15 +257,29 @@ def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(s
     shutil.copy(block_1 / "checkpoint.prev.pt", block_1 / "checkpoint.pt")  # its step-60 write never happened
     steps = {b: torch.load(cut / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False)["step"] for b in (0, 1)}
     assert steps == {0: 60, 1: 40}
-    if method:  # resumed with the other method: refused, nothing changed (the finished model kept)
-        for folder, workers in ((cut, "1"), (tmp_path / "straight", "2")):  # in the worker; before spawning
-            files = lambda: {q: q.read_bytes() for q in folder.rglob("*") if q.is_file()}  # noqa: E731
-            before = files()
-            other = [a for a in args(folder) if a not in method] + ["--resume", "--workers", workers]
-            r = subprocess.run(other, cwd=ROOT, capture_output=True, text=True, timeout=600)
-            assert r.returncode == 2 and "cannot resume" in r.stderr and "--no-consensus-averaging" in r.stderr
-            assert "Traceback" not in r.stderr and "rerun with --resume" not in r.stderr, r.stderr
-            assert files() == before
+    if method:  # a resume under other settings is refused, nothing changed (the finished model kept)
+        folder = tmp_path / "straight"
+        files = lambda: {q: q.read_bytes() for q in folder.rglob("*") if q.is_file()}  # noqa: E731
+        before = files()
+        other = [a for a in args(folder) if a not in method] + ["--resume"]
+        r = subprocess.run(other, cwd=ROOT, capture_output=True, text=True, timeout=600)  # before spawning
+        assert r.returncode == 2 and "cannot resume" in r.stderr and "--no-consensus-averaging" in r.stderr
+        assert "Traceback" not in r.stderr and "rerun with --resume" not in r.stderr, r.stderr
+        r = subprocess.run(args(folder) + ["--resume", "--workers", "1"], cwd=ROOT, capture_output=True, text=True,
+                           timeout=600)  # each worker kept its own blocks' state
+        assert r.returncode == 2 and "written by 2 worker(s)" in r.stderr and "--workers 2" in r.stderr, r.stderr
+        # torchrun: the same changed command on every launcher is refused in the workers ...
+        same = args(folder)[3:] + ["--resume"]
+        del same[same.index("--workers"):same.index("--workers") + 2]
+        changed = [a for a in same if a not in method]
+        for per_rank, says in (({0: changed, 1: changed}, "cannot resume"),  # ... and different commands
+                               ({0: changed}, "--consensus-averaging True on rank 0, False on rank 1")):
+            procs = ranks(same, 2, per_rank=per_rank)
+            errs = [p.communicate(timeout=600)[1] for p in procs]
+            assert [p.returncode for p in procs] == [2, 2], errs
+            for err in errs:
+                assert says in err and "lost contact" not in err and "Traceback" not in err, err
+        assert files() == before
     r = subprocess.run(args(cut) + ["--resume"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert (cut / "gaussians.ply").read_bytes() == (tmp_path / "straight" / "gaussians.ply").read_bytes()

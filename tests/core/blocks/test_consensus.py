@@ -7,7 +7,7 @@ import numpy as np
 import torch
 
 from core.blocks.consensus import BlockDual, Consensus, ConsensusConfig, flat_shared, resume_conflicts, shared_width
-from core.blocks.train import Plan, _copy_weights, _views_seeing
+from core.blocks.train import Plan, _copy_weights, _held_rows, _views_seeing
 from core.blocks.consensus import Weighting
 from core.cameras import Camera, intrinsics
 from tests.helpers.scenes import look_at
@@ -69,10 +69,22 @@ def test_owner_weights_pick_the_copy_of_the_block_whose_box_holds_the_gaussian()
     assert _copy_weights(Weighting.EQUAL, plan, 0, None, dual) is None
 
 
+def test_a_block_holds_the_copies_other_blocks_own_from_the_first_round():
+    # shared ids 0..3 owned by blocks 1, 0, none, 1; block 0 holds ids 0, 2, 3 at rows 5, 6, 7
+    plan = Plan(None, [], np.zeros(0, int), 4, np.array([1, 0, -1, 1]))
+    duals = {0: BlockDual(torch.tensor([5, 6, 7]), torch.tensor([0, 2, 3]))}
+    cfg = lambda **kw: SimpleNamespace(consensus=ConsensusConfig(start=5, **{"hold": True, **kw}))  # noqa: E731
+    rows = _held_rows(cfg(), plan, 0, duals)
+    assert rows(4) is None and rows(5).tolist() == [5, 7]  # id 2 has no owner: averaged, trained
+    duals[0].rows = torch.tensor([9, 12, 20])  # densification moved them
+    assert rows(6).tolist() == [9, 20]
+    for other in (dict(hold=False), dict(weighting=Weighting.VIEWS), dict(averaging=False)):
+        assert _held_rows(cfg(**other), plan, 0, duals) is None
+
+
 def test_a_resume_names_the_consensus_settings_that_changed():
-    now = ConsensusConfig()  # averaging, every 20 steps, from step 0
-    cons = Consensus(now, n_shared=2, width=4, distributed=False)
-    cons.start_step = 0
+    now = ConsensusConfig()  # averaging by owner, every 20 steps, from step 0
+    cons = Consensus(now, n_shared=2, width=4, distributed=False, start_step=0)
     assert resume_conflicts(cons.state_dict(), now, 0) == []
     admm = ConsensusConfig(averaging=False)
     assert resume_conflicts(cons.state_dict(), admm, 500) == ["--consensus-averaging", "--consensus-start 0 (now 500)"]
@@ -80,6 +92,20 @@ def test_a_resume_names_the_consensus_settings_that_changed():
     rounds = lambda rho, steps: dict(rho=rho, z_prev=None, history=[dict(step=s, rho=rho) for s in steps])  # noqa: E731
     assert resume_conflicts(rounds(0.01, [50, 100, 150]), now, 0) == [
         "--no-consensus-averaging", "--consensus-interval 50 (now 20)"]
+    held = ConsensusConfig(hold=True)
     assert resume_conflicts(rounds(0.0, [20, 40, 60]), now, 0) == []
+    assert resume_conflicts(rounds(0.0, [20, 40, 60]), held, 0) == ["--no-consensus-hold"]  # trained, not held
+    # hold came after the settings were saved: a saved config without it held nothing
+    unheld = cons.state_dict()
+    unheld["config"] = {k: v for k, v in unheld["config"].items() if k != "hold"}
+    assert resume_conflicts(unheld, now, 0) == []
+    assert resume_conflicts(unheld, held, 0) == ["--no-consensus-hold"]
+    saved_held = Consensus(held, n_shared=2, width=4, distributed=False, start_step=0).state_dict()
+    assert resume_conflicts(saved_held, now, 0) == ["--consensus-hold"]
+    views = ConsensusConfig(weighting=Weighting.VIEWS)  # every change named at once
+    assert resume_conflicts(saved_held, views, 0) == ["--consensus-weighting owner (now views)", "--consensus-hold"]
+    saved_views = Consensus(ConsensusConfig(weighting=Weighting.VIEWS, hold=True), n_shared=2, width=4,
+                            distributed=False, start_step=0).state_dict()
+    assert resume_conflicts(saved_views, views, 0) == []  # hold acts on averaging by owner only
     assert resume_conflicts(rounds(0.01, []), now, 0) == []  # no round yet: nothing carries over
     assert resume_conflicts({**cons.state_dict(), "n_shared": 0}, admm, 500) == []  # nothing is shared

@@ -12,7 +12,7 @@ import torch
 from core.io.ply import read_ply
 from core.splat.evaluate import EvalConfig, background_haze, evaluate_file
 from core.splat.strategy import DefaultStrategy, DensifyConfig
-from core.splat.trainer import TrainConfig, Trainer, train
+from core.splat.trainer import TrainConfig, Trainer, TrainHooks, train
 from tests.conftest import ROOT
 from tests.helpers.splat_scene import make_scene
 
@@ -279,3 +279,23 @@ def test_snapshots_are_the_model_at_their_step_and_their_clock_survives_a_resume
     train(config(scene, tmp_path, steps=20, snapshot_every=20))  # a fresh, shorter run: nothing of the last one
     assert [t["step"] for t in read_times(tmp_path)] == [20]
     assert sorted(p.name for p in (tmp_path / "snapshots").glob("*.ply")) == ["step_000020.ply"]
+
+
+def test_held_rows_keep_their_values_while_the_rest_train(scene, tmp_path):
+    """Blockwise consensus holds another block's copies: Adam leaves those rows as they were."""
+    held = torch.tensor([0, 5, 9])
+    hooks = TrainHooks(held_rows=lambda step: held if step >= 3 else None)
+    cfg = config(scene, tmp_path, steps=10, sh_every=1, densify=DensifyConfig(refine_start=10**6, reset_every=10**6))
+    trainer = Trainer(cfg, hooks=hooks)
+    start = {n: p.detach().clone() for n, p in trainer.params.items()}
+    for _ in range(3):
+        trainer.step()
+    at3 = {n: p.detach().clone() for n, p in trainer.params.items()}
+    for _ in range(5):
+        trainer.step()
+    free = torch.ones(len(at3["means"]), dtype=torch.bool)
+    free[held] = False
+    for n, p in trainer.params.items():
+        assert not torch.equal(at3[n][held], start[n][held]), n  # trained before step 3 ...
+        assert torch.equal(p.detach()[held], at3[n][held]), n  # ... held after
+        assert not torch.equal(p.detach()[free], at3[n][free]), n
