@@ -4,11 +4,11 @@ The scene is split into K overlapping blocks (``partition``); Gaussians initiali
 points inside two or more enlarged boxes are *shared*: every block containing them holds
 a copy, frozen against densification, made one value by ``consensus`` (by default the
 owner block's value every 20 steps from the start; ``--consensus-hold``: the other blocks
-leave their copies as it set them; or ADMM). Blocks are dealt round-robin to N worker processes (spawned here
-for one machine; under ``torchrun`` the same ``worker`` runs in each launched process, and
-every launcher must be given the same command). At the end each block is cropped to its
-original box, shared Gaussians are taken from the consensus z, and one ``gaussians.ply`` is
-written and evaluated.
+leave their copies as it set them; or ADMM). Blocks are dealt round-robin to N worker
+processes (spawned here for one machine; under ``torchrun`` the same ``worker`` runs in each
+launched process, and every launcher must be given the same command). At the end each block
+is cropped to its original box, shared Gaussians are taken from the consensus z, and one
+``gaussians.ply`` is written and evaluated.
 """
 
 from __future__ import annotations
@@ -114,17 +114,19 @@ def _dual(trainer: Trainer, dual: BlockDual | None) -> BlockDual:
 
 def _held_rows(cfg: BlockwiseConfig, plan: Plan, b: int, duals: dict[int, BlockDual]):
     """With ``hold`` (averaging by owner): step -> the rows of block ``b``'s copies that
-    another block owns, from the first round's step on (None: no rows held)."""
+    another block owns (weight 0 in z), from the first round's step on (None: no rows held).
+    The shared ids keep their order (``_dual``), so which copies are held is found once."""
     c = cfg.consensus
     if not (c.hold and c.averaging and Weighting(c.weighting) is Weighting.OWNER and plan.n_shared > 0):
         return None
-    owner = torch.from_numpy(plan.owner_of_shared)
-    start = consensus_start(cfg)
+    start, held = consensus_start(cfg), []
 
     def rows(step: int) -> torch.Tensor | None:
-        d = duals[b]
-        o = owner[d.ids]
-        return d.rows[(o >= 0) & (o != b)] if step >= start else None
+        if step < start:
+            return None
+        if not held:
+            held.append(_copy_weights(Weighting.OWNER, plan, b, None, duals[b]) == 0)
+        return duals[b].rows[held[0]]
     return rows
 
 
@@ -437,11 +439,12 @@ def _check_resumable(cfg: BlockwiseConfig, world: int) -> None:
     """Before any worker starts (and before ``_spawn`` clears the merged model): a resume
     with another number of workers, or whose consensus settings differ from the checkpoint's
     (rank 0's state), is refused here."""
-    if cfg.train.resume:
-        _refuse_other_world(cfg, world)
+    if not cfg.train.resume:
+        return
+    _refuse_other_world(cfg, world)
     path = Path(cfg.train.out) / "blocks" / "consensus_rank0.pt"
     path = path if path.is_file() else _previous(path)
-    if cfg.train.resume and path.is_file():
+    if path.is_file():
         state = torch.load(path, weights_only=False)["consensus"]
         _refuse_other_consensus(state, cfg.consensus, consensus_start(cfg), path)
 
