@@ -1,8 +1,9 @@
 """Blockwise training: 1 process × 2 threads against 2 processes × 1 thread (4 blocks),
-seam quality with and without consensus (averaging by owner from the start, the default:
-``p2t1``, and ``average_early``, the same settings spelled out; ``average_hold``, with
-``--consensus-hold``; ADMM and averaging begun when densification stops, ``late``: ``admm``,
-``average``, ``average_views``; ADMM from the start; with and without ``--own-pixels``),
+seam quality with and without consensus (the default, a halo: ``p2t1``, and ``halo``, the
+same settings spelled out; averaging by owner from the start, ``average_early``, and with
+``--consensus-hold``, ``average_hold``; ADMM and averaging begun when densification stops,
+``late``: ``admm``, ``average``, ``average_views``; ADMM from the start; with and without
+``--own-pixels``),
 the single trainer on the whole scene (DOGS's baseline:
 the same steps, and the blocks' total steps), and a projection to several machines.
 
@@ -192,7 +193,7 @@ def projection(step_s: float, steps: int, rounds: int, payload: float, reduce_s:
 
 
 CONFIGS = ("p1t2", "p2t1", "nocons", "admm", "average", "average_views", "nocons_own", "average_own", "admm_own",
-           "average_early", "average_hold", "admm_early", "single", "single4")
+           "average_early", "average_hold", "admm_early", "halo", "single", "single4")
 
 
 def main():
@@ -228,9 +229,10 @@ def main():
         return BlockwiseConfig(TrainConfig(out=out_dir, threads=threads, **schedule(args.steps)), blocks=4,
                                workers=workers, consensus=consensus, own_pixels=own_pixels)
 
-    none = ConsensusConfig(start=10**9)
+    none = ConsensusConfig(start=10**9, halo=False)
     late = dict(interval=20, start=args.steps // 2)  # rounds from the end of densification (schedule above)
-    average, admm = ConsensusConfig(averaging=True, hold=False, **late), ConsensusConfig(averaging=False, **late)
+    average = ConsensusConfig(averaging=True, hold=False, halo=False, **late)
+    admm = ConsensusConfig(averaging=False, halo=False, **late)
 
     configs = {
         "p1t2": ("1 process x 2 threads", blockwise(out / "p1t2", 1, 2)),
@@ -239,17 +241,21 @@ def main():
         "admm": ("2 processes, ADMM (late)", blockwise(out / "admm", 2, 1, admm)),
         "average": ("2 processes, averaging (owner, late)", blockwise(out / "average", 2, 1, average)),
         "average_views": ("2 processes, averaging (views, late)", blockwise(
-            out / "average_views", 2, 1, ConsensusConfig(averaging=True, weighting=Weighting.VIEWS, **late))),
+            out / "average_views", 2, 1, ConsensusConfig(averaging=True, weighting=Weighting.VIEWS, halo=False,
+                                                         **late))),
         "nocons_own": ("2 processes, own pixels, no consensus", blockwise(out / "nocons_own", 2, 1, none, True)),
         "average_own": ("2 processes, own pixels, averaging (late)", blockwise(out / "average_own", 2, 1, average,
                                                                               True)),
         "admm_own": ("2 processes, own pixels, ADMM (late)", blockwise(out / "admm_own", 2, 1, admm, True)),
         "average_early": ("2 processes, averaging (owner, trained) from the start", blockwise(
-            out / "average_early", 2, 1, ConsensusConfig(interval=20, averaging=True, start=0, hold=False))),
+            out / "average_early", 2, 1, ConsensusConfig(interval=20, averaging=True, start=0, hold=False,
+                                                         halo=False))),
         "average_hold": ("2 processes, averaging (owner, held) from the start", blockwise(
-            out / "average_hold", 2, 1, ConsensusConfig(interval=20, averaging=True, start=0, hold=True))),
+            out / "average_hold", 2, 1, ConsensusConfig(interval=20, averaging=True, start=0, hold=True, halo=False))),
         "admm_early": ("2 processes, ADMM from the start", blockwise(out / "admm_early", 2, 1, ConsensusConfig(
-            interval=20, averaging=False, start=0))),
+            interval=20, averaging=False, start=0, halo=False))),
+        "halo": ("2 processes, halo exchange every 20 steps", blockwise(out / "halo", 2, 1, ConsensusConfig(
+            interval=20, halo=True))),
         "single": (f"single trainer, {args.steps} steps", TrainConfig(out=out / "single", threads=2,
                                                                       **schedule(args.steps))),
         "single4": (f"single trainer, {single_steps} steps", TrainConfig(out=out / "single4", threads=2,
@@ -306,6 +312,10 @@ def project(args, configs: dict, results: dict, base: dict | None, stats: dict) 
     1-process run when it ran, else at 1 thread from the 2-worker run (a core per block)."""
     state = torch.load(configs["p2t1"][1].train.out / "blocks" / "consensus_rank0.pt", weights_only=False)
     hist = state["consensus"]["history"]
+    if configs["p2t1"][1].consensus.halo:
+        print("\n(no projection: its communication model is the consensus all-reduce; the halo's exchange, an "
+              "all-gather of every block's Gaussians its neighbours' photos see, is not modelled yet)")
+        return
     z = state["consensus"]["z_prev"]
     payload = (z.numel() + z.shape[0] + 2) * 8 if z is not None else 0
     reduce_s = float(np.mean([h.get("reduce_s", 0.0) for h in hist])) if hist else 0.0

@@ -4,7 +4,9 @@ Each block k holds a local copy x_k of the shared Gaussians it contains (rows in
 global shared id). Two ways to make the copies agree, a round every ``interval`` steps from
 step ``start``:
 
-Averaging (``averaging``, the default; from the first steps): z = Σ_k w_k x_k / Σ_k w_k,
+The default is neither: ``halo`` (``--consensus-halo``) shares no copies.
+
+Averaging (``--no-consensus-halo --consensus-averaging``; from the first steps): z = Σ_k w_k x_k / Σ_k w_k,
 then every x_k ← z; between rounds each copy follows its block's photometric gradient
 alone; the last step is always a round, so when training ends every copy is z, the value
 written. ``weighting``: w_k = 1 for the block whose own box holds the Gaussian and 0 for the
@@ -14,7 +16,7 @@ the last round set them, from the first round's step (with start 0: at their ini
 until the first round, at step ``interval``); each shared Gaussian is then trained by its
 owner alone and seen by the others at most interval − 1 steps late.
 
-ADMM (``--no-consensus-averaging``; from the end of densification), with scaled duals u_k
+ADMM (``--no-consensus-halo``, the default then; from the end of densification), with scaled duals u_k
 and penalty ρ:
     local:   min_x  loss_k(x) + ρ/2 ‖x_k − z + u_k‖²         (the penalty term below)
     global:  x̂_k = α x_k + (1 − α) z_prev  (over-relaxation);  z = mean_k (x̂_k + u_k)
@@ -28,14 +30,14 @@ copies, and handed the owner's values it bends its own Gaussians to make up for 
 the 200-photo datagen town (1000 steps, 4 blocks on 2 workers, 2026-12-18) none 28.69 dB,
 ADMM late 28.32, averaging late by views 27.40, by owner 26.84. From the start (2026-12-22
 and 23), strip (600 steps) seeds 0–2, seams in brackets: none 33.82 (33.70), 33.99 (33.89),
-33.68 (33.78); averaging by owner (default) 34.18 (34.30), 34.20 (34.07), 34.20 (33.99);
+33.68 (33.78); averaging by owner (the default 12-22 to 23) 34.18 (34.30), 34.20 (34.07), 34.20 (33.99);
 held 33.94 (33.97), 33.90 (33.92), 33.77 (33.78); ADMM late 33.76, 33.87, 33.61. Town seeds
-0–5: none 28.69, 27.97, 28.54, 27.89, 28.90, 24.92 (mean 27.82); averaging (default)
+0–5: none 28.69, 27.97, 28.54, 27.89, 28.90, 24.92 (mean 27.82); averaging
 28.66, 28.05, 28.20, 25.15, 27.96, 25.29 (27.22); held 28.49, 27.43, 27.78, 28.14, 28.05,
 26.34 (27.71); ADMM late 28.32, 28.43, 28.15, 27.29, 28.48, 26.54 (27.87). About one town run
 in six collapses by ~3 dB, without consensus too (seed 5); on seeds 0–4, 12 of the 15
-differences to none are losses: consensus costs the oblique town, ADMM late least. A likely
-reason (untested): a follower handed the owner's values for the initial points in the
+differences to none are losses: consensus costs the oblique town, ADMM late least. The likely
+reason (borne out by ``halo``): a follower handed the owner's values for the initial points in the
 overlap lacks the owner's densified Gaussians around them, sees an incomplete neighbour in
 its oblique photos and fills it in with Gaussians of its own, some in its own box.
 Late, on the strip, residual balancing raised ρ a thousandfold (0.01 → 10.24) because
@@ -51,6 +53,7 @@ The global step is one all-reduce of [S, P] sums and [S] counts over ``torch.dis
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -94,8 +97,16 @@ def _saved_settings(state: dict) -> dict:
 def resume_conflicts(state: dict, cfg: "ConsensusConfig", start_step: int) -> list[str]:
     """The consensus settings a checkpoint's consensus ``state`` was trained with that differ
     from ``cfg`` (and ``start_step``, the first round's step), as options; none where the plan
-    shares no Gaussians. ``hold`` is compared where the checkpoint averaged by owner (elsewhere
-    it acted on nothing)."""
+    shares no Gaussians. ``halo`` is compared first (with it only the interval matters); ``hold``
+    where the checkpoint averaged by owner (elsewhere it acted on nothing)."""
+    was_halo = state.get("config", {}).get("halo", False)
+    if was_halo:  # only the exchange's schedule carries over
+        if not cfg.halo:
+            return ["--consensus-halo"]
+        was = state["config"]["interval"]
+        return [] if was == cfg.interval else [f"--consensus-interval {was} (now {cfg.interval})"]
+    if cfg.halo:  # every other change named at once, as the copies' settings they would need
+        return ["--no-consensus-halo", *resume_conflicts(state, dataclasses.replace(cfg, halo=False), start_step)]
     if state.get("n_shared") == 0:
         return []
     now, saved = {**to_jsonable(cfg), "start": start_step}, _saved_settings(state)
@@ -114,25 +125,30 @@ def resume_conflicts(state: dict, cfg: "ConsensusConfig", start_step: int) -> li
 
 @dataclass
 class ConsensusConfig:
-    """Consensus of shared Gaussians: averaging (the default), or ADMM."""
+    """A halo (the default), or consensus of shared Gaussians: ADMM or averaging."""
 
-    interval: int = field(20, "steps between consensus rounds", ge=1)
+    interval: int = field(20, "steps between consensus rounds (with a halo: between exchanges)", ge=1)
     start: int = field(-1, "first consensus step (−1: by the method: averaging from the first steps, ADMM when "
                            "densification stops; see the module's measurements)", ge=-1)
     rho: float = field(1e-2, "initial penalty ρ", gt=0)
     over_relaxation: float = field(1.5, "α of the over-relaxed global step (1: none)", gt=0, le=2)
     balance_mu: float = field(10.0, "residual ratio that triggers a change of ρ", gt=1)
     balance_tau: float = field(2.0, "factor by which ρ changes", gt=1)
-    averaging: bool = field(True, "each round sets every copy to z, the weighted mean of the copies (no "
-                            "penalty, no duals); --no-consensus-averaging: ADMM's penalty, from the end of "
-                            "densification, which lost least on an oblique aerial town (see the module's "
-                            "measurements)")
+    averaging: bool = field(False, "each round sets every copy to z, the weighted mean of the copies (no "
+                            "penalty, no duals; from the first steps; the best on a nadir strip, the worst on an "
+                            "oblique town); the default: ADMM's penalty, from the end of densification (see the "
+                            "module's measurements)")
     weighting: Weighting = field(Weighting.OWNER, "averaging: the weight of each block's copy in z. owner: the "
                                  "copy of the block whose own box holds the Gaussian (the others follow it); "
                                  "views: how many of the block's photos see it; equal: the plain mean")
     hold: bool = field(False, "averaging by owner: a block leaves the copies other blocks own as the last round "
-                       "set them, from the first round's step (the default: it trains them and each round resets "
+                       "set them, from the first round's step (without it: it trains them and each round resets "
                        "them; see the module's measurements)")
+    halo: bool = field(True, "no shared copies: every Gaussian is trained by the block whose own box holds it "
+                       "and rendered as a held copy by the blocks whose photos see it, exchanged every "
+                       "--consensus-interval steps (core/blocks/halo.py; the best on an oblique town, 0.2-0.5 dB "
+                       "below none on a nadir strip); --no-consensus-halo: consensus of shared copies (ADMM, "
+                       "or --consensus-averaging; the other --consensus-* options act on those only)")
     lr_decay: float = field(1.0, "from the consensus start on, every lr shrinks to this fraction by the end (1: "
                             "kept; a shrink to 0.3 from the end of densification cost 1.1 dB held out on "
                             "benchmarks.blocks' strip)", gt=0, le=1)

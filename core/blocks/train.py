@@ -2,12 +2,15 @@
 
 The scene is split into K overlapping blocks (``partition``); Gaussians initialised from
 points inside two or more enlarged boxes are *shared*: every block containing them holds
-a copy, frozen against densification, made one value by ``consensus`` (by default the
-owner block's value every 20 steps from the start; ``--consensus-hold``: the other blocks
-leave their copies as it set them; or ADMM). Blocks are dealt round-robin to N worker
-processes (spawned here for one machine; under ``torchrun`` the same ``worker`` runs in each
-launched process, and every launcher must be given the same command). At the end each block
-is cropped to its original box, shared Gaussians are taken from the consensus z, and one
+a copy, frozen against densification, made one value by ``consensus`` (ADMM from the end
+of densification; ``--consensus-averaging``: the owner block's value every 20 steps from the
+start, with ``--consensus-hold`` the other blocks leave their copies as it set them). By
+default (``--consensus-halo``) nothing is shared: each Gaussian is trained by the block
+whose own box holds it and rendered by the blocks whose photos see it (``halo``). Blocks are
+dealt round-robin to N worker processes (spawned here for one machine; under ``torchrun``
+the same ``worker`` runs in each launched process, and every launcher must be given the
+same command). At the end each block is cropped to its original box (a halo block keeps its
+trained Gaussians), shared Gaussians are taken from the consensus z, and one
 ``gaussians.ply`` is written and evaluated.
 """
 
@@ -42,6 +45,7 @@ from ..splat.choices import Device
 from ..splat.snapshots import Snapshots
 from ..splat.trainer import StepRecord, Trainer, TrainHooks, background_of, check_random_background
 from .config import BlockwiseConfig
+from . import halo
 from .consensus import (BlockDual, Consensus, ConsensusConfig, Weighting, resume_conflicts, shared_width,
                         unflatten)
 from .partition import Block, Partition, partition
@@ -58,6 +62,7 @@ class Plan:
     shared_of_point: np.ndarray  # [P] global shared id of each sparse point, −1 if not shared
     n_shared: int
     owner_of_shared: np.ndarray  # [S] the block whose own box holds each shared point, −1 if none
+    halo_boxes: list | None = None  # --consensus-halo: each block's halo box (halo.view_boxes)
 
 
 def make_plan(cfg: BlockwiseConfig, scene, train_frames) -> Plan:
@@ -73,6 +78,9 @@ def make_plan(cfg: BlockwiseConfig, scene, train_frames) -> Plan:
         members[b.points] += 1
         if len(b.cameras) == 0:
             raise TesseraError(f"block {b.index} is seen by no camera; use fewer blocks")
+    if consensus_settings(cfg).halo:  # nothing shared: each Gaussian has one trainer (halo.py)
+        boxes = halo.view_boxes(part, [f.camera for f in train_frames], scene.points)
+        return Plan(part, part.blocks, np.full(n_pts, -1), 0, np.zeros(0, int), boxes)
     shared = np.full(n_pts, -1)
     shared[members >= 2] = np.arange(int((members >= 2).sum()))
     return Plan(part, part.blocks, shared, int((members >= 2).sum()), part.owner(scene.points)[members >= 2])
@@ -87,11 +95,16 @@ def block_trainer(cfg: BlockwiseConfig, scene, train_frames, plan: Plan, b: int,
         own = plan.part.inside(scene.points, b, enlarged=False)
         views = [dataclasses.replace(v, mask=pixel_mask(v.camera, block_tiles(v.camera, scene.points, own)))
                  for v in views]
-    g = init_from_points(scene.points[blk.points], scene.colors[blk.points])
-    tags = torch.from_numpy(plan.shared_of_point[blk.points]).long()
+    points = blk.points
+    if plan.halo_boxes is not None:  # the points its photos see, its own trained, the rest held
+        points = np.nonzero(halo.inside(plan.part, plan.halo_boxes[b], scene.points))[0]
+    g = init_from_points(scene.points[points], scene.colors[points])
+    tags = torch.from_numpy(plan.shared_of_point[points]).long()
+    if plan.halo_boxes is not None:
+        tags = halo.initial_tags(plan.part, scene.points[points], b)
     bcfg = dataclasses.replace(cfg.train, out=Path(cfg.train.out) / "blocks" / f"block_{b}")
     t = Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags, hooks=hooks)
-    if t.poses is not None:  # a block's render ends where its box does, an edge the photo lacks
+    if t.poses is not None:  # a block's render ends where its (halo) box does, an edge the photo lacks
         t.poses.min_alpha = BLOCK_POSE_MIN_ALPHA
     return t
 
@@ -128,6 +141,11 @@ def _held_rows(cfg: BlockwiseConfig, plan: Plan, b: int, duals: dict[int, BlockD
             held.append(_copy_weights(Weighting.OWNER, plan, b, None, duals[b]) == 0)
         return duals[b].rows[held[0]]
     return rows
+
+
+def consensus_settings(cfg: BlockwiseConfig) -> ConsensusConfig:
+    """``cfg.consensus`` as it acts: one block (``--workers`` alone) has no halo to keep."""
+    return dataclasses.replace(cfg.consensus, halo=False) if cfg.blocks == 1 else cfg.consensus
 
 
 def consensus_start(cfg: BlockwiseConfig) -> int:
@@ -233,14 +251,16 @@ def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> Non
 
     def hooks(b: int) -> TrainHooks:  # the penalty reads this block's dual and ρ at each step
         decay_from = consensus_start(cfg) if plan.n_shared > 0 else None
+        held = _held_rows(cfg, plan, b, duals)
+        if plan.halo_boxes is not None:
+            held = lambda step: halo.held_rows(trainers[b])  # noqa: E731
         return TrainHooks(extra_loss=lambda params: duals[b].penalty(params, consensus.rho),
-                          decay_from=decay_from, decay_to=cfg.consensus.lr_decay,
-                          held_rows=_held_rows(cfg, plan, b, duals))
+                          decay_from=decay_from, decay_to=cfg.consensus.lr_decay, held_rows=held)
 
     trainers = {b: block_trainer(cfg, scene, train_frames, plan, b, hooks(b)) for b in mine}
     duals.update({b: _dual(t, None) for b, t in trainers.items()})
     width = shared_width(next(iter(trainers.values())).params)
-    consensus = Consensus(cfg.consensus, plan.n_shared, width, distributed, consensus_start(cfg))
+    consensus = Consensus(consensus_settings(cfg), plan.n_shared, width, distributed, consensus_start(cfg))
     agreement = (PoseAgreement([blk.cameras for blk in plan.blocks], trainers, len(train_frames), distributed)
                  if cfg.train.refine_poses else None)
     state_path = Path(cfg.train.out) / "blocks" / f"consensus_rank{rank}.pt"
@@ -338,6 +358,10 @@ def _any_rank(flag: bool, distributed: bool) -> bool:
 def _after_step(cfg, plan, trainers, duals, consensus, state_path, rank, step, start):
     """Consensus round, checkpoint and progress on their schedules."""
     last = step == cfg.train.steps  # a round at the last step too: the merge writes z
+    if plan.halo_boxes is not None and (step % cfg.consensus.interval == 0 or last):
+        rec = halo.exchange(plan.part, plan.halo_boxes, trainers, consensus.distributed)
+        if rank == 0 and cfg.train.progress_json:
+            print(json.dumps(dict(halo=dict(step=step, blocks=rec))), flush=True)
     if plan_has_consensus(consensus) and step >= start and ((step - start) % cfg.consensus.interval == 0 or last):
         for b, t in trainers.items():
             _dual(t, duals[b])
@@ -446,7 +470,7 @@ def _check_resumable(cfg: BlockwiseConfig, world: int) -> None:
     path = path if path.is_file() else _previous(path)
     if path.is_file():
         state = torch.load(path, weights_only=False)["consensus"]
-        _refuse_other_consensus(state, cfg.consensus, consensus_start(cfg), path)
+        _refuse_other_consensus(state, consensus_settings(cfg), consensus_start(cfg), path)
 
 
 def _keep_previous(path: Path) -> None:
@@ -511,9 +535,10 @@ def _restore(trainers, duals, consensus, state_path: Path):
 
 def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: int, gauge: np.ndarray | None,
                        prefix: str = ""):
-    """Each block cropped to its original box (shared rows too when no consensus ran);
-    rank 0 also writes the shared Gaussians from z. ``gauge``: with pose refinement, the
-    Sim3 (initial_from_trained) that takes the Gaussians into the initial cameras' frame."""
+    """Each block cropped to its original box (shared rows too when no consensus ran; with a
+    halo, the rows it trains, each in one block only); rank 0 also writes the shared
+    Gaussians from z. ``gauge``: with pose refinement, the Sim3 (initial_from_trained) that
+    takes the Gaussians into the initial cameras' frame."""
     used_z = consensus.z_prev is not None
     moved = (lambda g: g) if gauge is None else (lambda g: g.transformed(gauge))  # noqa: E731
     for b, t in trainers.items():
@@ -523,6 +548,8 @@ def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: in
             keep = plan.part.inside(g.means.astype(np.float64), b, enlarged=False)
         if used_z:
             keep &= t.strategy.tags.numpy() < 0
+        if plan.halo_boxes is not None:  # its trained rows, wherever they are now (the last step exchanged them)
+            keep = t.strategy.tags.numpy() != halo.HELD
         write_ply(Path(t.cfg.out) / f"{prefix}part.ply", g.subset(keep))
     shared = Path(cfg.train.out) / "blocks" / f"{prefix}shared.ply"
     if rank == 0 and used_z:
@@ -565,6 +592,9 @@ def train_blocks(cfg: BlockwiseConfig) -> Path:
         raise TesseraError(f"blockwise training (--blocks/--workers > 1) runs on the CPU only, "
                            f"not --device {cfg.train.device}: use --device cpu")
     check_random_background(cfg.train)  # photos without alpha fail before any output or worker
+    if consensus_settings(cfg).halo and (cfg.consensus.averaging or cfg.consensus.hold):
+        raise TesseraError("--consensus-averaging and --consensus-hold act on shared copies, which a halo (the "
+                           "default) does not have: add --no-consensus-halo")
     if cfg.own_pixels and cfg.train.refine_poses:
         raise TesseraError("--own-pixels with --refine-poses is not supported: the pose steps read whole photos, "
                            "the Gaussians only the block's own pixels; drop one of them")

@@ -17,6 +17,9 @@ from . import ops
 from .project import quat_to_rotmat
 
 
+HELD = -2  # tag of a row whose values come from outside (blockwise halo): never pruned, cloned or split
+
+
 @dataclass
 class DensifyConfig:
     """Schedule and thresholds (defaults: the reference's)."""
@@ -54,7 +57,9 @@ class DefaultStrategy:
         self.state = DensifyState.zeros(n, self.device)
         # [N] int64 per-Gaussian tag carried through every row edit; rows tagged ≥ 0 are
         # frozen (the blockwise trainer's shared Gaussians): never pruned or split, and
-        # where they would grow they are cloned into an untagged (local) copy
+        # where they would grow they are cloned into an untagged (local) copy; rows tagged
+        # HELD are never pruned, cloned or split (an opacity reset clamps them as it clamps
+        # their trainer's)
         self.tags = torch.full((n,), -1, dtype=torch.long, device=self.device) if tags is None \
             else tags.to(self.device, copy=True)
 
@@ -95,7 +100,7 @@ class DefaultStrategy:
         cfg, st = self.cfg, self.state
         grad = st.grad2d / st.count.clamp(min=1)
         frozen = self.tags >= 0
-        keep = ~self._prune_mask(step, params) | frozen
+        keep = ~self._prune_mask(step, params) | frozen | (self.tags == HELD)
         n_pruned = int((~keep).sum())
         if n_pruned:
             ops.select(params, optimizers, keep)
@@ -103,9 +108,9 @@ class DefaultStrategy:
         high = grad[keep] > cfg.grow_grad2d
         max_scale = torch.exp(params["log_scales"].data).max(dim=-1).values
         small = max_scale <= cfg.grow_scale3d * self.extent
-        room = max(0, cfg.max_gaussians - len(high))
-        frozen = self.tags >= 0
-        clone, split = high & (small | frozen), high & ~small & ~frozen
+        room = max(0, cfg.max_gaussians - int((self.tags != HELD).sum()))  # held copies are another's
+        frozen, held = self.tags >= 0, self.tags == HELD
+        clone, split = high & (small | frozen) & ~held, high & ~small & ~frozen & ~held
         clone &= torch.cumsum(clone, 0) <= room
         split &= torch.cumsum(split, 0) <= max(0, room - int(clone.sum()))
         n_clone, n_split = int(clone.sum()), int(split.sum())

@@ -33,7 +33,7 @@ from .model import (gaussians_from_params, init_from_points, params_from_gaussia
 from .poses import CameraPoses, PoseConfig, align_camera, blur
 from .render import rasterize
 from .snapshots import Snapshots
-from .strategy import DefaultStrategy, DensifyConfig
+from .strategy import HELD, DefaultStrategy, DensifyConfig
 
 def background_of(value) -> Background:
     """``Background`` of a config value (enum or string); ``TesseraError`` if unknown."""
@@ -327,8 +327,9 @@ class Trainer:
         rgb, image = out.rgb.detach(), target
         if view.mask is not None:  # the pixels it learnt from
             rgb, image = rgb[view.mask], image[view.mask]
-        rec = StepRecord(self.step_count, loss.item(), psnr(rgb, image),
-                         len(self.params["means"]), **refined, seconds=time.perf_counter() - t0)
+        trained = int((self.strategy.tags != HELD).sum())  # a blockwise halo's held copies are another's
+        rec = StepRecord(self.step_count, loss.item(), psnr(rgb, image), trained, **refined,
+                         seconds=time.perf_counter() - t0)
         self.log.append(rec)
         return rec
 

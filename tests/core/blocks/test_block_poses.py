@@ -46,7 +46,8 @@ def config(scene, out, refine: bool) -> BlockwiseConfig:
                         refine_poses=refine, pose=PoseConfig(start=0, direct_blur=1.0),
                         densify=DensifyConfig(refine_start=10, refine_every=10, refine_stop=60,
                                               reset_every=10 ** 6))
-    return BlockwiseConfig(train, blocks=2, workers=2, consensus=ConsensusConfig(interval=10))
+    return BlockwiseConfig(train, blocks=2, workers=2, consensus=ConsensusConfig(interval=10, averaging=True,
+                                                                                  halo=False))
 
 
 def _block_deltas(cfg: BlockwiseConfig, scene) -> dict[int, dict[int, np.ndarray]]:

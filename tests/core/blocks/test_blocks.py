@@ -1,5 +1,5 @@
 """Blockwise training: partition, one block = single trainer, 2 gloo processes with
-consensus (averaging, and ADMM) against one process, and a killed worker resumed."""
+consensus (averaging, ADMM, a halo) against one process, and a killed worker resumed."""
 
 import os
 import signal
@@ -107,12 +107,11 @@ def shared_copies(out: Path, blocks: int) -> list[torch.Tensor]:
 
 
 def test_two_workers_gloo_averaging_leaves_one_value_per_shared_gaussian(scene, tmp_path):
-    # consensus by averaging (the default: rounds from the first steps, while the blocks
-    # densify) over gloo: when training ends, the two workers' copies of every Gaussian both
-    # blocks hold are one value, and it is the merged one (with --own-pixels: each block
+    # consensus by averaging (--consensus-averaging: rounds from the first steps, while the
+    # blocks densify) over gloo: when training ends, the two workers' copies of every Gaussian
+    # both blocks hold are one value, and it is the merged one (with --own-pixels: each block
     # learns from the pixels of its own box)
-    avg = ConsensusConfig(interval=10)
-    assert avg.averaging
+    avg = ConsensusConfig(interval=10, averaging=True, halo=False)
     cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2, consensus=avg, own_pixels=True)
     sc = read_scene(scene)
     train_f = split_train_test(sc, cfg.train.test_every)[0]
@@ -139,13 +138,13 @@ def test_two_workers_gloo_averaging_leaves_one_value_per_shared_gaussian(scene, 
 
 @pytest.mark.parametrize("hold", [True, False], ids=["held", "trained"])
 def test_between_rounds_a_block_leaves_the_copies_its_neighbour_owns(scene, tmp_path, hold):
-    # averaging by owner, held (the default): 5 steps after the round at step 20 (and after
+    # averaging by owner with --consensus-hold: 5 steps after the round at step 20 (and after
     # densification moved the rows) a block's copies of its neighbour's Gaussians are still
-    # what the round set them to, its own copies have trained on; --no-consensus-hold trains both
+    # what the round set them to, its own copies have trained on; without it both train
     from core.blocks.consensus import flat_shared
 
     cfg = config(scene, tmp_path, steps=30, blocks=2, checkpoint_every=25,
-                 consensus=ConsensusConfig(interval=20, hold=hold))
+                 consensus=ConsensusConfig(interval=20, averaging=True, hold=hold, halo=False))
     train_blocks(cfg)
     sc = read_scene(scene)
     plan = make_plan(cfg, sc, split_train_test(sc, cfg.train.test_every)[0])
@@ -163,11 +162,51 @@ def test_between_rounds_a_block_leaves_the_copies_its_neighbour_owns(scene, tmp_
         assert not torch.equal(x[own], z[own])
 
 
+def test_two_workers_gloo_halo_trains_each_gaussian_in_one_block_and_the_other_renders_it(scene, tmp_path):
+    # a halo (the default) over gloo (exchanges at steps 20, 40, 60, densifying to step 59): when
+    # training ends each block's trained Gaussians lie in its own box, its held copies are
+    # exactly the other block's trained Gaussians inside its halo box (what its photos see),
+    # and the merged model is the two blocks' trained Gaussians, each once (as is the
+    # snapshot of the last step; the one of step 30, between exchanges, too)
+    from core.blocks import halo
+    from core.blocks.consensus import flat_shared
+    from core.splat.strategy import HELD
+
+    cfg = config(scene, tmp_path, steps=60, blocks=2, workers=2, snapshot_every=30,
+                 consensus=ConsensusConfig(interval=20))
+    train_blocks(cfg)
+    sc = read_scene(scene)
+    plan = make_plan(cfg, sc, split_train_test(sc, cfg.train.test_every)[0])
+    states = [torch.load(tmp_path / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False) for b in (0, 1)]
+
+    def rows(st, held: bool):
+        return flat_shared(st["params"], torch.nonzero((st["tags"] == HELD) == held).squeeze(1))
+
+    trained = [rows(st, False).numpy() for st in states]
+    in_order = lambda x: x[np.lexsort(x.T[::-1])]  # noqa: E731
+    for b, st in enumerate(states):
+        assert st["step"] == 60 and sum(r["cloned"] + r["split"] for r in st["log"]) > 0  # densified
+        assert (plan.part.owner(trained[b][:, :3].astype(np.float64)) == b).all()
+        other = trained[1 - b]
+        box = plan.halo_boxes[b]
+        assert (box[0] <= plan.blocks[b].lo_big).all() and (box[1] >= plan.blocks[b].hi_big).all()
+        seen = other[halo.inside(plan.part, box, other[:, :3].astype(np.float64))]
+        held = rows(st, True).numpy()
+        assert len(held) > 20
+        np.testing.assert_array_equal(in_order(held), in_order(seen))
+    merged = read_ply(tmp_path / "gaussians.ply")
+    both = np.concatenate(trained)
+    assert len(merged.means) == len(both)
+    np.testing.assert_allclose(in_order(merged.means.astype(np.float32)), in_order(both[:, :3]), rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(read_ply(tmp_path / "snapshots" / "step_000060.ply").means, merged.means)
+    at_30 = read_ply(tmp_path / "snapshots" / "step_000030.ply")  # each block's trained rows (the log counts them)
+    assert len(at_30.means) == sum(st["log"][29]["gaussians"] for st in states)
+
 def test_two_workers_gloo_admm_pulls_the_copies_together(scene, tmp_path):
-    # ADMM's penalty (--no-consensus-averaging) from the end of densification, with shrinking
+    # ADMM's penalty (--no-consensus-halo) from the end of densification, with shrinking
     # local steps (its convergence condition; off by default, it costs PSNR): the two workers'
     # copies are pulled together
-    admm = ConsensusConfig(interval=10, start=-1, averaging=False, rho=0.05, lr_decay=0.3)
+    admm = ConsensusConfig(interval=10, start=-1, averaging=False, rho=0.05, lr_decay=0.3, halo=False)
     cfg = config(scene, tmp_path / "two", steps=240, blocks=2, workers=2, consensus=admm)
     train_blocks(cfg)
     hist = torch.load(tmp_path / "two" / "blocks" / "consensus_rank0.pt", weights_only=False)["consensus"]["history"]
@@ -235,18 +274,22 @@ def test_ctrl_c_stops_every_worker_at_one_step_and_resume_equals_an_uninterrupte
     assert (out / "gaussians.ply").read_bytes() == (tmp_path / "straight" / "gaussians.ply").read_bytes()
 
 
-@pytest.mark.parametrize("method", [[], ["--no-consensus-averaging"]], ids=["averaging", "admm"])
+@pytest.mark.parametrize("method", [[], ["--no-consensus-halo"], ["--no-consensus-halo", "--consensus-averaging"]],
+                         ids=["halo", "admm", "averaging"])
 def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(scene, tmp_path, method):
     """A machine lost while writing step N leaves some block files at N and others at the
     step before: --resume takes the newest step every file holds (the previous versions are
-    kept) and ends with the uninterrupted run's PLY. With ADMM (rounds from step 40) the
-    resume restarts mid-consensus (duals, ρ, z); a resume with the other method (on one
-    launcher, or on one of two torchrun ranks) or another number of workers is refused."""
+    kept) and ends with the uninterrupted run's PLY. With a halo (the default; checkpoints
+    every 15 steps, exchanges every 10) the resume starts between exchanges, from the held
+    rows the checkpoint holds; with ADMM (rounds from step 40) it restarts mid-consensus
+    (duals, ρ, z). A resume of averaging without it or with a halo (on one launcher, or on one
+    of two torchrun ranks) or with another number of workers is refused."""
     import shutil
 
+    every = 20 if method else 15
     args = lambda out: [sys.executable, "-m", "core", "train", "--scene", str(scene), "--out", str(out),  # noqa: E731
                         "--steps", "60", "--blocks", "2", "--workers", "2", "--sh-degree", "1",
-                        "--checkpoint-every", "20", "--densify-refine-stop", "40", "--consensus-interval", "10",
+                        "--checkpoint-every", str(every), "--densify-refine-stop", "40", "--consensus-interval", "10",
                         *method]
     straight = subprocess.run(args(tmp_path / "straight"), cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert straight.returncode == 0, straight.stderr[-2000:]
@@ -256,14 +299,18 @@ def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(s
     block_1 = cut / "blocks" / "block_1"
     shutil.copy(block_1 / "checkpoint.prev.pt", block_1 / "checkpoint.pt")  # its step-60 write never happened
     steps = {b: torch.load(cut / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False)["step"] for b in (0, 1)}
-    assert steps == {0: 60, 1: 40}
-    if method:  # a resume under other settings is refused, nothing changed (the finished model kept)
+    assert steps == {0: 60, 1: 60 - every}
+    if "--consensus-averaging" in method:  # a resume under other settings is refused, nothing changed
+        # (the finished model kept)
         folder = tmp_path / "straight"
         files = lambda: {q: q.read_bytes() for q in folder.rglob("*") if q.is_file()}  # noqa: E731
         before = files()
-        other = [a for a in args(folder) if a not in method] + ["--resume"]
+        other = [a for a in args(folder) if a != "--consensus-averaging"] + ["--resume"]
         r = subprocess.run(other, cwd=ROOT, capture_output=True, text=True, timeout=600)  # before spawning
-        assert r.returncode == 2 and "cannot resume" in r.stderr and "--no-consensus-averaging" in r.stderr
+        assert r.returncode == 2 and "cannot resume" in r.stderr and "--consensus-averaging" in r.stderr
+        halo = [a for a in args(folder) if a not in method] + ["--resume"]  # the default
+        r = subprocess.run(halo, cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 2 and "--no-consensus-halo, --consensus-averaging" in r.stderr, r.stderr
         assert "Traceback" not in r.stderr and "rerun with --resume" not in r.stderr, r.stderr
         r = subprocess.run(args(folder) + ["--resume", "--workers", "1"], cwd=ROOT, capture_output=True, text=True,
                            timeout=600)  # each worker kept its own blocks' state
@@ -271,9 +318,9 @@ def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(s
         # torchrun: the same changed command on every launcher is refused in the workers ...
         same = args(folder)[3:] + ["--resume"]
         del same[same.index("--workers"):same.index("--workers") + 2]
-        changed = [a for a in same if a not in method]
+        changed = [a for a in same if a != "--consensus-averaging"]
         for per_rank, says in (({0: changed, 1: changed}, "cannot resume"),  # ... and different commands
-                               ({0: changed}, "--consensus-averaging True on rank 0, False on rank 1")):
+                               ({0: changed}, "--consensus-averaging False on rank 0, True on rank 1")):
             procs = ranks(same, 2, per_rank=per_rank)
             errs = [p.communicate(timeout=600)[1] for p in procs]
             assert [p.returncode for p in procs] == [2, 2], errs
@@ -289,7 +336,7 @@ def test_snapshots_of_two_workers_merge_every_block_at_their_step(scene, tmp_pat
     from core.splat.snapshots import read_times
 
     out = tmp_path / "snap"
-    late = ConsensusConfig(interval=10, start=60)  # the step-40 snapshot holds each block's own shared copies
+    late = ConsensusConfig(interval=10, start=60, halo=False)  # the step-40 snapshot: each block's own shared copies
     train_blocks(config(scene, out, steps=120, blocks=2, workers=2, snapshot_every=40, consensus=late))
     times = read_times(out)
     assert [t["step"] for t in times] == [40, 80, 120]

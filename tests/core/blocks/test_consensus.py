@@ -73,7 +73,9 @@ def test_a_block_holds_the_copies_other_blocks_own_from_the_first_round():
     # shared ids 0..3 owned by blocks 1, 0, none, 1; block 0 holds ids 0, 2, 3 at rows 5, 6, 7
     plan = Plan(None, [], np.zeros(0, int), 4, np.array([1, 0, -1, 1]))
     duals = {0: BlockDual(torch.tensor([5, 6, 7]), torch.tensor([0, 2, 3]))}
-    cfg = lambda **kw: SimpleNamespace(consensus=ConsensusConfig(start=5, **{"hold": True, **kw}))  # noqa: E731
+    def cfg(**kw):
+        return SimpleNamespace(consensus=ConsensusConfig(start=5, **{"hold": True, "averaging": True, "halo": False,
+                                                                     **kw}))
     rows = _held_rows(cfg(), plan, 0, duals)
     assert rows(4) is None and rows(5).tolist() == [5, 7]  # id 2 has no owner: averaged, trained
     duals[0].rows = torch.tensor([9, 12, 20])  # densification moved them
@@ -83,16 +85,16 @@ def test_a_block_holds_the_copies_other_blocks_own_from_the_first_round():
 
 
 def test_a_resume_names_the_consensus_settings_that_changed():
-    now = ConsensusConfig()  # averaging by owner, every 20 steps, from step 0
+    now = ConsensusConfig(averaging=True, halo=False)  # by owner, every 20 steps, from step 0
     cons = Consensus(now, n_shared=2, width=4, distributed=False, start_step=0)
     assert resume_conflicts(cons.state_dict(), now, 0) == []
-    admm = ConsensusConfig(averaging=False)
+    admm = ConsensusConfig(averaging=False, halo=False)
     assert resume_conflicts(cons.state_dict(), admm, 500) == ["--consensus-averaging", "--consensus-start 0 (now 500)"]
     # a checkpoint from before the settings were saved tells its method and interval by its rounds
     rounds = lambda rho, steps: dict(rho=rho, z_prev=None, history=[dict(step=s, rho=rho) for s in steps])  # noqa: E731
     assert resume_conflicts(rounds(0.01, [50, 100, 150]), now, 0) == [
         "--no-consensus-averaging", "--consensus-interval 50 (now 20)"]
-    held = ConsensusConfig(hold=True)
+    held = ConsensusConfig(averaging=True, hold=True, halo=False)
     assert resume_conflicts(rounds(0.0, [20, 40, 60]), now, 0) == []
     assert resume_conflicts(rounds(0.0, [20, 40, 60]), held, 0) == ["--no-consensus-hold"]  # trained, not held
     # hold came after the settings were saved: a saved config without it held nothing
@@ -102,10 +104,24 @@ def test_a_resume_names_the_consensus_settings_that_changed():
     assert resume_conflicts(unheld, held, 0) == ["--no-consensus-hold"]
     saved_held = Consensus(held, n_shared=2, width=4, distributed=False, start_step=0).state_dict()
     assert resume_conflicts(saved_held, now, 0) == ["--consensus-hold"]
-    views = ConsensusConfig(weighting=Weighting.VIEWS)  # every change named at once
+    views = ConsensusConfig(averaging=True, weighting=Weighting.VIEWS, halo=False)  # every change named at once
     assert resume_conflicts(saved_held, views, 0) == ["--consensus-weighting owner (now views)", "--consensus-hold"]
-    saved_views = Consensus(ConsensusConfig(weighting=Weighting.VIEWS, hold=True), n_shared=2, width=4,
-                            distributed=False, start_step=0).state_dict()
+    saved_views = Consensus(ConsensusConfig(averaging=True, weighting=Weighting.VIEWS, hold=True, halo=False),
+                            n_shared=2, width=4, distributed=False, start_step=0).state_dict()
     assert resume_conflicts(saved_views, views, 0) == []  # hold acts on averaging by owner only
     assert resume_conflicts(rounds(0.01, []), now, 0) == []  # no round yet: nothing carries over
     assert resume_conflicts({**cons.state_dict(), "n_shared": 0}, admm, 500) == []  # nothing is shared
+    # halo: nothing is shared, but its held rows are in the checkpoint: the method and the
+    # exchange's interval must stay, the rest does nothing
+    halo = ConsensusConfig()  # the default
+    saved_halo = Consensus(halo, n_shared=0, width=4, distributed=False, start_step=0).state_dict()
+    assert resume_conflicts(saved_halo, halo, 0) == []
+    assert resume_conflicts(saved_halo, ConsensusConfig(halo=True, averaging=False), 500) == []
+    assert resume_conflicts(saved_halo, ConsensusConfig(halo=True, interval=5), 0) == [
+        "--consensus-interval 20 (now 5)"]
+    assert resume_conflicts(saved_halo, now, 0) == ["--consensus-halo"]
+    assert resume_conflicts({**cons.state_dict(), "n_shared": 0}, halo, 0) == ["--no-consensus-halo"]
+    assert resume_conflicts(rounds(0.01, [50, 100]), halo, 0) == [  # from before halo: all it would need
+        "--no-consensus-halo", "--consensus-interval 50 (now 20)"]
+    assert resume_conflicts(cons.state_dict(), halo, 500) == [  # averaging, the default of 2026-12-22
+        "--no-consensus-halo", "--consensus-averaging", "--consensus-start 0 (now 500)"]

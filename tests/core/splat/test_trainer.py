@@ -165,6 +165,31 @@ def test_densify_surgery_keeps_optimizer_rows_aligned():
     torch.testing.assert_close(kids, (parent - np.log(1.6)).expand(2, 3))
 
 
+def test_densification_leaves_held_rows_alone():
+    # the rows a blockwise halo holds (tag HELD: values from the block that trains them) are
+    # never pruned, cloned or split, whatever their opacity, scale and gradient; the rest are
+    from core.splat.strategy import HELD
+
+    n = 6
+    params = {"means": torch.nn.Parameter(torch.arange(n * 3, dtype=torch.float32).reshape(n, 3)),
+              "quats": torch.nn.Parameter(torch.tensor([[1.0, 0, 0, 0]] * n)),
+              "log_scales": torch.nn.Parameter(torch.log(torch.tensor([[0.001] * 3] * 3 + [[0.5] * 3] * 3))),
+              "opacity_logits": torch.nn.Parameter(torch.tensor([2.0, 2, -9, 2, 2, -9])),
+              "sh0": torch.nn.Parameter(torch.zeros(n, 1, 3)), "shN": torch.nn.Parameter(torch.zeros(n, 3, 3))}
+    optimizers = {k: torch.optim.Adam([p], lr=0.1) for k, p in params.items()}
+    tags = torch.tensor([HELD, -1, HELD, HELD, -1, -1])  # 0 would clone, 2 be pruned, 3 split
+    strat = DefaultStrategy(DensifyConfig(grow_scale3d=0.01), scene_extent=1.0, n=n, tags=tags)
+    strat.state.grad2d = torch.tensor([1.0, 1.0, 0, 1.0, 1.0, 0])  # 1: clone, 4: split, 5: pruned
+    strat.state.count = torch.ones(n)
+    before = params["means"].data.clone()
+    report = strat._refine(step=100, params=params, optimizers=optimizers)
+    assert report == dict(cloned=1, split=1, pruned=1)
+    # survivors 0-4 (5 pruned), 1's clone appended, 4 replaced by two children at the end
+    assert strat.tags.tolist() == [HELD, -1, HELD, HELD, -1, -1, -1]
+    torch.testing.assert_close(params["means"].data[[0, 2, 3]], before[[0, 2, 3]])  # the held rows, unchanged
+    torch.testing.assert_close(params["means"].data[[1, 4]], before[[1, 1]])
+
+
 def test_unavailable_device_is_a_clean_cli_error(scene, tmp_path, capsys, monkeypatch):
     from core.cli import main
 
