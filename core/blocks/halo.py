@@ -62,8 +62,7 @@ def view_boxes(part, cameras, points: np.ndarray) -> list[Box]:
 
 def inside(part, box: Box, points: np.ndarray) -> np.ndarray:
     """``[N]`` bool: the points' (``[N, 3]``, world) ground projections lie in ``box``."""
-    q = part.plane_coords(points)
-    return np.all((q >= box[0]) & (q <= box[1]), axis=1)
+    return part.in_box(points, *box)
 
 
 def initial_tags(part, points: np.ndarray, b: int) -> torch.Tensor:

@@ -54,7 +54,10 @@ class Partition:
     def inside(self, points: np.ndarray, b: int, enlarged: bool) -> np.ndarray:
         """[N] bool: the points' ground projections lie in block ``b``'s (enlarged) box."""
         blk = self.blocks[b]
-        lo, hi = (blk.lo_big, blk.hi_big) if enlarged else (blk.lo, blk.hi)
+        return self.in_box(points, *((blk.lo_big, blk.hi_big) if enlarged else (blk.lo, blk.hi)))
+
+    def in_box(self, points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """[N] bool: the points' ground projections lie in the box ``lo``–``hi`` ([2] each)."""
         q = self.plane_coords(points)
         return np.all((q >= lo) & (q <= hi), axis=1)
 

@@ -543,13 +543,14 @@ def _write_block_parts(cfg, plan: Plan, trainers, consensus: Consensus, rank: in
     moved = (lambda g: g) if gauge is None else (lambda g: g.transformed(gauge))  # noqa: E731
     for b, t in trainers.items():
         g = moved(gaussians_from_params(t.params))
-        keep = np.ones(len(g), bool)
-        if plan.part is not None:
-            keep = plan.part.inside(g.means.astype(np.float64), b, enlarged=False)
-        if used_z:
-            keep &= t.strategy.tags.numpy() < 0
         if plan.halo_boxes is not None:  # its trained rows, wherever they are now (the last step exchanged them)
             keep = t.strategy.tags.numpy() != halo.HELD
+        else:
+            keep = np.ones(len(g), bool)
+            if plan.part is not None:
+                keep = plan.part.inside(g.means.astype(np.float64), b, enlarged=False)
+            if used_z:
+                keep &= t.strategy.tags.numpy() < 0
         write_ply(Path(t.cfg.out) / f"{prefix}part.ply", g.subset(keep))
     shared = Path(cfg.train.out) / "blocks" / f"{prefix}shared.ply"
     if rank == 0 and used_z:
