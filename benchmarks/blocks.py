@@ -313,9 +313,7 @@ def project(args, configs: dict, results: dict, base: dict | None, stats: dict) 
     state = torch.load(configs["p2t1"][1].train.out / "blocks" / "consensus_rank0.pt", weights_only=False)
     hist = state["consensus"]["history"]
     if configs["p2t1"][1].consensus.halo:
-        print("\n(no projection: its communication model is the consensus all-reduce; the halo's exchange, an "
-              "all-gather of every block's Gaussians its neighbours' photos see, is not modelled yet)")
-        return
+        return project_halo(args, configs, results, base, stats, state["consensus"]["exchanges"])
     z = state["consensus"]["z_prev"]
     payload = (z.numel() + z.shape[0] + 2) * 8 if z is not None else 0
     reduce_s = float(np.mean([h.get("reduce_s", 0.0) for h in hist])) if hist else 0.0
@@ -326,11 +324,54 @@ def project(args, configs: dict, results: dict, base: dict | None, stats: dict) 
     hit = time_to(results["p2t1"]["curve"], base["psnr"] - 0.3) if base and base["curve"] else None
     if hit:
         rounds = sum(h["step"] <= hit[0] for h in hist)
-        single_hit = time_to(base["curve"], base["psnr"] - 0.3)
-        t4 = model(hit[0], rounds)
-        print(f"  to the target on M = 4 (1 Gbit/s): {t4:.1f} s, {base['wall'] / t4:.1f}x faster than the single "
-              f"trainer's whole run ({base['wall']:.1f} s), {single_hit[1] / t4:.1f}x than its time to the "
-              f"target ({single_hit[1]:.1f} s)")
+        versus_single(model(hit[0], rounds), base)
+
+
+def versus_single(t4: float, base: dict) -> None:
+    """The projected wall ``t4`` to the target on 4 machines against the single trainer's."""
+    single_hit = time_to(base["curve"], base["psnr"] - 0.3)
+    print(f"  to the target on M = 4 (1 Gbit/s): {t4:.1f} s, {base['wall'] / t4:.1f}x faster than the single "
+          f"trainer's whole run ({base['wall']:.1f} s), {single_hit[1] / t4:.1f}x than its time to the "
+          f"target ({single_hit[1]:.1f} s)")
+
+
+def halo_projection(step_s: float, exchanges: list[dict], m: int):
+    """A halo on M = K machines, one block each: ``wall(n_steps, gbit)`` = steps × the slowest
+    block's step + each exchange up to that step: the block's own work (payload, rebuild;
+    measured here) and a ring all-gather in which the machine receives every other block's
+    payload (measured bytes, at the exchange's step) at ``gbit`` plus (M − 1) × 50 µs."""
+    def comm(n_steps: int, gbit: float) -> float:
+        total = 0.0
+        for e in (e for e in exchanges if e["step"] <= n_steps):
+            sizes = list(e["sent_bytes"].values())
+            received = max(sum(sizes) - own for own in sizes)
+            total += e["local_s"] / e["blocks"] + received * 8 / (gbit * 1e9) + (m - 1) * 50e-6
+        return total
+
+    def wall(n_steps: int, gbit: float = 1) -> float:
+        return n_steps * step_s + comm(n_steps, gbit)
+    return wall, comm
+
+
+def project_halo(args, configs: dict, results: dict, base: dict | None, stats: dict, exchanges: list[dict]) -> None:
+    """The halo's projection to M = 4 machines (its plan's 4 blocks) from the 2-worker run:
+    the slowest block's measured step, and each exchange's measured payloads and own work."""
+    timed = "p1t2" if "p1t2" in stats else "p2t1"
+    slowest = max(st["step_s"] for st in stats[timed])
+    wall, comm = halo_projection(slowest, exchanges, m=4)
+    last = exchanges[-1]
+    print(f"\n(block steps timed in '{configs[timed][0]}')\nprojection of the halo, one block per machine (M = 4):")
+    print(f"  inputs: slowest block's step {slowest * 1000:.1f} ms, {args.steps} steps, {len(exchanges)} exchanges; "
+          f"the last exchange's payloads {', '.join(f'{v / 1e6:.1f}' for v in last['sent_bytes'].values())} MB "
+          f"per block; measured here between 2 processes: all-gather "
+          f"{np.mean([e['gather_s'] for e in exchanges]) * 1000:.0f} ms, own work per block "
+          f"{np.mean([e['local_s'] / e['blocks'] for e in exchanges]) * 1000:.0f} ms (means over the exchanges)")
+    print("  model: wall = steps × step + Σ exchanges (own work + other blocks' payloads / bandwidth + 3 × 50 µs)")
+    for gbit in (1, 10):
+        print(f"  {gbit:2d} Gbit/s: {wall(args.steps, gbit):7.1f} s (exchanges {comm(args.steps, gbit):6.1f} s)")
+    hit = time_to(results["p2t1"]["curve"], base["psnr"] - 0.3) if base and base["curve"] else None
+    if hit:
+        versus_single(wall(hit[0]), base)
 
 
 if __name__ == "__main__":

@@ -211,6 +211,7 @@ class Consensus:
         self.rho = cfg.rho
         self.z_prev: torch.Tensor | None = None  # [S, P] global consensus of the previous round
         self.history: list[dict] = []
+        self.exchanges: list[dict] = []  # a halo's exchanges: their sizes and times (benchmarks.blocks)
         self.start_step = start_step  # the first round's step, as the trainer resolves it (saved)
 
     def _reduce(self, *tensors):
@@ -293,7 +294,8 @@ class Consensus:
 
     def state_dict(self) -> dict:
         return dict(rho=self.rho, z_prev=self.z_prev, history=self.history, config=to_jsonable(self.cfg),
-                    start_step=self.start_step, n_shared=self.n_shared)
+                    start_step=self.start_step, n_shared=self.n_shared, exchanges=self.exchanges)
 
     def load_state_dict(self, s: dict) -> None:
         self.rho, self.z_prev, self.history = s["rho"], s["z_prev"], s["history"]
+        self.exchanges = s.get("exchanges", [])  # none kept before 2026-12-23

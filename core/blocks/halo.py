@@ -32,6 +32,8 @@ see across a seam, so there is little to gain.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import torch
 import torch.distributed as dist
@@ -96,15 +98,22 @@ def _outgoing(part, boxes: list[Box], b: int, trainer) -> tuple[np.ndarray, dict
 
 def exchange(part, boxes: list[Box], trainers: dict, distributed: bool) -> dict:
     """One exchange (module docstring) for this process's ``trainers`` (block -> Trainer);
-    distributed, every rank sends its blocks' payloads to every other. Returns counts."""
+    distributed, every rank sends its blocks' payloads to every other. Returns the counts per
+    block (``blocks``), every block's payload in bytes (``sent_bytes``), the all-gather's
+    seconds (``gather_s``) and this process's own work, payloads and rebuilds (``local_s``)."""
+    t0 = time.perf_counter()
     owners, payload = {}, {}
     for b, t in trainers.items():
         owners[b], payload[b] = _outgoing(part, boxes, b, t)
+    t1 = time.perf_counter()
     if distributed:
         every = [None] * dist.get_world_size()
         dist.all_gather_object(every, payload)
         payload = {b: v for d in every for b, v in d.items()}
-    return {b: _rebuild(part, boxes[b], b, t, owners[b], payload) for b, t in trainers.items()}
+    t2 = time.perf_counter()
+    counts = {b: _rebuild(part, boxes[b], b, t, owners[b], payload) for b, t in trainers.items()}
+    sizes = {c: sum(v.numel() * v.element_size() for v in d.values()) for c, d in sorted(payload.items())}
+    return dict(blocks=counts, sent_bytes=sizes, gather_s=t2 - t1, local_s=(t1 - t0) + time.perf_counter() - t2)
 
 
 @torch.no_grad()

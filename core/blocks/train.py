@@ -360,8 +360,10 @@ def _after_step(cfg, plan, trainers, duals, consensus, state_path, rank, step, s
     last = step == cfg.train.steps  # a round at the last step too: the merge writes z
     if plan.halo_boxes is not None and (step % cfg.consensus.interval == 0 or last):
         rec = halo.exchange(plan.part, plan.halo_boxes, trainers, consensus.distributed)
+        consensus.exchanges.append(dict(step=step, sent_bytes=rec["sent_bytes"], gather_s=rec["gather_s"],
+                                        local_s=rec["local_s"], blocks=len(trainers)))
         if rank == 0 and cfg.train.progress_json:
-            print(json.dumps(dict(halo=dict(step=step, blocks=rec))), flush=True)
+            print(json.dumps(dict(halo=dict(step=step, blocks=rec["blocks"]))), flush=True)
     if plan_has_consensus(consensus) and step >= start and ((step - start) % cfg.consensus.interval == 0 or last):
         for b, t in trainers.items():
             _dual(t, duals[b])

@@ -201,6 +201,19 @@ def test_two_workers_gloo_halo_trains_each_gaussian_in_one_block_and_the_other_r
     np.testing.assert_array_equal(read_ply(tmp_path / "snapshots" / "step_000060.ply").means, merged.means)
     at_30 = read_ply(tmp_path / "snapshots" / "step_000030.ply")  # each block's trained rows (the log counts them)
     assert len(at_30.means) == sum(st["log"][29]["gaussians"] for st in states)
+    # the exchanges' record (benchmarks.blocks' projection): both ranks saw both payloads; at
+    # the last, block c sent what block b now holds of it, less what b sent c (moved across
+    # the cut: c trains it, b holds it, as it holds c's own), which c's count grew by
+    ex = [torch.load(tmp_path / "blocks" / f"consensus_rank{r}.pt", weights_only=False)["consensus"]["exchanges"]
+          for r in (0, 1)]
+    assert [e["step"] for e in ex[0]] == [20, 40, 60] and [e["sent_bytes"] for e in ex[0]] == [
+        e["sent_bytes"] for e in ex[1]]
+    row_bytes = trained[0].shape[1] * 4 + 8 + 3 * 8  # float32 values, int64 owner, float64 mean
+    for c in (0, 1):
+        n, rest = divmod(ex[0][-1]["sent_bytes"][c], row_bytes)
+        gained = len(trained[c]) - states[c]["log"][59]["gaussians"]  # moved in less moved out
+        assert rest == 0 and n == len(rows(states[1 - c], True)) - gained
+
 
 def test_two_workers_gloo_admm_pulls_the_copies_together(scene, tmp_path):
     # ADMM's penalty (--no-consensus-halo) from the end of densification, with shrinking
