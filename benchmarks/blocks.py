@@ -1,6 +1,7 @@
 """Blockwise training: 1 process × 2 threads against 2 processes × 1 thread (4 blocks),
-seam quality with and without consensus (the default, a halo: ``p2t1``, and ``halo``, the
-same settings spelled out; averaging by owner from the start, ``average_early``, and with
+seam quality with and without consensus (the default, ``p1t2``/``p2t1``: chosen from the
+photos, a halo on the datagen town, averaging by owner from the start on the strip; ``halo``
+a halo on any scene; averaging by owner from the start, ``average_early``, and with
 ``--consensus-hold``, ``average_hold``; ADMM and averaging begun when densification stops,
 ``late``: ``admm``, ``average``, ``average_views``; ADMM from the start; with and without
 ``--own-pixels``),
@@ -312,7 +313,7 @@ def project(args, configs: dict, results: dict, base: dict | None, stats: dict) 
     1-process run when it ran, else at 1 thread from the 2-worker run (a core per block)."""
     state = torch.load(configs["p2t1"][1].train.out / "blocks" / "consensus_rank0.pt", weights_only=False)
     hist = state["consensus"]["history"]
-    if configs["p2t1"][1].consensus.halo:
+    if state["consensus"]["config"].get("halo"):  # the method the run resolved (train.resolve_consensus)
         return project_halo(args, configs, results, base, stats, state["consensus"]["exchanges"])
     z = state["consensus"]["z_prev"]
     payload = (z.numel() + z.shape[0] + 2) * 8 if z is not None else 0

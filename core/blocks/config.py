@@ -25,8 +25,8 @@ class BlockwiseConfig:
                              "show its own box (from the sparse points; measured in core/blocks/consensus.py and "
                              "the README: it cost a 200-photo town 0.53 dB)")
     timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this", gt=0)
-    consensus: ConsensusConfig = field(ConsensusConfig, "how blocks see each other: a halo (the default), or consensus "
-                                       "of shared Gaussians (ADMM, or weighted averaging)")
+    consensus: ConsensusConfig = field(ConsensusConfig, "how blocks see each other: a halo, or consensus of shared "
+                                       "Gaussians (ADMM, or weighted averaging); by default chosen from the photos")
 
     @property
     def blockwise(self) -> bool:

@@ -4,9 +4,11 @@ Each block k holds a local copy x_k of the shared Gaussians it contains (rows in
 global shared id). Two ways to make the copies agree, a round every ``interval`` steps from
 step ``start``:
 
-The default is neither: ``halo`` (``--consensus-halo``) shares no copies.
+A halo (``halo``, ``--consensus-halo``) shares no copies. By default the photos choose
+(``train.resolve_consensus``): a halo where each block's photos see much beyond its enlarged
+box (oblique photos), else averaging by owner from the start (nadir photos).
 
-Averaging (``--no-consensus-halo --consensus-averaging``; from the first steps): z = Σ_k w_k x_k / Σ_k w_k,
+Averaging (``--consensus-averaging``; from the first steps): z = Σ_k w_k x_k / Σ_k w_k,
 then every x_k ← z; between rounds each copy follows its block's photometric gradient
 alone; the last step is always a round, so when training ends every copy is z, the value
 written. ``weighting``: w_k = 1 for the block whose own box holds the Gaussian and 0 for the
@@ -125,7 +127,8 @@ def resume_conflicts(state: dict, cfg: "ConsensusConfig", start_step: int) -> li
 
 @dataclass
 class ConsensusConfig:
-    """A halo (the default), or consensus of shared Gaussians: ADMM or averaging."""
+    """A halo, or consensus of shared Gaussians (ADMM or averaging); by default chosen from
+    the photos (``train.resolve_consensus``)."""
 
     interval: int = field(20, "steps between consensus rounds (with a halo: between exchanges)", ge=1)
     start: int = field(-1, "first consensus step (−1: by the method: averaging from the first steps, ADMM when "
@@ -136,19 +139,22 @@ class ConsensusConfig:
     balance_tau: float = field(2.0, "factor by which ρ changes", gt=1)
     averaging: bool = field(False, "each round sets every copy to z, the weighted mean of the copies (no "
                             "penalty, no duals; from the first steps; the best on a nadir strip, the worst on an "
-                            "oblique town); the default: ADMM's penalty, from the end of densification (see the "
-                            "module's measurements)")
+                            "oblique town); without it, with --no-consensus-halo: ADMM's penalty, from the end of "
+                            "densification (see the module's measurements)")
     weighting: Weighting = field(Weighting.OWNER, "averaging: the weight of each block's copy in z. owner: the "
                                  "copy of the block whose own box holds the Gaussian (the others follow it); "
                                  "views: how many of the block's photos see it; equal: the plain mean")
     hold: bool = field(False, "averaging by owner: a block leaves the copies other blocks own as the last round "
                        "set them, from the first round's step (without it: it trains them and each round resets "
                        "them; see the module's measurements)")
-    halo: bool = field(True, "no shared copies: every Gaussian is trained by the block whose own box holds it "
-                       "and rendered as a held copy by the blocks whose photos see it, exchanged every "
-                       "--consensus-interval steps (core/blocks/halo.py; the best on an oblique town, 0.2-0.5 dB "
-                       "below none on a nadir strip); --no-consensus-halo: consensus of shared copies (ADMM, "
-                       "or --consensus-averaging; the other --consensus-* options act on those only)")
+    halo: bool | None = field(None, "no shared copies: every Gaussian is trained by the block whose own box holds "
+                              "it and rendered as a held copy by the blocks whose photos see it, exchanged every "
+                              "--consensus-interval steps (core/blocks/halo.py); --no-consensus-halo: consensus of "
+                              "shared copies (ADMM, or --consensus-averaging). Default: by the photos: a halo where "
+                              "a block's photos see a share of 0.4 or more of their sparse points beyond its "
+                              "enlarged box (oblique aerial, street), else averaging by owner from the start (a "
+                              "nadir survey); "
+                              "--consensus-averaging or --consensus-hold choose shared copies")
     lr_decay: float = field(1.0, "from the consensus start on, every lr shrinks to this fraction by the end (1: "
                             "kept; a shrink to 0.3 from the end of densification cost 1.1 dB held out on "
                             "benchmarks.blocks' strip)", gt=0, le=1)

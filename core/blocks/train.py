@@ -4,9 +4,11 @@ The scene is split into K overlapping blocks (``partition``); Gaussians initiali
 points inside two or more enlarged boxes are *shared*: every block containing them holds
 a copy, frozen against densification, made one value by ``consensus`` (ADMM from the end
 of densification; ``--consensus-averaging``: the owner block's value every 20 steps from the
-start, with ``--consensus-hold`` the other blocks leave their copies as it set them). By
-default (``--consensus-halo``) nothing is shared: each Gaussian is trained by the block
-whose own box holds it and rendered by the blocks whose photos see it (``halo``). Blocks are
+start, with ``--consensus-hold`` the other blocks leave their copies as it set them). With
+``--consensus-halo`` nothing is shared: each Gaussian is trained by the block whose own box
+holds it and rendered by the blocks whose photos see it (``halo``). By default the photos
+choose (``resolve_consensus``): a halo where each block's photos see much beyond its
+enlarged box (oblique aerial or street photos), else averaging from the start. Blocks are
 dealt round-robin to N worker processes (spawned here for one machine; under ``torchrun``
 the same ``worker`` runs in each launched process, and every launcher must be given the
 same command). At the end each block is cropped to its original box (a halo block keeps its
@@ -22,6 +24,7 @@ import json
 import os
 import re
 import socket
+import sys
 from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
@@ -141,6 +144,43 @@ def _held_rows(cfg: BlockwiseConfig, plan: Plan, b: int, duals: dict[int, BlockD
             held.append(_copy_weights(Weighting.OWNER, plan, b, None, duals[b]) == 0)
         return duals[b].rows[held[0]]
     return rows
+
+
+# --consensus-halo left to the photos: a halo where the median block's photos see at least
+# this share of their sparse points beyond its enlarged box (halo.seen_beyond), else averaging
+# by owner from the start. Measured (2026-12-23, benchmarks.blocks, held-out PSNR against no
+# consensus): the datagen town's oblique photos see 0.555-0.571 beyond (halo +0.54 to +4.44 dB
+# on 6 seeds, averaging -2.74 to +0.08), the nadir strip's 0.14-0.28 (averaging +0.21 to
+# +0.52 dB on 3 seeds, halo -0.03 to -0.37).
+AUTO_HALO_SHARE = 0.4
+
+
+def resolve_consensus(cfg: BlockwiseConfig) -> BlockwiseConfig:
+    """``cfg`` with ``--consensus-halo`` decided where it was left to the photos (None):
+    shared copies where ``--consensus-averaging`` or ``--consensus-hold`` ask for them (or one
+    block has nothing to share); else a halo where the median block's photos see at least
+    ``AUTO_HALO_SHARE`` of their sparse points beyond its enlarged box (oblique aerial or
+    street photos), averaging by owner from the start where they see less (a nadir survey).
+    Says which on stderr (rank 0; not with ``--progress-json``, whose reader wants its lines)."""
+    c = cfg.consensus
+    if c.halo is not None:
+        return cfg
+    if cfg.blocks == 1 or c.averaging or c.hold:
+        return dataclasses.replace(cfg, consensus=dataclasses.replace(c, halo=False))
+    scene = read_scene(cfg.train.scene)
+    train_frames, _ = split_train_test(scene, cfg.train.test_every)
+    plan = make_plan(dataclasses.replace(cfg, consensus=dataclasses.replace(c, halo=False)), scene, train_frames)
+    shares = halo.seen_beyond(plan.part, [f.camera for f in train_frames], scene.points)
+    use_halo = float(np.median(shares)) >= AUTO_HALO_SHARE
+    launch = torchrun()
+    if (launch is None or launch[0] == 0) and not cfg.train.progress_json:
+        seen = (f"the blocks' photos see {shares.min():.0%}-{shares.max():.0%} of their sparse points beyond their "
+                f"enlarged boxes (median {np.median(shares):.0%}; a halo from {AUTO_HALO_SHARE:.0%})")
+        how = ("a halo, " + seen + "; --no-consensus-halo for shared copies" if use_halo else
+               "averaging by owner from the start, " + seen + "; --consensus-halo for a halo")
+        print(f"blockwise consensus: {how}", file=sys.stderr, flush=True)
+    chosen = dataclasses.replace(c, halo=True) if use_halo else dataclasses.replace(c, halo=False, averaging=True)
+    return dataclasses.replace(cfg, consensus=chosen)
 
 
 def consensus_settings(cfg: BlockwiseConfig) -> ConsensusConfig:
@@ -596,8 +636,9 @@ def train_blocks(cfg: BlockwiseConfig) -> Path:
                            f"not --device {cfg.train.device}: use --device cpu")
     check_random_background(cfg.train)  # photos without alpha fail before any output or worker
     if consensus_settings(cfg).halo and (cfg.consensus.averaging or cfg.consensus.hold):
-        raise TesseraError("--consensus-averaging and --consensus-hold act on shared copies, which a halo (the "
-                           "default) does not have: add --no-consensus-halo")
+        raise TesseraError("--consensus-averaging and --consensus-hold act on shared copies, which a halo "
+                           "(--consensus-halo) does not have: drop one of them")
+    cfg = resolve_consensus(cfg)
     if cfg.own_pixels and cfg.train.refine_poses:
         raise TesseraError("--own-pixels with --refine-poses is not supported: the pose steps read whole photos, "
                            "the Gaussians only the block's own pixels; drop one of them")

@@ -40,11 +40,11 @@ def test_bad_option(scene, tmp_path, capsys, verb, option, value, message):
 
 
 @pytest.mark.parametrize("option", ["--consensus-averaging", "--consensus-hold"])
-def test_shared_copy_options_with_the_default_halo_name_the_fix(scene, tmp_path, capsys, option):
-    # a halo (the default) shares no copies: options that act on them are refused, naming
-    # --no-consensus-halo, before anything is written (with it they train: test_blocks)
+def test_shared_copy_options_with_a_halo_are_refused(scene, tmp_path, capsys, option):
+    # a halo shares no copies: options that act on them are refused with --consensus-halo,
+    # before anything is written (without it they choose shared copies: test_blocks)
     out = tmp_path / "out"
-    assert main(["train", "--scene", str(scene), "--out", str(out), "--blocks", "2", option]) == 2
+    assert main(["train", "--scene", str(scene), "--out", str(out), "--blocks", "2", "--consensus-halo", option]) == 2
     err = capsys.readouterr().err
-    assert "--no-consensus-halo" in err and err.count("\n") == 1, err
+    assert "--consensus-halo" in err and option in err and err.count("\n") == 1, err
     assert not out.exists()

@@ -163,7 +163,7 @@ def test_between_rounds_a_block_leaves_the_copies_its_neighbour_owns(scene, tmp_
 
 
 def test_two_workers_gloo_halo_trains_each_gaussian_in_one_block_and_the_other_renders_it(scene, tmp_path):
-    # a halo (the default) over gloo (exchanges at steps 20, 40, 60, densifying to step 59): when
+    # a halo (--consensus-halo) over gloo (exchanges at steps 20, 40, 60, densifying to step 59): when
     # training ends each block's trained Gaussians lie in its own box, its held copies are
     # exactly the other block's trained Gaussians inside its halo box (what its photos see),
     # and the merged model is the two blocks' trained Gaussians, each once (as is the
@@ -173,7 +173,7 @@ def test_two_workers_gloo_halo_trains_each_gaussian_in_one_block_and_the_other_r
     from core.splat.strategy import HELD
 
     cfg = config(scene, tmp_path, steps=60, blocks=2, workers=2, snapshot_every=30,
-                 consensus=ConsensusConfig(interval=20))
+                 consensus=ConsensusConfig(interval=20, halo=True))
     train_blocks(cfg)
     sc = read_scene(scene)
     plan = make_plan(cfg, sc, split_train_test(sc, cfg.train.test_every)[0])
@@ -213,6 +213,40 @@ def test_two_workers_gloo_halo_trains_each_gaussian_in_one_block_and_the_other_r
         n, rest = divmod(ex[0][-1]["sent_bytes"][c], row_bytes)
         gained = len(trained[c]) - states[c]["log"][59]["gaussians"]  # moved in less moved out
         assert rest == 0 and n == len(rows(states[1 - c], True)) - gained
+
+
+def test_the_default_consensus_follows_what_the_photos_see_beyond_each_block(scene, tmp_path, capsys):
+    # --consensus-halo left unset: a halo where the median block's photos see at least
+    # AUTO_HALO_SHARE of their sparse points beyond its enlarged box, else averaging by owner
+    # from the start. On this strip 2 blocks see ~0.2 beyond (averaging), 4 blocks ~0.5 (halo);
+    # the shares are checked against a pinhole projection written out here
+    from core.blocks import halo
+    from core.blocks.train import AUTO_HALO_SHARE, resolve_consensus
+
+    sc = read_scene(scene)
+    train_f = split_train_test(sc, 8)[0]
+    for blocks, want_halo in ((2, False), (4, True)):
+        cfg = config(scene, tmp_path, blocks=blocks, workers=2)
+        plan = make_plan(cfg, sc, train_f)
+        shares = halo.seen_beyond(plan.part, [f.camera for f in train_f], sc.points)
+        for blk, share in zip(plan.blocks, shares):
+            seen = np.zeros(len(sc.points), bool)
+            for i in blk.cameras:
+                c = train_f[i].camera
+                X = sc.points @ c.cam_from_world[:3, :3].T + c.cam_from_world[:3, 3]
+                uv = (X @ np.asarray(c.K).T)[:, :2] / X[:, 2:]
+                seen |= (X[:, 2] > 0) & (uv >= 0).all(1) & (uv[:, 0] < c.width) & (uv[:, 1] < c.height)
+            beyond = seen & ~plan.part.in_box(sc.points, blk.lo_big, blk.hi_big)
+            assert share == pytest.approx(beyond.sum() / seen.sum())
+        assert (np.median(shares) >= AUTO_HALO_SHARE) == want_halo, shares
+        chosen = resolve_consensus(cfg).consensus
+        assert (chosen.halo, chosen.averaging) == ((True, False) if want_halo else (False, True))
+        said = capsys.readouterr().err
+        assert said.count("\n") == 1 and ("a halo" if want_halo else "averaging by owner") in said, said
+        for given in (dict(halo=True), dict(halo=False), dict(averaging=True), dict(hold=True)):  # as asked
+            asked = resolve_consensus(config(scene, tmp_path, blocks=blocks, workers=2,
+                                             consensus=ConsensusConfig(**given))).consensus
+            assert asked.halo == given.get("halo", False) and capsys.readouterr().err == ""
 
 
 def test_two_workers_gloo_admm_pulls_the_copies_together(scene, tmp_path):
@@ -287,19 +321,20 @@ def test_ctrl_c_stops_every_worker_at_one_step_and_resume_equals_an_uninterrupte
     assert (out / "gaussians.ply").read_bytes() == (tmp_path / "straight" / "gaussians.ply").read_bytes()
 
 
-@pytest.mark.parametrize("method", [[], ["--no-consensus-halo"], ["--no-consensus-halo", "--consensus-averaging"]],
+@pytest.mark.parametrize("method", [["--consensus-halo"], ["--no-consensus-halo"],
+                                    ["--no-consensus-halo", "--consensus-averaging"]],
                          ids=["halo", "admm", "averaging"])
 def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(scene, tmp_path, method):
     """A machine lost while writing step N leaves some block files at N and others at the
     step before: --resume takes the newest step every file holds (the previous versions are
-    kept) and ends with the uninterrupted run's PLY. With a halo (the default; checkpoints
+    kept) and ends with the uninterrupted run's PLY. With a halo (checkpoints
     every 15 steps, exchanges every 10) the resume starts between exchanges, from the held
     rows the checkpoint holds; with ADMM (rounds from step 40) it restarts mid-consensus
     (duals, ρ, z). A resume of averaging without it or with a halo (on one launcher, or on one
     of two torchrun ranks) or with another number of workers is refused."""
     import shutil
 
-    every = 20 if method else 15
+    every = 15 if "--consensus-halo" in method else 20
     args = lambda out: [sys.executable, "-m", "core", "train", "--scene", str(scene), "--out", str(out),  # noqa: E731
                         "--steps", "60", "--blocks", "2", "--workers", "2", "--sh-degree", "1",
                         "--checkpoint-every", str(every), "--densify-refine-stop", "40", "--consensus-interval", "10",
@@ -321,7 +356,7 @@ def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(s
         other = [a for a in args(folder) if a != "--consensus-averaging"] + ["--resume"]
         r = subprocess.run(other, cwd=ROOT, capture_output=True, text=True, timeout=600)  # before spawning
         assert r.returncode == 2 and "cannot resume" in r.stderr and "--consensus-averaging" in r.stderr
-        halo = [a for a in args(folder) if a not in method] + ["--resume"]  # the default
+        halo = [a for a in args(folder) if a not in method] + ["--consensus-halo", "--resume"]
         r = subprocess.run(halo, cwd=ROOT, capture_output=True, text=True, timeout=600)
         assert r.returncode == 2 and "--no-consensus-halo, --consensus-averaging" in r.stderr, r.stderr
         assert "Traceback" not in r.stderr and "rerun with --resume" not in r.stderr, r.stderr

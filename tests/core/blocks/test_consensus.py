@@ -113,7 +113,7 @@ def test_a_resume_names_the_consensus_settings_that_changed():
     assert resume_conflicts({**cons.state_dict(), "n_shared": 0}, admm, 500) == []  # nothing is shared
     # halo: nothing is shared, but its held rows are in the checkpoint: the method and the
     # exchange's interval must stay, the rest does nothing
-    halo = ConsensusConfig()  # the default
+    halo = ConsensusConfig(halo=True)  # as train.resolve_consensus decides it (or --consensus-halo)
     saved_halo = Consensus(halo, n_shared=0, width=4, distributed=False, start_step=0).state_dict()
     assert resume_conflicts(saved_halo, halo, 0) == []
     assert resume_conflicts(saved_halo, ConsensusConfig(halo=True, averaging=False), 500) == []

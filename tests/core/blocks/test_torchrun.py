@@ -33,11 +33,14 @@ def _same_model(a_dir, b_dir):
 
 
 @pytest.mark.slow
-def test_two_launchers_equal_one(scene, tmp_path):
-    one = torchrun(1, 2, free_port(), TRAIN + ["--scene", str(scene), "--out", str(tmp_path / "one")])
+@pytest.mark.parametrize("method", [["--consensus-halo"], []], ids=["halo", "default"])
+def test_two_launchers_equal_one(scene, tmp_path, method):
+    # a halo (its exchange an all-gather) and the default, which this 2-block strip makes
+    # averaging by owner (its rounds all-reduces; test_blocks: the choice)
+    one = torchrun(1, 2, free_port(), TRAIN + method + ["--scene", str(scene), "--out", str(tmp_path / "one")])
     out, err = one.communicate(timeout=600)
     assert one.returncode == 0, err[-3000:]
-    launchers = two_launchers(TRAIN + ["--scene", str(scene), "--out", str(tmp_path / "two")])
+    launchers = two_launchers(TRAIN + method + ["--scene", str(scene), "--out", str(tmp_path / "two")])
     results = [p.communicate(timeout=600) for p in launchers]
     assert [p.returncode for p in launchers] == [0, 0], [r[1][-3000:] for r in results]
     assert sum("held-out PSNR" in r[0] for r in results) == 1  # rank 0 merges and evaluates, once
