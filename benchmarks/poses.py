@@ -19,6 +19,13 @@ aerial --rotation-sigma-deg 3``) whose training cameras are taken from its prior
 (GPS-like positions, σ 3 m by default, and noisy rotations; no SfM, so no sparse points:
 the Gaussians start at random points in view), refined in training, against training on
 the town's true cameras; every 8th view is held out at its true pose.
+
+``--herz`` adds the real capture: Strecha's Herz-Jesus-P8 (../shared/data/strecha; 8
+photos, the first held out) mapped by ``core sfm`` at ``--herz-size`` px, trained on its SfM
+cameras (frozen), with ``--refine-poses`` from them, and again with the refined cameras
+(``OUT/cameras``) frozen: #12 asks the retrain to beat the SfM cameras held out. Camera
+errors are against the laser-scan ground truth after a similarity (median rotation, centre
+error in mm).
 """
 
 from __future__ import annotations
@@ -26,6 +33,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -40,6 +49,7 @@ from core.splat.strategy import DensifyConfig
 from core.splat.trainer import TrainConfig, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
+HERZ = ROOT.parent / "shared" / "data" / "strecha" / "Herz-Jesus-P8"
 TIERS = {"a": dict(rotation_deg=3.0, translation=0.03, protocol="fixed"),
          "a6": dict(rotation_deg=6.0, translation=0.06, protocol="fixed"),  # the basin, between a and b
          "a10": dict(rotation_deg=10.0, translation=0.10, protocol="fixed"),
@@ -109,6 +119,7 @@ def errors(cams: dict, truth: dict, extent: float) -> dict:
     e = compare_poses(cams, truth)
     return dict(rot_median=float(np.median(e["rotation_deg"])), rot_mean=float(np.mean(e["rotation_deg"])),
                 trans_median_pct=float(100 * np.median(e["center"]) / extent),
+                center_median=float(np.median(e["center"])),
                 rot_shared_cam_deg=shared_rotation(cams, truth).tolist())
 
 
@@ -154,11 +165,17 @@ def main():
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_poses")
     ap.add_argument("--town", type=Path, help="a datagen aerial town with rotation priors: the aerial tier")
+    ap.add_argument("--herz", action="store_true", help="the real capture: Herz-Jesus-P8 on its SfM cameras")
+    ap.add_argument("--herz-size", type=int, default=1024, help="larger side of the photos SfM maps")
+    ap.add_argument("--herz-downscale", type=float, default=1024 / 192, help="training downscale of those photos")
+    ap.add_argument("--herz-steps", type=int, default=2000)
     args = ap.parse_args()
-    tiers = [t for t in args.tiers.split(",") if t]  # --tiers "" with --town: the aerial tier only
+    tiers = [t for t in args.tiers.split(",") if t]  # --tiers "" with --town or --herz: those only
     rows = lego_rows(args, tiers) if tiers else []
     if args.town is not None:
         rows += town_rows(args)
+    if args.herz:
+        rows += herz_rows(args)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench.json").write_text(json.dumps(rows, indent=2))
 
@@ -197,6 +214,54 @@ def town_rows(args) -> list[dict]:
     after = errors(refined_cams(trainer), truth, gt.extent)
     rows.append(dict(run="town priors", time_s=secs, before=before, after=after, **score(trainer, targs)))
     print_row(rows[-1])
+    return rows
+
+
+def herz_scene(out: Path, size: int) -> tuple[Path, dict]:
+    """Herz-Jesus-P8's photos at ``size`` px mapped by ``core sfm`` (once) into ``out/sfm``;
+    returns (that scene, the true cam_from_world by photo stem)."""
+    from benchmarks.datasets import downscale_photos, read_strecha_poses
+
+    if not HERZ.is_dir():
+        raise SystemExit(f"{HERZ} is absent: the real-capture tier needs the reference data")
+    scene = out / "sfm"
+    if not (scene / "transforms.json").is_file():
+        photos = out / f"photos_{size}"
+        downscale_photos(HERZ / "images", photos, size)
+        subprocess.run([sys.executable, "-m", "core", "sfm", "--images", str(photos), "--out", str(scene)],
+                       cwd=ROOT, check=True)
+    return scene, {Path(n).stem: V for n, V in read_strecha_poses(HERZ / "gt_dense_cameras").items()}
+
+
+def by_stem(trainer: Trainer, cams: dict | None = None) -> dict:
+    """``{photo stem: cam_from_world}`` of the training cameras (``cams`` by frame name, else
+    as the trainer was given them)."""
+    cams = cams if cams is not None else {v.frame.name: v.frame.camera.cam_from_world for v in trainer.train_views}
+    return {Path(n).stem: V for n, V in cams.items()}
+
+
+def herz_rows(args) -> list[dict]:
+    """The real capture (module docstring): SfM cameras frozen, refined, and the refined ones frozen."""
+    hargs = argparse.Namespace(**{**vars(args), "downscale": args.herz_downscale, "steps": args.herz_steps})
+    out = args.out / "herz"
+    scene, truth = herz_scene(out, args.herz_size)
+    centres = np.stack([np.linalg.inv(V)[:3, 3] for V in truth.values()])
+    extent = float(1.1 * np.linalg.norm(centres - centres.mean(0), axis=1).max())  # scene_extent's, in metres
+    rows = []
+    sfm, secs = run(scene, out / "sfm_cameras", hargs, refine=False)
+    at_sfm = errors(by_stem(sfm), truth, extent)
+    rows.append(dict(run="herz sfm", time_s=secs, before=at_sfm, after=at_sfm, **score(sfm, hargs)))
+    print_row(rows[-1])
+    refined, secs = run(scene, out / "refined", hargs, refine=True)
+    refined.save_outputs()  # OUT/cameras: the refined cameras as a scene
+    after = errors(by_stem(refined, refined_cams(refined)), truth, extent)
+    rows.append(dict(run="herz refined", time_s=secs, before=at_sfm, after=after, **score(refined, hargs)))
+    print_row(rows[-1])
+    again, secs = run(out / "refined" / "cameras", out / "retrained", hargs, refine=False)
+    rows.append(dict(run="herz retrained", time_s=secs, **score(again, hargs)))
+    print_row(rows[-1])
+    print(f"  (centre errors in metres: SfM {at_sfm['center_median'] * 1000:.0f} mm, refined "
+          f"{after['center_median'] * 1000:.0f} mm, median; % of the extent {extent:.1f} m above)", flush=True)
     return rows
 
 
