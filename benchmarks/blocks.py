@@ -314,6 +314,9 @@ def project(args, configs: dict, results: dict, base: dict | None, stats: dict) 
     state = torch.load(configs["p2t1"][1].train.out / "blocks" / "consensus_rank0.pt", weights_only=False)
     hist = state["consensus"]["history"]
     if state["consensus"]["config"].get("halo"):  # the method the run resolved (train.resolve_consensus)
+        if not state["consensus"].get("exchanges"):  # a run from before they were recorded, or none yet
+            print("\n(no projection: this halo run recorded no exchanges)")
+            return
         return project_halo(args, configs, results, base, stats, state["consensus"]["exchanges"])
     z = state["consensus"]["z_prev"]
     payload = (z.numel() + z.shape[0] + 2) * 8 if z is not None else 0
@@ -368,6 +371,8 @@ def project_halo(args, configs: dict, results: dict, base: dict | None, stats: d
           f"{np.mean([e['gather_s'] for e in exchanges]) * 1000:.0f} ms, own work per block "
           f"{np.mean([e['local_s'] / e['blocks'] for e in exchanges]) * 1000:.0f} ms (means over the exchanges)")
     print("  model: wall = steps × step + Σ exchanges (own work + other blocks' payloads / bandwidth + 3 × 50 µs)")
+    if last["step"] < args.steps:
+        print(f"  (exchanges recorded to step {last['step']} of {args.steps}: the walls below count none after it)")
     for gbit in (1, 10):
         print(f"  {gbit:2d} Gbit/s: {wall(args.steps, gbit):7.1f} s (exchanges {comm(args.steps, gbit):6.1f} s)")
     hit = time_to(results["p2t1"]["curve"], base["psnr"] - 0.3) if base and base["curve"] else None

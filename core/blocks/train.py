@@ -160,13 +160,18 @@ def resolve_consensus(cfg: BlockwiseConfig) -> BlockwiseConfig:
     shared copies where ``--consensus-averaging`` or ``--consensus-hold`` ask for them (or one
     block has nothing to share); else a halo where the median block's photos see at least
     ``AUTO_HALO_SHARE`` of their sparse points beyond its enlarged box (oblique aerial or
-    street photos), averaging by owner from the start where they see less (a nadir survey).
+    street photos), averaging by owner from the start where they see less (a nadir survey);
+    a ``--resume`` takes the method of the checkpoint it continues. The share grows as the
+    blocks shrink (the tests' strip: ~0.2 with 2 blocks, ~0.5 with 4); the threshold was set
+    on two scenes cut into 4 blocks.
     Says which on stderr (rank 0; not with ``--progress-json``, whose reader wants its lines)."""
     c = cfg.consensus
     if c.halo is not None:
         return cfg
-    if cfg.blocks == 1 or c.averaging or c.hold:
-        return dataclasses.replace(cfg, consensus=dataclasses.replace(c, halo=False))
+    if cfg.blocks == 1 or c.averaging or c.hold:  # hold refines averaging by owner: it asks for it
+        return dataclasses.replace(cfg, consensus=dataclasses.replace(c, halo=False, averaging=c.averaging or c.hold))
+    if (saved := _saved_method(cfg)) is not None:  # a resume continues the method it began with
+        return dataclasses.replace(cfg, consensus=dataclasses.replace(c, halo=saved[0], averaging=saved[1]))
     scene = read_scene(cfg.train.scene)
     train_frames, _ = split_train_test(scene, cfg.train.test_every)
     plan = make_plan(dataclasses.replace(cfg, consensus=dataclasses.replace(c, halo=False)), scene, train_frames)
@@ -181,6 +186,17 @@ def resolve_consensus(cfg: BlockwiseConfig) -> BlockwiseConfig:
         print(f"blockwise consensus: {how}", file=sys.stderr, flush=True)
     chosen = dataclasses.replace(c, halo=True) if use_halo else dataclasses.replace(c, halo=False, averaging=True)
     return dataclasses.replace(cfg, consensus=chosen)
+
+
+def _saved_method(cfg: BlockwiseConfig) -> tuple[bool, bool] | None:
+    """(halo, averaging) of the checkpoint a ``--resume`` continues (rank 0's consensus
+    state), None when not resuming or when it does not say."""
+    path = Path(cfg.train.out) / "blocks" / "consensus_rank0.pt"
+    path = path if path.is_file() else _previous(path)
+    if not (cfg.train.resume and path.is_file()):
+        return None
+    saved = torch.load(path, weights_only=False)["consensus"].get("config")
+    return None if saved is None else (bool(saved.get("halo", False)), bool(saved["averaging"]))
 
 
 def consensus_settings(cfg: BlockwiseConfig) -> ConsensusConfig:
@@ -638,10 +654,10 @@ def train_blocks(cfg: BlockwiseConfig) -> Path:
     if consensus_settings(cfg).halo and (cfg.consensus.averaging or cfg.consensus.hold):
         raise TesseraError("--consensus-averaging and --consensus-hold act on shared copies, which a halo "
                            "(--consensus-halo) does not have: drop one of them")
-    cfg = resolve_consensus(cfg)
     if cfg.own_pixels and cfg.train.refine_poses:
         raise TesseraError("--own-pixels with --refine-poses is not supported: the pose steps read whole photos, "
                            "the Gaussians only the block's own pixels; drop one of them")
+    cfg = resolve_consensus(cfg)
     launch = torchrun()
     if launch is not None:
         worker(*launch, cfg, "env://", claim=True)

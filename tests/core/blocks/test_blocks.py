@@ -247,6 +247,17 @@ def test_the_default_consensus_follows_what_the_photos_see_beyond_each_block(sce
             asked = resolve_consensus(config(scene, tmp_path, blocks=blocks, workers=2,
                                              consensus=ConsensusConfig(**given))).consensus
             assert asked.halo == given.get("halo", False) and capsys.readouterr().err == ""
+            assert asked.averaging == ("halo" not in given)  # hold refines averaging by owner: it asks for it
+    # a resume continues the method its checkpoint began with, whatever the photos would say
+    from core.blocks.consensus import Consensus
+
+    (tmp_path / "blocks").mkdir()
+    for halo_was in (True, False):
+        saved = Consensus(ConsensusConfig(halo=halo_was), n_shared=0, width=4, distributed=False, start_step=0)
+        torch.save(dict(consensus=saved.state_dict()), tmp_path / "blocks" / "consensus_rank0.pt")
+        for blocks in (2, 4):
+            resumed = resolve_consensus(config(scene, tmp_path, blocks=blocks, workers=2, resume=True)).consensus
+            assert (resumed.halo, resumed.averaging) == (halo_was, False) and capsys.readouterr().err == ""
 
 
 def test_two_workers_gloo_admm_pulls_the_copies_together(scene, tmp_path):
