@@ -191,8 +191,7 @@ def resolve_consensus(cfg: BlockwiseConfig) -> BlockwiseConfig:
 def _saved_method(cfg: BlockwiseConfig) -> tuple[bool, bool] | None:
     """(halo, averaging) of the checkpoint a ``--resume`` continues (rank 0's consensus
     state), None when not resuming or when it does not say."""
-    path = Path(cfg.train.out) / "blocks" / "consensus_rank0.pt"
-    path = path if path.is_file() else _previous(path)
+    path = _rank0_consensus(cfg)
     if not (cfg.train.resume and path.is_file()):
         return None
     saved = torch.load(path, weights_only=False)["consensus"].get("config")
@@ -524,11 +523,16 @@ def _check_resumable(cfg: BlockwiseConfig, world: int) -> None:
     if not cfg.train.resume:
         return
     _refuse_other_world(cfg, world)
-    path = Path(cfg.train.out) / "blocks" / "consensus_rank0.pt"
-    path = path if path.is_file() else _previous(path)
+    path = _rank0_consensus(cfg)
     if path.is_file():
         state = torch.load(path, weights_only=False)["consensus"]
         _refuse_other_consensus(state, consensus_settings(cfg), consensus_start(cfg), path)
+
+
+def _rank0_consensus(cfg: BlockwiseConfig) -> Path:
+    """Rank 0's consensus state in the output: the latest, else its previous version."""
+    path = Path(cfg.train.out) / "blocks" / "consensus_rank0.pt"
+    return path if path.is_file() else _previous(path)
 
 
 def _keep_previous(path: Path) -> None:
