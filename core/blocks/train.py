@@ -107,8 +107,8 @@ def block_trainer(cfg: BlockwiseConfig, scene, train_frames, plan: Plan, b: int,
         tags = halo.initial_tags(plan.part, scene.points[points], b)
     bcfg = dataclasses.replace(cfg.train, out=Path(cfg.train.out) / "blocks" / f"block_{b}")
     t = Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags, hooks=hooks)
-    if t.poses is not None:  # a block's render ends where its (halo) box does, an edge the photo lacks
-        t.poses.min_alpha = BLOCK_POSE_MIN_ALPHA
+    if t.poses is not None and cfg.train.pose.min_alpha is None:  # a block's render ends where its
+        t.poses.min_alpha = BLOCK_POSE_MIN_ALPHA  # (halo) box does, an edge the photo lacks
     return t
 
 

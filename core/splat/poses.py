@@ -58,6 +58,13 @@ class PoseConfig:
     relax: float = field(1.5, "direct: each step × this (over-relaxation against the Gaussians' "
                          "co-adaptation to a wrong pose)", gt=0)
     max_step: float = field(0.02, "direct: the largest change per visit (radians; × extent)", gt=0)
+    prior_deg: float = field(0.0, "direct: the initial cameras' expected rotation error, degrees: each "
+                             "camera's correction is held to it by a Tikhonov term (0: no prior)", ge=0)
+    prior_pct: float = field(0.0, "direct: the initial cameras' expected centre error, per cent of the scene "
+                             "extent (0: no prior on the translation)", ge=0)
+    min_alpha: float | None = field(None, "direct: pixels the render leaves this transparent or more do not "
+                                    "move a pose (default: 0 when every training photo has alpha, whose "
+                                    "background is the render's; else 0.9, as blockwise training)", ge=0, le=0.99)
     opacity_reset: int = field(500, "opacity resets at least this often while densifying: Gaussians that only "
                                "one wrong view needs are dropped, and the poses converge faster", ge=1)
     lr_rot: float = field(1e-2, "adam: initial rotation lr (radians per step, Adam)", ge=0)
@@ -148,7 +155,7 @@ class CameraPoses:
             groups.append(dict(params=[self.log_focal], lr=cfg.lr_focal, name="focal"))
         self.optimizer = torch.optim.Adam(groups, eps=1e-15, foreach=False)
         self.base_lrs = [g["lr"] for g in groups]
-        self.min_alpha = 0.0  # direct: pixels rendered this transparent or more do not move a pose
+        self.min_alpha = cfg.min_alpha or 0.0  # direct: pixels rendered this transparent or more do not move a pose
 
     def __len__(self) -> int:
         return len(self.rot)
@@ -179,12 +186,25 @@ class CameraPoses:
         if step < c.start:
             return
         sigma = c.direct_blur * max(0.0, 1 - step / (0.5 * self.total))
+        x = torch.cat([self.rot[i], self.trans[i]]).detach().cpu()
         eps = c.relax * direct_step(out.rgb, out.depth, out.alpha, target, K, self.extent, sigma=sigma,
-                                    min_alpha=self.min_alpha, features=c.features).float()
+                                    min_alpha=self.min_alpha, features=c.features,
+                                    prior=self.prior_weights(), x=x).float()
         eps = eps * torch.clamp(c.max_step / eps.abs().max().clamp(min=1e-12), max=1.0)
         with torch.no_grad():
             self.rot[i] += eps[:3].to(self.rot[i].device)
             self.trans[i] += eps[3:].to(self.trans[i].device)
+
+    def prior_weights(self) -> Tensor | None:
+        """``[6]`` Tikhonov weights λ = (τ / σ)² of the direct step's prior on x = (ω, ν / extent),
+        σ the expected error (``prior_deg`` in radians, ``prior_pct`` / 100) and τ the step's
+        Huber threshold (the residual's scale); None without a prior. A component without σ
+        gets no weight."""
+        c = self.cfg
+        if c.prior_deg <= 0 and c.prior_pct <= 0:
+            return None
+        sig = [math.radians(c.prior_deg)] * 3 + [c.prior_pct / 100] * 3
+        return torch.tensor([(HUBER / s) ** 2 if s > 0 else 0.0 for s in sig], dtype=torch.float64)
 
     def step(self, step: int) -> None:
         scale = self.lr_scale(step)
@@ -358,16 +378,29 @@ def smooth_features(image: Tensor, sigma: float) -> Tensor:
     return torch.cat(maps, -1)
 
 
+# the direct step's pixels when the photos have no alpha: a render's empty pixels are white (the
+# background) where the photo shows sky or what the model lacks, an edge the photo lacks that
+# pulls every camera the same way. Herz-Jesus-P8 (SfM cameras, 2000 steps at 192 px): 2.22° after
+# refinement with all pixels, 0.36° with these (2026-12-23)
+NO_ALPHA_MIN_ALPHA = 0.9
+
+# the direct step's Huber threshold on the colour residual (and the scale of its prior)
+HUBER = 0.1
+
+
 def direct_step(rgb: Tensor, depth: Tensor, alpha: Tensor, target: Tensor, K: Tensor, extent: float,
-                damping: float = 1e-2, huber: float = 0.1, sigma: float = 0.0, min_alpha: float = 0.0,
-                features: bool = False) -> Tensor:
+                damping: float = 1e-2, huber: float = HUBER, sigma: float = 0.0, min_alpha: float = 0.0,
+                features: bool = False, prior: Tensor | None = None, x: Tensor | None = None) -> Tensor:
     """The Gauss–Newton increment ``ε [6]`` (ω, ν / extent) that best explains ``target`` from
     one render (``rgb``, ``depth``, ``alpha`` at the current camera): min Σ ρ(r + J ε) with
     r = rgb − target, Huber weights (IRLS, threshold ``huber``) and Levenberg damping of
     the diagonal; both images blurred by ``sigma`` pixels first (coarse to fine), or with
     ``features`` both turned into ``smooth_features`` at ``sigma`` (a blur and its motion
     commute, so the Jacobian is the features' gradient times each pixel's motion, as for the
-    colour). Pixels whose rendered alpha is at or below ``min_alpha`` are left out."""
+    colour). Pixels whose rendered alpha is at or below ``min_alpha`` are left out. With
+    ``prior [6]`` (weights λ) and the camera's current correction ``x [6]`` the cost gains
+    Σ λ_k (x_k + ε_k)², a Tikhonov term that holds the correction near 0 (the initial
+    camera) where the photos leave it free."""
     maps = smooth_features if features else blur
     rgb, target = maps(rgb.detach(), sigma), maps(target, sigma)
     J = image_jacobian(rgb, depth.detach(), alpha.detach(), K.detach(), extent).reshape(-1, 6).double()
@@ -375,8 +408,11 @@ def direct_step(rgb: Tensor, depth: Tensor, alpha: Tensor, target: Tensor, K: Te
     w = torch.clamp(huber / r.abs().clamp(min=1e-12), max=1.0)
     if min_alpha > 0:  # only where the render has content
         w = w * (alpha.detach() > min_alpha).double()[..., None].expand(-1, -1, rgb.shape[-1]).reshape(-1)
-    A = J.T @ (w[:, None] * J)
-    return -torch.linalg.solve(A + damping * torch.diag(torch.diag(A) + 1e-12), J.T @ (w * r))
+    A, g = J.T @ (w[:, None] * J), J.T @ (w * r)
+    A = A + damping * torch.diag(torch.diag(A) + 1e-12)
+    if prior is not None:
+        A, g = A + torch.diag(prior.double()), g + prior.double() * x.double()
+    return -torch.linalg.solve(A, g)
 
 
 def twist_scale(extent: float) -> Tensor:

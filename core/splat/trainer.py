@@ -30,7 +30,7 @@ from .data import View, load_views, photo_has_alpha, scene_extent, split_train_t
 from .loss import photometric_loss, psnr, ssim
 from .model import (gaussians_from_params, init_from_points, params_from_gaussians, random_points_in_view,
                     sh_content_degree)
-from .poses import CameraPoses, PoseConfig, align_camera, blur
+from .poses import NO_ALPHA_MIN_ALPHA, CameraPoses, PoseConfig, align_camera, blur
 from .render import rasterize
 from .snapshots import Snapshots
 from .strategy import HELD, DefaultStrategy, DensifyConfig
@@ -203,7 +203,12 @@ class Trainer:
             cfg.pose.sweep_levels()  # a bad --pose-sweep-blur fails now, not after hours
             if cfg.pose.focal and self.pose_solver is not PoseSolver.ADAM:
                 raise TesseraError("--pose-focal needs --pose-solver adam (the direct solver moves poses only)")
+            if (cfg.pose.prior_deg or cfg.pose.prior_pct) and self.pose_solver is PoseSolver.ADAM:
+                raise TesseraError("--pose-prior-deg/--pose-prior-pct need --pose-solver direct (the prior is a "
+                                   "term of its step)")
             self.poses = CameraPoses(len(self.train_views), cfg.pose, self.extent, cfg.steps, self.device)
+            if cfg.pose.min_alpha is None and any(v.alpha is None for v in self.train_views):
+                self.poses.min_alpha = NO_ALPHA_MIN_ALPHA
 
     def _initial_gaussians(self, scene):
         if scene is not None and scene.points is not None and len(scene.points) >= 4:

@@ -10,8 +10,8 @@ import torch
 
 from core.io.scene import read_scene
 from core.splat.data import load_views
-from core.splat.poses import (FEATURE_OCTAVES, align_camera, blur, direct_step, gauss_newton, image_jacobian, perturb,
-                              se3_exp, smooth_features)
+from core.splat.poses import (FEATURE_OCTAVES, HUBER, CameraPoses, PoseConfig, align_camera, blur, direct_step,
+                              gauss_newton, image_jacobian, perturb, se3_exp, smooth_features)
 from core.splat.render import rasterize
 from tests.helpers.splat_scene import ground_truth, make_scene
 
@@ -130,3 +130,38 @@ def test_align_camera_is_precise_on_a_frozen_scene(scene):
     assert rotation_error_deg(fitted, true) < 0.05
     centre = lambda V: np.linalg.inv(np.asarray(V, np.float64))[:3, 3]  # noqa: E731
     assert np.linalg.norm(centre(fitted) - centre(true)) < 0.002 * EXTENT
+
+
+def test_direct_step_prior_solves_the_augmented_least_squares(scene):
+    """With a prior the step minimises Σ w (r + J ε)² + damping Σ diag(A) ε² + Σ λ (x + ε)²:
+    numpy's least squares on the stacked rows gives the same ε; where the photos say
+    nothing (a flat image) it takes the camera back to its initial pose (ε = −x)."""
+    render, v = scene
+    V = v.cam_from_world.double()
+    out = render(v.K, V)
+    twist = torch.tensor([0.01, -0.02, 0.005, 0.01, 0.0, -0.01], dtype=torch.float64)
+    target = render(v.K, se3_exp(twist * torch.tensor([1, 1, 1, EXTENT, EXTENT, EXTENT])) @ V).rgb
+    x = torch.tensor([0.02, 0.01, -0.03, 0.01, 0.02, 0.0], dtype=torch.float64)
+    lam = torch.tensor([3e3, 3e3, 3e3, 4e2, 4e2, 0.0], dtype=torch.float64)
+    eps = direct_step(out.rgb, out.depth, out.alpha, target, v.K, EXTENT, prior=lam, x=x)
+    J = image_jacobian(out.rgb, out.depth, out.alpha, v.K, EXTENT).reshape(-1, 6).double().numpy()
+    r = (out.rgb - target).reshape(-1).double().numpy()
+    w = np.minimum(HUBER / np.maximum(np.abs(r), 1e-12), 1.0)
+    d = np.sqrt(1e-2 * ((w[:, None] * J * J).sum(0) + 1e-12))
+    rows = np.concatenate([np.sqrt(w)[:, None] * J, np.diag(d), np.diag(np.sqrt(lam.numpy()))])
+    rhs = np.concatenate([-np.sqrt(w) * r, np.zeros(6), -np.sqrt(lam.numpy()) * x.numpy()])
+    ref = np.linalg.lstsq(rows, rhs, rcond=None)[0]
+    np.testing.assert_allclose(eps.numpy(), ref, rtol=1e-6, atol=1e-9)
+    free = eps - direct_step(out.rgb, out.depth, out.alpha, target, v.K, EXTENT)
+    assert float(free.abs().max()) > 1e-4  # the prior changed the step
+    flat = torch.full_like(out.rgb, 0.5)
+    back = direct_step(flat, out.depth, out.alpha, flat, v.K, EXTENT, prior=lam, x=x)
+    np.testing.assert_allclose(back[:5].numpy(), -x[:5].numpy(), rtol=1e-6)
+    assert abs(float(back[5])) < 1e-9  # no prior on that component, no data: no move
+
+
+def test_prior_weights_follow_the_expected_errors():
+    """λ = (Huber threshold / σ)² on (ω, ν / extent); no prior without σ."""
+    assert CameraPoses(2, PoseConfig(), EXTENT, 10).prior_weights() is None
+    lam = CameraPoses(2, PoseConfig(prior_deg=0.5, prior_pct=2.0), EXTENT, 10).prior_weights()
+    np.testing.assert_allclose(lam.numpy(), [(HUBER / np.radians(0.5)) ** 2] * 3 + [(HUBER / 0.02) ** 2] * 3)

@@ -116,9 +116,10 @@ def test_shared_rotation_sees_a_pitch_every_camera_shares_and_no_similarity():
 
 @pytest.fixture(scope="module")
 def noisy(tmp_path_factory):
-    """A 24-view scene whose training cameras are rotated 2° and moved 3 % of the extent."""
+    """A 24-view scene whose training cameras are rotated 2° and moved 3 % of the extent; its
+    photos have alpha (their background is the render's, so the direct steps read every pixel)."""
     root = tmp_path_factory.mktemp("poses")
-    src = read_scene(make_scene(root / "true", n_views=24, size=48, points=True))
+    src = read_scene(make_scene(root / "true", n_views=24, size=48, points=True, alpha=True))
     train_f = [f for f in src.frames if f.split == "train"]
     V = perturb(np.stack([f.camera.cam_from_world for f in train_f]), 2.0, 0.07, seed=1)
     frames = [dataclasses.replace(f, camera=dataclasses.replace(f.camera, cam_from_world=v))
@@ -208,6 +209,34 @@ def test_resume_with_poses_is_exact(noisy, tmp_path):
         assert torch.equal(a, b)
 
 
+def test_prior_holds_each_camera_near_its_start(noisy, tmp_path):
+    """``--pose-prior-deg`` / ``--pose-prior-pct``: with a tight prior (0.01°, 0.01 %) the
+    cameras stay near where they started, where the same steps without it move them by
+    degrees (the scene's cameras are 2° off): the photos' pull is balanced by the prior's."""
+    from tests.helpers.splat_scene import ground_truth
+
+    scene, _ = noisy
+    moved = {}
+    for name, pose in (("free", PoseConfig(start=0)), ("held", PoseConfig(start=0, prior_deg=0.01, prior_pct=0.01))):
+        cfg = config(scene, tmp_path / name, steps=120, pose=pose)
+        t = Trainer(cfg, init=ground_truth())
+        while t.step_count < cfg.steps:
+            t.step()
+        moved[name] = np.degrees(np.linalg.norm(np.stack([p.detach().numpy() for p in t.poses.rot]), axis=1))
+    assert np.median(moved["free"]) > 0.5
+    assert moved["held"].max() < 0.1 * np.median(moved["free"]), (moved["held"].max(), np.median(moved["free"]))
+
+
+@pytest.mark.parametrize("alpha, given, expected", [(False, None, 0.9), (True, None, 0.0), (False, 0.3, 0.3)])
+def test_pose_pixels_follow_the_photos(tmp_path, alpha, given, expected):
+    """The direct step reads every pixel when the photos have alpha (their background is the
+    render's); without alpha it leaves out what the render leaves transparent (sky, what the
+    model lacks), unless ``--pose-min-alpha`` says."""
+    scene = make_scene(tmp_path / "s", n_views=4, size=16, alpha=alpha)
+    cfg = config(scene, tmp_path / "o", steps=1, pose=PoseConfig(min_alpha=given))
+    assert Trainer(cfg).poses.min_alpha == expected
+
+
 def test_one_view_is_a_clean_error_and_nothing_is_written(tmp_path, capsys):
     src = read_scene(make_scene(tmp_path / "s", n_views=2, size=16))
     one = tmp_path / "one"
@@ -274,7 +303,11 @@ def test_trainer_scores_held_out_views_in_its_own_frame(noisy, tmp_path):
 
 
 @pytest.mark.parametrize("option, message", [(["--pose-focal"], "--pose-solver adam"),
-                                             (["--pose-sweep-blur", "2,x"], "--pose-sweep-blur '2,x'")])
+                                             (["--pose-sweep-blur", "2,x"], "--pose-sweep-blur '2,x'"),
+                                             (["--pose-solver", "adam", "--pose-prior-deg", "0.1"],
+                                              "need --pose-solver direct"),
+                                             (["--pose-min-alpha", "1.5"], "--pose-min-alpha"),
+                                             (["--pose-prior-pct", "-1"], "--pose-prior-pct")])
 def test_bad_pose_options_are_a_clean_error(tmp_path, capsys, option, message):
     make_scene(tmp_path / "s", n_views=4, size=16)
     args = ["train", "--scene", str(tmp_path / "s"), "--out", str(tmp_path / "o"), "--refine-poses"] + option
