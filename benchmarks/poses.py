@@ -21,9 +21,13 @@ the Gaussians start at random points in view), refined in training, against trai
 the town's true cameras; every 8th view is held out at its true pose.
 
 ``--herz`` adds the real capture: Strecha's Herz-Jesus-P8 (../shared/data/strecha; 8
-photos, the first held out) mapped by ``core sfm`` at ``--herz-size`` px, trained on its SfM
-cameras (frozen), with ``--refine-poses`` from them, and again with the refined cameras
-(``OUT/cameras``) frozen: #12 asks the retrain to beat the SfM cameras held out. Camera
+photos along a façade, the middle one, ``--herz-test``, held out: both its neighbours see
+what it shows, where the end photo is half unseen and scored 13.5-19.0 dB on three seeds
+with the same cameras) mapped by ``core sfm`` at ``--herz-size`` px, trained on its SfM
+cameras (frozen), with ``--refine-poses`` from them (as it is, and with a prior on each
+correction, ``--herz-prior-deg`` / ``--herz-prior-pct``: SfM-like expected errors), and
+again with each run's refined cameras (``OUT/cameras``) frozen: #12 asks the retrain to beat
+the SfM cameras held out. Camera
 errors are against the laser-scan ground truth after a similarity (median rotation, centre
 error in mm).
 """
@@ -40,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from core.io.colmap_text import write_colmap_text
 from core.io.scene import read_scene
 from core.io.transforms import write_transforms
 from core.sfm.poses import compare_poses
@@ -60,7 +65,7 @@ TIERS = {"a": dict(rotation_deg=3.0, translation=0.03, protocol="fixed"),
 
 
 POSE_ARGS = ("solver", "start", "relax", "direct_blur", "features", "opacity_reset", "sh_hold", "blur_steps",
-             "sweeps")
+             "sweeps", "prior_deg", "prior_pct")
 
 
 def noisy_scene(data: Path, out: Path, tier: str, seed: int = 0) -> tuple[Path, dict, dict]:
@@ -167,7 +172,10 @@ def main():
     ap.add_argument("--town", type=Path, help="a datagen aerial town with rotation priors: the aerial tier")
     ap.add_argument("--herz", action="store_true", help="the real capture: Herz-Jesus-P8 on its SfM cameras")
     ap.add_argument("--herz-size", type=int, default=1024, help="larger side of the photos SfM maps")
-    ap.add_argument("--herz-downscale", type=float, default=1024 / 192, help="training downscale of those photos")
+    ap.add_argument("--herz-downscale", type=float, help="training downscale of those photos (default: to 192 px)")
+    ap.add_argument("--herz-test", default="0004", help="the held-out photo (stem)")
+    ap.add_argument("--herz-prior-deg", type=float, default=0.1, help="the prior run's --pose-prior-deg")
+    ap.add_argument("--herz-prior-pct", type=float, default=0.1, help="the prior run's --pose-prior-pct")
     ap.add_argument("--herz-steps", type=int, default=2000)
     args = ap.parse_args()
     tiers = [t for t in args.tiers.split(",") if t]  # --tiers "" with --town or --herz: those only
@@ -217,19 +225,27 @@ def town_rows(args) -> list[dict]:
     return rows
 
 
-def herz_scene(out: Path, size: int) -> tuple[Path, dict]:
-    """Herz-Jesus-P8's photos at ``size`` px mapped by ``core sfm`` (once) into ``out/sfm``;
-    returns (that scene, the true cam_from_world by photo stem)."""
+def herz_scene(out: Path, size: int, test: str) -> tuple[Path, dict]:
+    """Herz-Jesus-P8's photos at ``size`` px mapped by ``core sfm`` (once) into ``out/sfm_SIZE``,
+    and that scene with the photo ``test`` (a stem) held out written to ``out/scene_SIZE_TEST``;
+    returns (the latter, the true cam_from_world by photo stem)."""
     from benchmarks.datasets import downscale_photos, read_strecha_poses
 
     if not HERZ.is_dir():
         raise SystemExit(f"{HERZ} is absent: the real-capture tier needs the reference data")
-    scene = out / "sfm"
-    if not (scene / "transforms.json").is_file():
+    sfm = out / f"sfm_{size}"
+    if not (sfm / "transforms.json").is_file():
         photos = out / f"photos_{size}"
         downscale_photos(HERZ / "images", photos, size)
-        subprocess.run([sys.executable, "-m", "core", "sfm", "--images", str(photos), "--out", str(scene)],
+        subprocess.run([sys.executable, "-m", "core", "sfm", "--images", str(photos), "--out", str(sfm)],
                        cwd=ROOT, check=True)
+    scene = out / f"scene_{size}_{test}"
+    s = read_scene(sfm)
+    frames = [dataclasses.replace(f, split="test" if Path(f.image_path).stem == test else "train") for f in s.frames]
+    if all(f.split == "train" for f in frames):
+        raise SystemExit(f"--herz-test {test}: no such photo in {sfm}")
+    write_transforms(scene / "transforms.json", frames)
+    write_colmap_text(scene / "sparse" / "0", frames, s.points, s.colors, Path(frames[0].image_path).parent)
     return scene, {Path(n).stem: V for n, V in read_strecha_poses(HERZ / "gt_dense_cameras").items()}
 
 
@@ -242,9 +258,10 @@ def by_stem(trainer: Trainer, cams: dict | None = None) -> dict:
 
 def herz_rows(args) -> list[dict]:
     """The real capture (module docstring): SfM cameras frozen, refined, and the refined ones frozen."""
-    hargs = argparse.Namespace(**{**vars(args), "downscale": args.herz_downscale, "steps": args.herz_steps})
+    downscale = args.herz_downscale or args.herz_size / 192
+    hargs = argparse.Namespace(**{**vars(args), "downscale": downscale, "steps": args.herz_steps})
     out = args.out / "herz"
-    scene, truth = herz_scene(out, args.herz_size)
+    scene, truth = herz_scene(out, args.herz_size, args.herz_test)
     centres = np.stack([np.linalg.inv(V)[:3, 3] for V in truth.values()])
     extent = float(1.1 * np.linalg.norm(centres - centres.mean(0), axis=1).max())  # scene_extent's, in metres
     rows = []
@@ -252,16 +269,19 @@ def herz_rows(args) -> list[dict]:
     at_sfm = errors(by_stem(sfm), truth, extent)
     rows.append(dict(run="herz sfm", time_s=secs, before=at_sfm, after=at_sfm, **score(sfm, hargs)))
     print_row(rows[-1])
-    refined, secs = run(scene, out / "refined", hargs, refine=True)
-    refined.save_outputs()  # OUT/cameras: the refined cameras as a scene
-    after = errors(by_stem(refined, refined_cams(refined)), truth, extent)
-    rows.append(dict(run="herz refined", time_s=secs, before=at_sfm, after=after, **score(refined, hargs)))
-    print_row(rows[-1])
-    again, secs = run(out / "refined" / "cameras", out / "retrained", hargs, refine=False)
-    rows.append(dict(run="herz retrained", time_s=secs, **score(again, hargs)))
-    print_row(rows[-1])
-    print(f"  (centre errors in metres: SfM {at_sfm['center_median'] * 1000:.0f} mm, refined "
-          f"{after['center_median'] * 1000:.0f} mm, median; % of the extent {extent:.1f} m above)", flush=True)
+    for label, prior in (("", {}), (" (prior)", dict(prior_deg=args.herz_prior_deg, prior_pct=args.herz_prior_pct))):
+        pargs = argparse.Namespace(**{**vars(hargs), **prior})
+        name = "refined" + ("_prior" if prior else "")
+        refined, secs = run(scene, out / name, pargs, refine=True)
+        refined.save_outputs()  # OUT/cameras: the refined cameras as a scene
+        after = errors(by_stem(refined, refined_cams(refined)), truth, extent)
+        rows.append(dict(run="herz refined" + label, time_s=secs, before=at_sfm, after=after, **score(refined, hargs)))
+        print_row(rows[-1])
+        again, secs = run(out / name / "cameras", out / ("retrained" + name[7:]), hargs, refine=False)
+        rows.append(dict(run="herz retrained" + label, time_s=secs, **score(again, hargs)))
+        print_row(rows[-1])
+        print(f"  (centre errors in metres: SfM {at_sfm['center_median'] * 1000:.0f} mm, refined{label} "
+              f"{after['center_median'] * 1000:.0f} mm, median; % of the extent {extent:.1f} m above)", flush=True)
     return rows
 
 
