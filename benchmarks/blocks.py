@@ -343,13 +343,15 @@ def halo_projection(step_s: float, exchanges: list[dict], m: int):
     """A halo on M = K machines, one block each: ``wall(n_steps, gbit)`` = steps × the slowest
     block's step + each exchange up to that step: the block's own work (payload, rebuild;
     measured here) and a ring all-gather in which the machine receives every other block's
-    payload (measured bytes, at the exchange's step) at ``gbit`` plus (M − 1) × 50 µs."""
+    payload at ``gbit`` plus (M − 1) × 50 µs. ``all_gather_object`` pads every payload to the
+    largest, so a machine receives (M − 1) × the largest (measured bytes, at the exchange's
+    step)."""
     def comm(n_steps: int, gbit: float) -> float:
         total = 0.0
         for e in (e for e in exchanges if e["step"] <= n_steps):
-            sizes = list(e["sent_bytes"].values())
-            received = max(sum(sizes) - own for own in sizes)
-            total += e["local_s"] / e["blocks"] + received * 8 / (gbit * 1e9) + (m - 1) * 50e-6
+            received = (m - 1) * max(e["sent_bytes"].values())
+            local = e["local_s"] / e.get("local_blocks", e.get("blocks"))  # "blocks" before 2026-12-24
+            total += local + received * 8 / (gbit * 1e9) + (m - 1) * 50e-6
         return total
 
     def wall(n_steps: int, gbit: float = 1) -> float:

@@ -18,7 +18,7 @@ the last round set them, from the first round's step (with start 0: at their ini
 until the first round, at step ``interval``); each shared Gaussian is then trained by its
 owner alone and seen by the others at most interval − 1 steps late.
 
-ADMM (``--no-consensus-halo``, the default then; from the end of densification), with scaled duals u_k
+ADMM (``--no-consensus-halo`` without ``--consensus-averaging``; from the end of densification), with scaled duals u_k
 and penalty ρ:
     local:   min_x  loss_k(x) + ρ/2 ‖x_k − z + u_k‖²         (the penalty term below)
     global:  x̂_k = α x_k + (1 − α) z_prev  (over-relaxation);  z = mean_k (x̂_k + u_k)

@@ -178,14 +178,18 @@ def resolve_consensus(cfg: BlockwiseConfig) -> BlockwiseConfig:
     shares = halo.seen_beyond(plan.part, [f.camera for f in train_frames], scene.points)
     use_halo = float(np.median(shares)) >= AUTO_HALO_SHARE
     launch = torchrun()
-    if (launch is None or launch[0] == 0) and not cfg.train.progress_json:
-        seen = (f"the blocks' photos see {shares.min():.0%}-{shares.max():.0%} of their sparse points beyond their "
-                f"enlarged boxes (median {np.median(shares):.0%}; a halo from {AUTO_HALO_SHARE:.0%})")
-        how = ("a halo, " + seen + "; --no-consensus-halo for shared copies" if use_halo else
-               "averaging by owner from the start, " + seen + "; --consensus-halo for a halo")
-        print(f"blockwise consensus: {how}", file=sys.stderr, flush=True)
+    seen = (f"the blocks' photos see {shares.min():.0%}-{shares.max():.0%} of their sparse points beyond their "
+            f"enlarged boxes (median {np.median(shares):.0%}; a halo from {AUTO_HALO_SHARE:.0%})")
     chosen = dataclasses.replace(c, halo=True) if use_halo else dataclasses.replace(c, halo=False, averaging=True)
-    return dataclasses.replace(cfg, consensus=chosen)
+    out = dataclasses.replace(cfg, consensus=chosen)
+    if (launch is None or launch[0] == 0) and not cfg.train.progress_json:
+        start = consensus_start(out)
+        averaging = (f"averaging by {Weighting(c.weighting).value} "
+                     + ("from the start" if start == 0 else f"from step {start}"))
+        how = ("a halo, " + seen + "; --no-consensus-halo for shared copies" if use_halo else
+               averaging + ", " + seen + "; --consensus-halo for a halo")
+        print(f"blockwise consensus: {how}", file=sys.stderr, flush=True)
+    return out
 
 
 def _saved_method(cfg: BlockwiseConfig) -> tuple[bool, bool] | None:
@@ -416,7 +420,7 @@ def _after_step(cfg, plan, trainers, duals, consensus, state_path, rank, step, s
     if plan.halo_boxes is not None and (step % cfg.consensus.interval == 0 or last):
         rec = halo.exchange(plan.part, plan.halo_boxes, trainers, consensus.distributed)
         consensus.exchanges.append(dict(step=step, sent_bytes=rec["sent_bytes"], gather_s=rec["gather_s"],
-                                        local_s=rec["local_s"], blocks=len(trainers)))
+                                        local_s=rec["local_s"], local_blocks=len(trainers)))
         if rank == 0 and cfg.train.progress_json:
             print(json.dumps(dict(halo=dict(step=step, blocks=rec["blocks"]))), flush=True)
     if plan_has_consensus(consensus) and step >= start and ((step - start) % cfg.consensus.interval == 0 or last):

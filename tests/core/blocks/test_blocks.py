@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from core.blocks.config import BlockwiseConfig
-from core.blocks.consensus import ConsensusConfig
+from core.blocks.consensus import ConsensusConfig, Weighting
 from core.blocks.partition import partition
 from core.blocks.train import block_trainer, make_plan, train_blocks
 from core.cameras import Camera, intrinsics
@@ -242,7 +242,13 @@ def test_the_default_consensus_follows_what_the_photos_see_beyond_each_block(sce
         chosen = resolve_consensus(cfg).consensus
         assert (chosen.halo, chosen.averaging) == ((True, False) if want_halo else (False, True))
         said = capsys.readouterr().err
-        assert said.count("\n") == 1 and ("a halo" if want_halo else "averaging by owner") in said, said
+        assert said.count("\n") == 1 and ("a halo" if want_halo else "averaging by owner from the start") in said
+        resolve_consensus(config(scene, tmp_path, blocks=blocks, workers=2, progress_json=True))
+        assert capsys.readouterr().err == ""  # --progress-json: stderr is its reader's
+        if not want_halo:  # the line says the averaging it gives
+            resolve_consensus(config(scene, tmp_path, blocks=blocks, workers=2, consensus=ConsensusConfig(
+                interval=10, start=30, weighting=Weighting.VIEWS)))
+            assert "averaging by views from step 30" in capsys.readouterr().err
         for given in (dict(halo=True), dict(halo=False), dict(averaging=True), dict(hold=True)):  # as asked
             asked = resolve_consensus(config(scene, tmp_path, blocks=blocks, workers=2,
                                              consensus=ConsensusConfig(**given))).consensus
