@@ -339,6 +339,12 @@ def versus_single(t4: float, base: dict) -> None:
           f"target ({single_hit[1]:.1f} s)")
 
 
+def own_work(exchange: dict) -> float:
+    """Seconds of a recorded halo exchange's own work per block (the record counts the
+    process's blocks as ``local_blocks``, ``blocks`` before 2026-12-24)."""
+    return exchange["local_s"] / exchange.get("local_blocks", exchange.get("blocks"))
+
+
 def halo_projection(step_s: float, exchanges: list[dict], m: int):
     """A halo on M = K machines, one block each: ``wall(n_steps, gbit)`` = steps × the slowest
     block's step + each exchange up to that step: the block's own work (payload, rebuild;
@@ -346,12 +352,12 @@ def halo_projection(step_s: float, exchanges: list[dict], m: int):
     payload at ``gbit`` plus (M − 1) × 50 µs. ``all_gather_object`` pads every payload to the
     largest, so a machine receives (M − 1) × the largest (measured bytes, at the exchange's
     step)."""
+
     def comm(n_steps: int, gbit: float) -> float:
         total = 0.0
         for e in (e for e in exchanges if e["step"] <= n_steps):
             received = (m - 1) * max(e["sent_bytes"].values())
-            local = e["local_s"] / e.get("local_blocks", e.get("blocks"))  # "blocks" before 2026-12-24
-            total += local + received * 8 / (gbit * 1e9) + (m - 1) * 50e-6
+            total += own_work(e) + received * 8 / (gbit * 1e9) + (m - 1) * 50e-6
         return total
 
     def wall(n_steps: int, gbit: float = 1) -> float:
@@ -371,7 +377,7 @@ def project_halo(args, configs: dict, results: dict, base: dict | None, stats: d
           f"the last exchange's payloads {', '.join(f'{v / 1e6:.1f}' for v in last['sent_bytes'].values())} MB "
           f"per block; measured here between 2 processes: all-gather "
           f"{np.mean([e['gather_s'] for e in exchanges]) * 1000:.0f} ms, own work per block "
-          f"{np.mean([e['local_s'] / e['blocks'] for e in exchanges]) * 1000:.0f} ms (means over the exchanges)")
+          f"{np.mean([own_work(e) for e in exchanges]) * 1000:.0f} ms (means over the exchanges)")
     print("  model: wall = steps × step + Σ exchanges (own work + other blocks' payloads / bandwidth + 3 × 50 µs)")
     if last["step"] < args.steps:
         print(f"  (exchanges recorded to step {last['step']} of {args.steps}: the walls below count none after it)")

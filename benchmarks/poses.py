@@ -269,9 +269,10 @@ def herz_rows(args) -> list[dict]:
     at_sfm = errors(by_stem(sfm), truth, extent)
     rows.append(dict(run="herz sfm", time_s=secs, before=at_sfm, after=at_sfm, **score(sfm, hargs)))
     print_row(rows[-1])
-    for label, prior in (("", {}), (" (prior)", dict(prior_deg=args.herz_prior_deg, prior_pct=args.herz_prior_pct))):
+    for label, prior in (("", dict(prior_deg=None, prior_pct=None)),  # PoseConfig's: none
+                         (" (prior)", dict(prior_deg=args.herz_prior_deg, prior_pct=args.herz_prior_pct))):
         pargs = argparse.Namespace(**{**vars(hargs), **prior})
-        name = "refined" + ("_prior" if prior else "")
+        name = "refined" + ("_prior" if label else "")
         refined, secs = run(scene, out / name, pargs, refine=True)
         refined.save_outputs()  # OUT/cameras: the refined cameras as a scene
         after = errors(by_stem(refined, refined_cams(refined)), truth, extent)

@@ -105,11 +105,10 @@ def block_trainer(cfg: BlockwiseConfig, scene, train_frames, plan: Plan, b: int,
     tags = torch.from_numpy(plan.shared_of_point[points]).long()
     if plan.halo_boxes is not None:
         tags = halo.initial_tags(plan.part, scene.points[points], b)
-    bcfg = dataclasses.replace(cfg.train, out=Path(cfg.train.out) / "blocks" / f"block_{b}")
-    t = Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags, hooks=hooks)
-    if t.poses is not None and cfg.train.pose.min_alpha is None:  # a block's render ends where its
-        t.poses.min_alpha = BLOCK_POSE_MIN_ALPHA  # (halo) box does, an edge the photo lacks
-    return t
+    pose = cfg.train.pose  # a block's render ends where its (halo) box does, an edge the photo lacks
+    pose = dataclasses.replace(pose, min_alpha=BLOCK_POSE_MIN_ALPHA) if pose.min_alpha is None else pose
+    bcfg = dataclasses.replace(cfg.train, out=Path(cfg.train.out) / "blocks" / f"block_{b}", pose=pose)
+    return Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags, hooks=hooks)
 
 
 # direct pose steps in a block use only the pixels its Gaussians cover (alpha above this):

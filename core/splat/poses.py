@@ -59,7 +59,8 @@ class PoseConfig:
                          "co-adaptation to a wrong pose)", gt=0)
     max_step: float = field(0.02, "direct: the largest change per visit (radians; × extent)", gt=0)
     prior_deg: float = field(0.0, "direct: the initial cameras' expected rotation error, degrees: each "
-                             "camera's correction is held to it by a Tikhonov term (0: no prior)", ge=0)
+                             "camera's correction is held to it by a Tikhonov term (0: no prior; pose "
+                             "sweeps ignore it)", ge=0)
     prior_pct: float = field(0.0, "direct: the initial cameras' expected centre error, per cent of the scene "
                              "extent (0: no prior on the translation)", ge=0)
     min_alpha: float | None = field(None, "direct: pixels the render leaves this transparent or more do not "
@@ -156,6 +157,7 @@ class CameraPoses:
         self.optimizer = torch.optim.Adam(groups, eps=1e-15, foreach=False)
         self.base_lrs = [g["lr"] for g in groups]
         self.min_alpha = cfg.min_alpha or 0.0  # direct: pixels rendered this transparent or more do not move a pose
+        self.prior = self.prior_weights()
 
     def __len__(self) -> int:
         return len(self.rot)
@@ -186,10 +188,10 @@ class CameraPoses:
         if step < c.start:
             return
         sigma = c.direct_blur * max(0.0, 1 - step / (0.5 * self.total))
-        x = torch.cat([self.rot[i], self.trans[i]]).detach().cpu()
+        x = torch.cat([self.rot[i], self.trans[i]]).detach()  # (ω, ν / extent), as ε
         eps = c.relax * direct_step(out.rgb, out.depth, out.alpha, target, K, self.extent, sigma=sigma,
                                     min_alpha=self.min_alpha, features=c.features,
-                                    prior=self.prior_weights(), x=x).float()
+                                    prior=self.prior, x=x).float()
         eps = eps * torch.clamp(c.max_step / eps.abs().max().clamp(min=1e-12), max=1.0)
         with torch.no_grad():
             self.rot[i] += eps[:3].to(self.rot[i].device)
@@ -411,7 +413,10 @@ def direct_step(rgb: Tensor, depth: Tensor, alpha: Tensor, target: Tensor, K: Te
     A, g = J.T @ (w[:, None] * J), J.T @ (w * r)
     A = A + damping * torch.diag(torch.diag(A) + 1e-12)
     if prior is not None:
-        A, g = A + torch.diag(prior.double()), g + prior.double() * x.double()
+        if x is None:
+            raise ValueError("a prior needs the camera's current correction x")
+        prior, x = prior.to(A), x.to(A)
+        A, g = A + torch.diag(prior), g + prior * x
     return -torch.linalg.solve(A, g)
 
 

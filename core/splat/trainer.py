@@ -206,9 +206,10 @@ class Trainer:
             if (cfg.pose.prior_deg or cfg.pose.prior_pct) and self.pose_solver is PoseSolver.ADAM:
                 raise TesseraError("--pose-prior-deg/--pose-prior-pct need --pose-solver direct (the prior is a "
                                    "term of its step)")
+            if cfg.pose.min_alpha is None:  # the direct step's pixels, by the photos
+                alpha = NO_ALPHA_MIN_ALPHA if any(v.alpha is None for v in self.train_views) else 0.0
+                self.cfg = cfg = replace(cfg, pose=replace(cfg.pose, min_alpha=alpha))
             self.poses = CameraPoses(len(self.train_views), cfg.pose, self.extent, cfg.steps, self.device)
-            if cfg.pose.min_alpha is None and any(v.alpha is None for v in self.train_views):
-                self.poses.min_alpha = NO_ALPHA_MIN_ALPHA
 
     def _initial_gaussians(self, scene):
         if scene is not None and scene.points is not None and len(scene.points) >= 4:

@@ -106,6 +106,19 @@ def shared_copies(out: Path, blocks: int) -> list[torch.Tensor]:
     return copies
 
 
+@pytest.mark.parametrize("given, expected", [(None, 0.9), (0.2, 0.2)])
+def test_block_pose_pixels(scene, tmp_path, given, expected):
+    # a block's direct pose steps leave out what its render leaves transparent (its box's
+    # edge), at 0.9 unless --pose-min-alpha says, and its config records the value used
+    from core.splat.poses import PoseConfig
+
+    cfg = config(scene, tmp_path, blocks=2, refine_poses=True, pose=PoseConfig(min_alpha=given))
+    sc = read_scene(scene)
+    train_f = split_train_test(sc, cfg.train.test_every)[0]
+    t = block_trainer(cfg, sc, train_f, make_plan(cfg, sc, train_f), 0)
+    assert t.poses.min_alpha == expected and t.cfg.pose.min_alpha == expected
+
+
 def test_two_workers_gloo_averaging_leaves_one_value_per_shared_gaussian(scene, tmp_path):
     # consensus by averaging (--consensus-averaging: rounds from the first steps, while the
     # blocks densify) over gloo: when training ends, the two workers' copies of every Gaussian

@@ -165,3 +165,22 @@ def test_prior_weights_follow_the_expected_errors():
     assert CameraPoses(2, PoseConfig(), EXTENT, 10).prior_weights() is None
     lam = CameraPoses(2, PoseConfig(prior_deg=0.5, prior_pct=2.0), EXTENT, 10).prior_weights()
     np.testing.assert_allclose(lam.numpy(), [(HUBER / np.radians(0.5)) ** 2] * 3 + [(HUBER / 0.02) ** 2] * 3)
+
+
+def test_direct_update_with_a_prior_returns_a_camera_the_photo_does_not_hold():
+    """``CameraPoses.direct_update`` hands the camera's own correction to the step in the
+    step's units (rotation in radians, translation / extent): on a flat render, which says
+    nothing about the pose, a prior on both takes both back to 0 in one step."""
+    from types import SimpleNamespace
+
+    cfg = PoseConfig(start=0, relax=1.0, max_step=10.0, direct_blur=0.0, prior_deg=0.5, prior_pct=1.0)
+    poses = CameraPoses(2, cfg, EXTENT, 10)
+    with torch.no_grad():
+        poses.rot[1] += torch.tensor([0.01, -0.02, 0.005])
+        poses.trans[1] += torch.tensor([0.01, 0.0, -0.02])
+    flat = torch.full((12, 16, 3), 0.5)
+    out = SimpleNamespace(rgb=flat, depth=torch.ones(12, 16), alpha=torch.ones(12, 16))
+    K = torch.tensor([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]])
+    poses.direct_update(1, out, flat, K, step=3)
+    assert float(poses.rot[1].abs().max()) < 1e-6 and float(poses.trans[1].abs().max()) < 1e-6
+    assert float(poses.rot[0].abs().max()) == 0.0  # the other camera is not touched

@@ -225,6 +225,7 @@ def test_prior_holds_each_camera_near_its_start(noisy, tmp_path):
         moved[name] = np.degrees(np.linalg.norm(np.stack([p.detach().numpy() for p in t.poses.rot]), axis=1))
     assert np.median(moved["free"]) > 0.5
     assert moved["held"].max() < 0.1 * np.median(moved["free"]), (moved["held"].max(), np.median(moved["free"]))
+    assert np.median(moved["held"]) > 0.01  # held, not frozen: the photos still pull
 
 
 @pytest.mark.parametrize("alpha, given, expected", [(False, None, 0.9), (True, None, 0.0), (False, 0.3, 0.3)])
