@@ -270,7 +270,8 @@ def herz_rows(args) -> list[dict]:
     rows.append(dict(run="herz sfm", time_s=secs, before=at_sfm, after=at_sfm, **score(sfm, hargs)))
     print_row(rows[-1])
     for label, prior in (("", dict(prior_deg=None, prior_pct=None)),  # PoseConfig's: none
-                         (" (prior)", dict(prior_deg=args.herz_prior_deg, prior_pct=args.herz_prior_pct))):
+                         (" (prior)", dict(prior_deg=args.herz_prior_deg, prior_pct=args.herz_prior_pct,
+                                           solver="direct"))):  # the prior is a term of the direct step
         pargs = argparse.Namespace(**{**vars(hargs), **prior})
         name = "refined" + ("_prior" if label else "")
         refined, secs = run(scene, out / name, pargs, refine=True)

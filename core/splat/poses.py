@@ -63,9 +63,9 @@ class PoseConfig:
                              "sweeps ignore it)", ge=0)
     prior_pct: float = field(0.0, "direct: the initial cameras' expected centre error, per cent of the scene "
                              "extent (0: no prior on the translation)", ge=0)
-    min_alpha: float | None = field(None, "direct: pixels the render leaves this transparent or more do not "
-                                    "move a pose (default: 0 when every training photo has alpha, whose "
-                                    "background is the render's; else 0.9, as blockwise training)", ge=0, le=0.99)
+    min_alpha: float | None = field(None, "direct: pixels whose rendered alpha is at or below this move no pose "
+                                    "(default: 0 when every training photo has alpha, whose background is "
+                                    "the render's, else 0.9; blockwise training always 0.9)", ge=0, le=0.99)
     opacity_reset: int = field(500, "opacity resets at least this often while densifying: Gaussians that only "
                                "one wrong view needs are dropped, and the poses converge faster", ge=1)
     lr_rot: float = field(1e-2, "adam: initial rotation lr (radians per step, Adam)", ge=0)
@@ -156,7 +156,7 @@ class CameraPoses:
             groups.append(dict(params=[self.log_focal], lr=cfg.lr_focal, name="focal"))
         self.optimizer = torch.optim.Adam(groups, eps=1e-15, foreach=False)
         self.base_lrs = [g["lr"] for g in groups]
-        self.min_alpha = cfg.min_alpha or 0.0  # direct: pixels rendered this transparent or more do not move a pose
+        self.min_alpha = cfg.min_alpha or 0.0  # direct: pixels rendered at or below this alpha move no pose
         self.prior = self.prior_weights()
 
     def __len__(self) -> int:

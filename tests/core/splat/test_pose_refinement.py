@@ -235,7 +235,8 @@ def test_pose_pixels_follow_the_photos(tmp_path, alpha, given, expected):
     model lacks), unless ``--pose-min-alpha`` says."""
     scene = make_scene(tmp_path / "s", n_views=4, size=16, alpha=alpha)
     cfg = config(scene, tmp_path / "o", steps=1, pose=PoseConfig(min_alpha=given))
-    assert Trainer(cfg).poses.min_alpha == expected
+    t = Trainer(cfg)
+    assert t.poses.min_alpha == expected and t.cfg.pose.min_alpha == expected  # the config records it
 
 
 def test_one_view_is_a_clean_error_and_nothing_is_written(tmp_path, capsys):
