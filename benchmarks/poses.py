@@ -269,17 +269,16 @@ def herz_rows(args) -> list[dict]:
     at_sfm = errors(by_stem(sfm), truth, extent)
     rows.append(dict(run="herz sfm", time_s=secs, before=at_sfm, after=at_sfm, **score(sfm, hargs)))
     print_row(rows[-1])
-    for label, prior in (("", dict(prior_deg=None, prior_pct=None)),  # PoseConfig's: none
-                         (" (prior)", dict(prior_deg=args.herz_prior_deg, prior_pct=args.herz_prior_pct,
-                                           solver="direct"))):  # the prior is a term of the direct step
+    with_prior = dict(prior_deg=args.herz_prior_deg, prior_pct=args.herz_prior_pct, solver="direct")  # its step's
+    for label, suffix, prior in (("", "", dict(prior_deg=None, prior_pct=None)),  # PoseConfig's: none
+                                 (" (prior)", "_prior", with_prior)):
         pargs = argparse.Namespace(**{**vars(hargs), **prior})
-        name = "refined" + ("_prior" if label else "")
-        refined, secs = run(scene, out / name, pargs, refine=True)
+        refined, secs = run(scene, out / f"refined{suffix}", pargs, refine=True)
         refined.save_outputs()  # OUT/cameras: the refined cameras as a scene
         after = errors(by_stem(refined, refined_cams(refined)), truth, extent)
         rows.append(dict(run="herz refined" + label, time_s=secs, before=at_sfm, after=after, **score(refined, hargs)))
         print_row(rows[-1])
-        again, secs = run(out / name / "cameras", out / ("retrained" + name[7:]), hargs, refine=False)
+        again, secs = run(out / f"refined{suffix}" / "cameras", out / f"retrained{suffix}", hargs, refine=False)
         rows.append(dict(run="herz retrained" + label, time_s=secs, **score(again, hargs)))
         print_row(rows[-1])
         print(f"  (centre errors in metres: SfM {at_sfm['center_median'] * 1000:.0f} mm, refined{label} "

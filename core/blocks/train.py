@@ -176,19 +176,26 @@ def resolve_consensus(cfg: BlockwiseConfig) -> BlockwiseConfig:
     plan = make_plan(dataclasses.replace(cfg, consensus=dataclasses.replace(c, halo=False)), scene, train_frames)
     shares = halo.seen_beyond(plan.part, [f.camera for f in train_frames], scene.points)
     use_halo = float(np.median(shares)) >= AUTO_HALO_SHARE
-    launch = torchrun()
-    seen = (f"the blocks' photos see {shares.min():.0%}-{shares.max():.0%} of their sparse points beyond their "
-            f"enlarged boxes (median {np.median(shares):.0%}; a halo from {AUTO_HALO_SHARE:.0%})")
     chosen = dataclasses.replace(c, halo=True) if use_halo else dataclasses.replace(c, halo=False, averaging=True)
     out = dataclasses.replace(cfg, consensus=chosen)
+    launch = torchrun()
     if (launch is None or launch[0] == 0) and not cfg.train.progress_json:
-        start = consensus_start(out)
-        averaging = (f"averaging by {Weighting(c.weighting).value} "
-                     + ("from the start" if start == 0 else f"from step {start}"))
-        how = ("a halo, " + seen + "; --no-consensus-halo for shared copies" if use_halo else
-               averaging + ", " + seen + "; --consensus-halo for a halo")
-        print(f"blockwise consensus: {how}", file=sys.stderr, flush=True)
+        _say_consensus(out, shares)
     return out
+
+
+def _say_consensus(cfg: BlockwiseConfig, shares: np.ndarray) -> None:
+    """One stderr line: the consensus ``resolve_consensus`` chose for ``cfg`` from the
+    blocks' ``shares`` of points seen beyond their enlarged boxes, and how to choose the other."""
+    seen = (f"the blocks' photos see {shares.min():.0%}-{shares.max():.0%} of their sparse points beyond their "
+            f"enlarged boxes (median {np.median(shares):.0%}; a halo from {AUTO_HALO_SHARE:.0%})")
+    if cfg.consensus.halo:
+        how = f"a halo, {seen}; --no-consensus-halo for shared copies"
+    else:
+        start = consensus_start(cfg)
+        when = "from the start" if start == 0 else f"from step {start}"
+        how = f"averaging by {Weighting(cfg.consensus.weighting).value} {when}, {seen}; --consensus-halo for a halo"
+    print(f"blockwise consensus: {how}", file=sys.stderr, flush=True)
 
 
 def _saved_method(cfg: BlockwiseConfig) -> tuple[bool, bool] | None:
