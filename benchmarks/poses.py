@@ -111,6 +111,7 @@ def run(scene: Path, out: Path, args, refine: bool) -> tuple[Trainer, float]:
     pose = {k: getattr(args, k) for k in POSE_ARGS if getattr(args, k) is not None}
     extra = {} if getattr(args, "lr_means_final", None) is None else dict(lr_means_final=args.lr_means_final)
     cfg = TrainConfig(scene=scene, out=out, steps=args.steps, downscale=args.downscale, background="white", **extra,
+                      seed=getattr(args, "seed", 0),
                       init_points=args.init_points, refine_poses=refine, checkpoint_every=10 ** 9,
                       pose=PoseConfig(**pose), densify=DensifyConfig(refine_stop=int(0.6 * args.steps)))
     trainer = Trainer(cfg)
@@ -167,6 +168,7 @@ def main():
             ap.add_argument("--" + name.replace("_", "-"), type=str if typ.__module__ != "builtins" else typ)
     ap.add_argument("--lr-means-final", type=float, help="final position lr of the training (× extent)")
     ap.add_argument("--test-pose-iters", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=0, help="the trainings' seed (view order, initial points)")
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "lego")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_poses")
     ap.add_argument("--town", type=Path, help="a datagen aerial town with rotation priors: the aerial tier")

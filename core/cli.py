@@ -56,7 +56,9 @@ def _train_blocks(bcfg) -> int:
         print(f"rank {rank()}: blocks trained; rank 0 writes {ply}", file=sys.stderr)
         return 0
     cfg = bcfg.train
-    report = evaluate_file(EvalConfig(scene=cfg.scene, gaussians=ply, downscale=cfg.downscale,
+    # refined: the held-out photos at the poses OUT/cameras gives them, as the single trainer scores them
+    scene = Path(cfg.out) / "cameras" if cfg.refine_poses else cfg.scene
+    report = evaluate_file(EvalConfig(scene=scene, gaussians=ply, downscale=cfg.downscale,
                                       background=cfg.background, test_every=cfg.test_every))
     print(f"held-out PSNR {report['psnr']:.2f} dB, SSIM {report['ssim']:.4f} ({len(report['views'])} views)")
     return 0

@@ -299,6 +299,28 @@ def pose_corrections(refined: np.ndarray, initial: np.ndarray, extent: float) ->
                 center_pct_extent=(100 * moved / extent).tolist())
 
 
+def shared_turn(refined: np.ndarray, initial: np.ndarray) -> np.ndarray:
+    """``[3, 3]``: the rotation every camera shares in its own frame, from the initial
+    ``cam_from_world [C, 4, 4]`` to the ``refined`` ones (both in one frame, after
+    ``gauge_to_initial``): the chordal mean (mean matrix projected onto SO(3)) of each
+    camera's R_ref R_initᵀ. A similarity turns cameras in the world frame, so it cannot take
+    this part out; the model turned or slid with it (cameras facing one wall all yaw alike
+    while the model slides along it), and a camera the refinement did not see (a held-out
+    photo from the same capture) needs the same turn to see the model as the others do."""
+    M = (refined[:, :3, :3] @ np.swapaxes(initial[:, :3, :3], 1, 2)).mean(0)
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+
+
+def turned_in_place(cam_from_world: np.ndarray, turn: np.ndarray) -> np.ndarray:
+    """``cam_from_world [..., 4, 4]`` turned by ``turn [3, 3]`` in their own frames about
+    their centres (R ← turn · R, centre kept)."""
+    out = np.array(cam_from_world, np.float64, copy=True)
+    out[..., :3, :3] = turn @ out[..., :3, :3]
+    out[..., :3, 3] = (turn @ out[..., :3, 3:])[..., 0]  # t = −R c: turned with R, c unchanged
+    return out
+
+
 def perturb(cam_from_world: np.ndarray, rotation_deg: float, translation: float, seed: int = 0,
             protocol: str = "fixed") -> np.ndarray:
     """Noisy copies of ``cam_from_world [C, 4, 4]`` (benchmarks and tests).

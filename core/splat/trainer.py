@@ -370,19 +370,24 @@ class Trainer:
         """The training cameras' cam_from_world ``[C, 4, 4]`` now, in the trained frame."""
         return self.poses.refined(self.initial_cameras())
 
-    def in_training_frame(self, views: list[View]) -> list[View]:
+    def in_training_frame(self, views: list[View], held_out: bool = False) -> list[View]:
         """``views`` (cameras in the initial frame) seen in the frame the Gaussians are trained
         in: with pose refinement that frame drifts by a similarity, the gauge that
-        ``save_outputs`` removes from the written model (``poses.gauge_to_initial``)."""
+        ``save_outputs`` removes from the written model (``poses.gauge_to_initial``).
+        ``held_out``: the views are photos the refinement did not see; each is first turned
+        as every training camera turned in its own frame (``poses.shared_turn``), the pose
+        ``OUT/cameras`` gives it."""
         if self.poses is None:
             return views
-        from .poses import gauge_to_initial
+        from .poses import gauge_to_initial, shared_turn, turned_in_place
 
-        _, S = gauge_to_initial(self.refined_cameras(), self.initial_cameras())  # initial_from_trained
+        initial = self.initial_cameras()
+        cams, S = gauge_to_initial(self.refined_cameras(), initial)  # S: initial_from_trained
+        turn = shared_turn(cams, initial) if held_out else np.eye(3)
         scale = np.cbrt(np.linalg.det(S[:3, :3]))
         out = []
         for v in views:
-            V = v.camera.cam_from_world @ S
+            V = turned_in_place(v.camera.cam_from_world, turn) @ S
             V[:3] /= scale  # rigid again: the camera sees the trained frame's scale
             out.append(replace(v, camera=replace(v.camera, cam_from_world=V)))
         return out
@@ -415,12 +420,14 @@ class Trainer:
 
     @torch.no_grad()
     def evaluate(self, views: list[View] | None = None, test_pose_iters: int = 0) -> dict:
-        """Mean PSNR and SSIM over ``views`` (default: the held-out ones); with
+        """Mean PSNR and SSIM over ``views`` (default: the held-out ones, at the poses
+        ``OUT/cameras`` gives them, ``in_training_frame``); with
         ``test_pose_iters``, after fitting each view's pose with the Gaussians frozen."""
-        views = self.test_views if views is None else views
+        held_out = views is None
+        views = self.test_views if held_out else views
         if not views:
             return {}
-        views = self.in_training_frame(views)
+        views = self.in_training_frame(views, held_out)
         render = self.frozen_render()
         cams = [v.cam_from_world.to(self.device) for v in views]
         if test_pose_iters > 0:

@@ -1,6 +1,7 @@
 """Blockwise training: partition, one block = single trainer, 2 gloo processes with
 consensus (averaging, ADMM, a halo) against one process, and a killed worker resumed."""
 
+import json
 import os
 import signal
 import subprocess
@@ -117,6 +118,21 @@ def test_block_pose_pixels(scene, tmp_path, given, expected):
     train_f = split_train_test(sc, cfg.train.test_every)[0]
     t = block_trainer(cfg, sc, train_f, make_plan(cfg, sc, train_f), 0)
     assert t.poses.min_alpha == expected and t.cfg.pose.min_alpha == expected
+
+
+def test_blockwise_refinement_scores_the_held_out_photos_where_its_cameras_put_them(scene, tmp_path, capsys):
+    # as the single trainer does: the held-out views at OUT/cameras' poses (turned as the
+    # training cameras turned), not at the poses the scene gave
+    from core.cli import main
+
+    out = tmp_path / "o"
+    assert main(["train", "--scene", str(scene), "--out", str(out), "--steps", "60", "--blocks", "2",
+                 "--refine-poses", "--pose-start", "10", "--sh-degree", "0", "--densify-refine-stop", "30",
+                 "--consensus-interval", "10"]) == 0
+    report = json.loads((out / "eval" / "report.json").read_text())
+    assert report["scene"] == str(out / "cameras")
+    again = evaluate_file(EvalConfig(scene=out / "cameras", gaussians=out / "gaussians.ply", out=tmp_path / "e"))
+    assert f"held-out PSNR {again['psnr']:.2f} dB" in capsys.readouterr().out
 
 
 def test_two_workers_gloo_averaging_leaves_one_value_per_shared_gaussian(scene, tmp_path):

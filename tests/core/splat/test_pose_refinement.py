@@ -114,6 +114,29 @@ def test_shared_rotation_sees_a_pitch_every_camera_shares_and_no_similarity():
                                jitter_mean, atol=0.05)
 
 
+def test_shared_turn_is_the_turn_every_camera_took_in_its_own_frame():
+    """Every camera turned by one T in its own frame, then jittered 0.3°: ``shared_turn``
+    gives T's part of it (scipy's quaternion mean of the same turns agrees); a similarity of
+    the whole set, once the gauge takes it out, is no shared turn; ``turned_in_place`` turns
+    a camera about its centre."""
+    from core.splat.poses import shared_turn, turned_in_place
+
+    initial = hemisphere_cameras()
+    T = Rotation.from_rotvec(np.deg2rad([0.2, -0.5, 0.3])).as_matrix()
+    refined = perturb(turned_in_place(initial, T), 0.3, 0.0, seed=2)
+    rel = refined[:, :3, :3] @ np.swapaxes(initial[:, :3, :3], 1, 2)
+    mean = Rotation.from_matrix(rel).mean()
+    got = Rotation.from_matrix(shared_turn(refined, initial))
+    assert np.rad2deg((got * mean.inv()).magnitude()) < 1e-3
+    assert np.rad2deg((got * Rotation.from_matrix(T).inv()).magnitude()) < 0.15
+    np.testing.assert_allclose(np.linalg.inv(refined)[:, :3, 3], np.linalg.inv(initial)[:, :3, 3], atol=1e-12)
+    S = np.eye(4)
+    S[:3, :3] = Rotation.from_rotvec([0.3, -0.1, 0.2]).as_matrix()
+    S[:3, 3] = [1.0, 2.0, -0.5]
+    moved = gauge_to_initial(initial @ np.linalg.inv(S), initial)[0]
+    np.testing.assert_allclose(shared_turn(moved, initial), np.eye(3), atol=1e-9)
+
+
 @pytest.fixture(scope="module")
 def noisy(tmp_path_factory):
     """A 24-view scene whose training cameras are rotated 2° and moved 3 % of the extent; its
@@ -302,6 +325,35 @@ def test_trainer_scores_held_out_views_in_its_own_frame(noisy, tmp_path):
     moved = params_from_gaussians(gaussians_from_params(t.params).transformed(T), t.cfg.sh_degree)
     t.params = {n: torch.nn.Parameter(p.data) for n, p in moved.items()}
     assert abs(t.evaluate()["psnr"] - plain.evaluate()["psnr"]) < 0.1
+
+
+def test_held_out_views_follow_the_turn_every_training_camera_took(tmp_path):
+    """Every camera of the capture (held-out ones too) off by one 2° turn in its own frame (a
+    biased IMU), the training cameras corrected back to the truth, the Gaussians at the
+    truth: the trainer scores the held-out views turned as the training cameras turned
+    (near the true cameras' score) and ``OUT/cameras`` gives them those poses (within 0.05°
+    of the truth); as they were given they score far lower."""
+    from core.splat.poses import turned_in_place
+    from tests.helpers.splat_scene import ground_truth
+
+    true = read_scene(make_scene(tmp_path / "true", n_views=12, size=32))
+    bias = Rotation.from_rotvec(np.deg2rad([1.2, -1.4, 0.6]))
+    frames = [dataclasses.replace(f, camera=dataclasses.replace(
+        f.camera, cam_from_world=turned_in_place(f.camera.cam_from_world, bias.as_matrix()))) for f in true.frames]
+    write_transforms(tmp_path / "biased" / "transforms.json", frames)
+    plain = Trainer(config(tmp_path / "true", tmp_path / "a", refine_poses=False, steps=1), init=ground_truth())
+    t = Trainer(config(tmp_path / "biased", tmp_path / "b", steps=1), init=ground_truth())
+    for i in range(len(t.train_views)):  # exp(δ) · (B V) = V: δ = (B⁻¹, 0) for every camera
+        t.poses.rot[i].data = torch.tensor(bias.inv().as_rotvec(), dtype=torch.float32)
+    truth, given = plain.evaluate()["psnr"], t.evaluate(t.test_views)["psnr"]
+    followed = t.evaluate()["psnr"]
+    assert followed > 40 and followed > given + 20, (followed, truth, given)  # truth: the same Gaussians, ~60 dB
+    t.save_outputs()
+    held_out = {f.name: f.camera.cam_from_world for f in read_scene(tmp_path / "b" / "cameras").split("test")}
+    want = {f.name: f.camera.cam_from_world for f in true.split("test")}
+    assert held_out.keys() == want.keys() and held_out
+    err = compare_poses(held_out, want)
+    assert max(err["rotation_deg"]) < 0.05 and max(err["center"]) < 1e-6, err
 
 
 @pytest.mark.parametrize("option, message", [(["--pose-focal"], "--pose-solver adam"),
