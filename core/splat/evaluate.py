@@ -89,7 +89,7 @@ def evaluate_file(cfg: EvalConfig) -> dict:
     validate(cfg)
     background = background_of(cfg.background)
     scene = read_scene(cfg.scene, load_points=False)
-    _, test_frames = split_train_test(scene, cfg.test_every)
+    train_frames, test_frames = split_train_test(scene, cfg.test_every)
     if not test_frames:
         raise TesseraError("no held-out views to evaluate", cfg.scene)
     bg = background.rgb
@@ -97,7 +97,10 @@ def evaluate_file(cfg: EvalConfig) -> dict:
     g = read_ply(cfg.gaussians)
     out_dir = Path(cfg.out) if cfg.out else Path(cfg.gaussians).parent / "eval"
     with claim_output(out_dir, "eval", [cfg.scene, cfg.gaussians]):
-        return _evaluate(cfg, views, g, bg, out_dir)
+        # the training cameras' extent, the trainer's: the test-time fit's units and steps
+        # (one held-out view alone has no extent)
+        extent = scene_extent([f.camera for f in train_frames or test_frames])
+        return _evaluate(cfg, views, g, bg, out_dir, extent)
 
 
 def test_time_cameras(render, views, iters: int, extent: float) -> list[torch.Tensor]:
@@ -112,7 +115,7 @@ def test_time_cameras(render, views, iters: int, extent: float) -> list[torch.Te
     return out
 
 
-def _evaluate(cfg: EvalConfig, views, g, bg, out_dir: Path) -> dict:
+def _evaluate(cfg: EvalConfig, views, g, bg, out_dir: Path, extent: float) -> dict:
     p = {n: t.detach() for n, t in params_from_gaussians(g, g.sh_degree).items()}
 
     def render(K, V, w, h):
@@ -121,7 +124,6 @@ def _evaluate(cfg: EvalConfig, views, g, bg, out_dir: Path) -> dict:
 
     fitted = None
     if cfg.refine_test_poses:
-        extent = scene_extent([v.camera for v in views])
         fitted = test_time_cameras(render, views, cfg.test_pose_iters, extent)
     per_view = []
     for i, v in enumerate(views):

@@ -293,6 +293,29 @@ def test_test_time_poses_recover_a_moved_held_out_camera(tmp_path):
     assert err(fitted.numpy()) < 0.2 * err(off)
 
 
+def test_eval_fits_a_lone_held_out_camera_as_the_trainer_does(tmp_path):
+    """One held-out view, 3° off: ``core eval --refine-test-poses`` fits it in the training
+    cameras' units, as the trainer's own score does, so the two agree step for step (a lone
+    view has no extent of its own)."""
+    from core.io.ply import write_ply
+    from core.splat.evaluate import EvalConfig, evaluate_file
+    from tests.helpers.splat_scene import ground_truth
+
+    src = read_scene(make_scene(tmp_path / "s", n_views=10, size=48))
+    frames = [dataclasses.replace(f, split="train") for f in src.frames]
+    off = perturb(frames[3].camera.cam_from_world[None], 3.0, 0.1, seed=1)[0]
+    frames[3] = dataclasses.replace(frames[3], split="test", camera=dataclasses.replace(frames[3].camera,
+                                                                                        cam_from_world=off))
+    write_transforms(tmp_path / "one" / "transforms.json", frames)
+    write_ply(tmp_path / "g.ply", ground_truth())
+    t = Trainer(config(tmp_path / "one", tmp_path / "o", refine_poses=False, steps=1), init=ground_truth())
+    for iters in (1, 2):
+        ours = evaluate_file(EvalConfig(scene=tmp_path / "one", gaussians=tmp_path / "g.ply", refine_test_poses=True,
+                                        test_pose_iters=iters, out=tmp_path / f"e{iters}"))
+        assert abs(ours["psnr_test_pose"] - t.evaluate(test_pose_iters=iters)["psnr"]) < 1e-3
+        assert ours["psnr_test_pose"] > ours["psnr"] + 10
+
+
 @pytest.mark.parametrize("bad, message", [(float("nan"), "non-finite"), (2.0, "not a rotation")])
 def test_bad_pose_is_a_clean_error_and_nothing_is_written(tmp_path, capsys, bad, message):
     make_scene(tmp_path / "s", n_views=4, size=16)
