@@ -40,7 +40,8 @@ class TESSERA_PG_train(bpy.types.PropertyGroup):
     refine_cameras: bpy.props.BoolProperty(
         name="Refine Cameras", default=False,
         description="Optimise the camera poses with the Gaussians; when training ends, the scene's cameras "
-                    "of the training photos move to the refined poses (the originals kept on the camera)")
+                    "of the training photos move to the refined poses, those of held-out photos turn as they all "
+                    "turned (the originals kept on the camera)")
     random_background: bpy.props.BoolProperty(
         name="Random Background", default=False,
         description="For photos with alpha (objects on transparent backgrounds): train on a random "

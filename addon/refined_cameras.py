@@ -1,5 +1,6 @@
 """Refined cameras back into the scene: after training with Refine Cameras, each Blender
-camera of a training photo moves to its refined pose (and lens), the original kept.
+camera of a training photo moves to its refined pose (and lens), each of a held-out photo
+turns as the training cameras all turned (``OUT/cameras``' poses), the original kept.
 
 A camera belongs to a frame when its name is the frame's photo stem, as Import Cameras and
 Reconstruct name them. The first original pose stays on ``tessera_original_matrix`` (16

@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def haze(trainer: Trainer) -> float:
     """``background_haze`` of the model on the held-out photos."""
-    return background_haze(trainer.params, trainer.in_training_frame(trainer.test_views), trainer.bg)
+    return background_haze(trainer.params, trainer.in_training_frame(trainer.test_views, held_out=True), trainer.bg)
 
 
 def run(args, background: str) -> list[dict]:

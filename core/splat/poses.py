@@ -299,17 +299,42 @@ def pose_corrections(refined: np.ndarray, initial: np.ndarray, extent: float) ->
                 center_pct_extent=(100 * moved / extent).tolist())
 
 
-def shared_turn(refined: np.ndarray, initial: np.ndarray) -> np.ndarray:
-    """``[3, 3]``: the rotation every camera shares in its own frame, from the initial
-    ``cam_from_world [C, 4, 4]`` to the ``refined`` ones (both in one frame, after
-    ``gauge_to_initial``): the chordal mean (mean matrix projected onto SO(3)) of each
-    camera's R_ref R_initᵀ. A similarity turns cameras in the world frame, so it cannot take
-    this part out; the model turned or slid with it (cameras facing one wall all yaw alike
-    while the model slides along it), and a camera the refinement did not see (a held-out
-    photo from the same capture) needs the same turn to see the model as the others do."""
-    M = (refined[:, :3, :3] @ np.swapaxes(initial[:, :3, :3], 1, 2)).mean(0)
-    U, _, Vt = np.linalg.svd(M)
-    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+def shared_turn(refined: np.ndarray, initial: np.ndarray) -> tuple[np.ndarray, dict]:
+    """``(turn [3, 3], detail)``: refined_from_initial in the cameras' own frames, the turn
+    every camera shares, from the initial ``cam_from_world [C, 4, 4]`` to the ``refined``
+    ones (both in the initial frame, after ``gauge_to_initial``, which fits the centres and
+    so leaves a turn in place to this).
+
+    The chordal mean ω̄ of each camera's R_ref R_initᵀ (``sfm.align.mean_rotation``), shrunk
+    toward none by James–Stein's positive-part factor (1 − σ²/‖ω̄‖²)₊ (three axes), σ² the
+    per-axis variance of that mean from the cameras' spread about it: a turn the cameras do
+    not agree on is mostly the mean of their own errors. The model turned or slid with the
+    rest (cameras facing one wall yaw together while the model slides along it), so a photo
+    the refinement did not see, from the same capture, needs the turn to see the model as
+    the others do. ``detail``: the applied ``turn_deg`` and the ``mean_deg`` (rotation vectors,
+    degrees; x right, y down, z forward), ``mean_sigma_deg`` (σ) and ``shrink``."""
+    from scipy.spatial.transform import Rotation
+
+    from ..sfm.align import mean_rotation
+
+    rel = refined[:, :3, :3] @ np.swapaxes(initial[:, :3, :3], 1, 2)  # [C, 3, 3] cam-frame refined_from_initial
+    omega = Rotation.from_matrix(rel).as_rotvec()  # [C, 3] radians
+    mean = Rotation.from_matrix(mean_rotation(rel)).as_rotvec()
+    n = len(rel)
+    var = float(((omega - mean) ** 2).sum() / (3 * (n - 1) * n)) if n > 1 else math.inf
+    shrink = max(0.0, 1.0 - var / max(float(mean @ mean), 1e-300))
+    turn = Rotation.from_rotvec(shrink * mean).as_matrix()
+    return turn, dict(turn_deg=np.rad2deg(shrink * mean).tolist(), mean_deg=np.rad2deg(mean).tolist(),
+                      mean_sigma_deg=float(np.rad2deg(math.sqrt(var))) if n > 1 else None, shrink=shrink)
+
+
+def with_focal_scale(K: np.ndarray, scale: float) -> np.ndarray:
+    """``K [3, 3]`` with its focal lengths × ``scale`` and its principal point kept, as
+    ``CameraPoses.camera`` corrects it."""
+    out = np.array(K, np.float64, copy=True)
+    out[0, 0] *= scale
+    out[1, 1] *= scale
+    return out
 
 
 def turned_in_place(cam_from_world: np.ndarray, turn: np.ndarray) -> np.ndarray:

@@ -2,9 +2,10 @@
 
 ``OUT/cameras/`` holds ``transforms.json`` and ``sparse/0`` (COLMAP text, with the scene's
 sparse points if it had any) with every frame of the scene at full resolution: training
-frames at their refined poses (and focal scale), held-out frames turned as every training
-camera turned in its own frame (``poses.shared_turn``; centres kept), which a similarity cannot
-take out and the model moved with; image paths point at the original photos. ``OUT/poses.json``
+frames at their refined poses (and focal scale), held-out frames turned as the training
+cameras turned together in their own frames (``poses.shared_turn``, centres kept: the gauge
+cannot take that turn out and the model moved with it) and with the focal scale; image
+paths point at the original photos. ``OUT/poses.json``
 lists each training camera's correction. Everything is in the initial cameras' frame
 (``poses.gauge_to_initial``); the Gaussians are moved into it too.
 """
@@ -20,7 +21,7 @@ import numpy as np
 from ..io.atomic import atomic_write_text
 from ..io.colmap_text import write_colmap_text
 from ..io.transforms import Frame, write_transforms
-from .poses import gauge_to_initial, pose_corrections, se3_log, shared_turn, turned_in_place
+from .poses import gauge_to_initial, pose_corrections, shared_turn, turned_in_place, with_focal_scale
 
 
 def refined_frames(frames: list[Frame], refined: np.ndarray, focal_scale: float = 1.0
@@ -29,25 +30,20 @@ def refined_frames(frames: list[Frame], refined: np.ndarray, focal_scale: float 
     the initial cameras' frame, initial [C, 4, 4], gauge initial_from_refined [4, 4])."""
     initial = np.stack([f.camera.cam_from_world for f in frames]).astype(np.float64)
     cams, gauge = gauge_to_initial(refined, initial)
-    out, focal = [], np.diag([focal_scale, focal_scale, 1.0])
+    out = []
     for f, V in zip(frames, cams):
         c = f.camera
-        K = focal @ np.asarray(c.K, np.float64)
+        K = with_focal_scale(c.K, focal_scale)
         out.append(dataclasses.replace(f, camera=dataclasses.replace(c, K=K, cam_from_world=V), split="train"))
     return out, initial, gauge
 
 
-def held_out_frames(frames: list[Frame], turn: np.ndarray) -> list[Frame]:
-    """The held-out ``frames`` (split "test") turned by ``turn [3, 3]`` in their own frames."""
+def held_out_frames(frames: list[Frame], turn: np.ndarray, focal_scale: float = 1.0) -> list[Frame]:
+    """The held-out ``frames`` (split "test") as the training cameras moved together: turned by
+    ``turn [3, 3]`` in their own frames (``poses.shared_turn``) and with the shared focal scale."""
     return [dataclasses.replace(f, split="test", camera=dataclasses.replace(
-        f.camera, cam_from_world=turned_in_place(f.camera.cam_from_world, turn))) for f in frames]
-
-
-def turn_degrees(turn: np.ndarray) -> list[float]:
-    """``turn [3, 3]`` as a rotation vector in degrees (camera axes: x right, y down, z forward)."""
-    T = np.eye(4)
-    T[:3, :3] = turn
-    return np.rad2deg(se3_log(T[None])[0, :3]).tolist()
+        f.camera, K=with_focal_scale(f.camera.K, focal_scale),
+        cam_from_world=turned_in_place(f.camera.cam_from_world, turn))) for f in frames]
 
 
 def write_refined(out: Path, train_frames: list[Frame], test_frames: list[Frame], refined: np.ndarray,
@@ -60,8 +56,8 @@ def write_refined(out: Path, train_frames: list[Frame], test_frames: list[Frame]
     frames, initial, gauge = refined_frames(train_frames, refined, focal_scale)
     # the split written out: a scene split by "every n-th frame" would split the reordered
     # frames otherwise, and a retrain on OUT/cameras would train on the held-out views
-    turn = shared_turn(np.stack([f.camera.cam_from_world for f in frames]), initial)
-    held_out = held_out_frames([f for f in test_frames if f is not None], turn)
+    turn, turn_detail = shared_turn(np.stack([f.camera.cam_from_world for f in frames]), initial)
+    held_out = held_out_frames([f for f in test_frames if f is not None], turn, focal_scale)
     folder = out / "cameras"
     write_transforms(folder / "transforms.json", frames + held_out)
     images = Path(frames[0].image_path).parent
@@ -70,7 +66,7 @@ def write_refined(out: Path, train_frames: list[Frame], test_frames: list[Frame]
     corr = pose_corrections(np.stack([f.camera.cam_from_world for f in frames]), initial, extent)
     report = dict(frame="initial cameras (Sim3 gauge: refined centres aligned onto the initial ones)",
                   gauge_initial_from_refined=gauge.tolist(), focal_scale=focal_scale,
-                  shared_turn_deg=turn_degrees(turn),
+                  shared_turn=turn_detail,
                   extent=extent, cameras=[dict(name=f.name, rotation_deg=r, center=c, center_pct_extent=p)
                                           for f, r, c, p in zip(frames, corr["rotation_deg"], corr["center"],
                                                                 corr["center_pct_extent"])],

@@ -375,21 +375,23 @@ class Trainer:
         in: with pose refinement that frame drifts by a similarity, the gauge that
         ``save_outputs`` removes from the written model (``poses.gauge_to_initial``).
         ``held_out``: the views are photos the refinement did not see; each is first turned
-        as every training camera turned in its own frame (``poses.shared_turn``), the pose
-        ``OUT/cameras`` gives it."""
+        as the training cameras turned together in their own frames (``poses.shared_turn``)
+        and given their focal scale, the camera ``OUT/cameras`` gives it."""
         if self.poses is None:
             return views
-        from .poses import gauge_to_initial, shared_turn, turned_in_place
+        from .poses import gauge_to_initial, shared_turn, turned_in_place, with_focal_scale
 
         initial = self.initial_cameras()
         cams, S = gauge_to_initial(self.refined_cameras(), initial)  # S: initial_from_trained
-        turn = shared_turn(cams, initial) if held_out else np.eye(3)
+        turn = shared_turn(cams, initial)[0] if held_out else np.eye(3)
+        f = self.poses.focal_scale() if held_out else 1.0
         scale = np.cbrt(np.linalg.det(S[:3, :3]))
         out = []
         for v in views:
             V = turned_in_place(v.camera.cam_from_world, turn) @ S
             V[:3] /= scale  # rigid again: the camera sees the trained frame's scale
-            out.append(replace(v, camera=replace(v.camera, cam_from_world=V)))
+            K = with_focal_scale(v.camera.K, f)
+            out.append(replace(v, camera=replace(v.camera, K=K, cam_from_world=V)))
         return out
 
     def frozen_render(self, sh_degree: int | None = None):
@@ -419,12 +421,11 @@ class Trainer:
         return list(self.optimizers.values()) + ([self.poses.optimizer] if self.poses is not None else [])
 
     @torch.no_grad()
-    def evaluate(self, views: list[View] | None = None, test_pose_iters: int = 0) -> dict:
-        """Mean PSNR and SSIM over ``views`` (default: the held-out ones, at the poses
-        ``OUT/cameras`` gives them, ``in_training_frame``); with
+    def evaluate(self, views: list[View] | None = None, test_pose_iters: int = 0, held_out: bool = True) -> dict:
+        """Mean PSNR and SSIM over ``views`` (default: the held-out ones), at the cameras
+        ``OUT/cameras`` gives them when ``held_out`` (``in_training_frame``); with
         ``test_pose_iters``, after fitting each view's pose with the Gaussians frozen."""
-        held_out = views is None
-        views = self.test_views if held_out else views
+        views = self.test_views if views is None else views
         if not views:
             return {}
         views = self.in_training_frame(views, held_out)

@@ -115,26 +115,46 @@ def test_shared_rotation_sees_a_pitch_every_camera_shares_and_no_similarity():
 
 
 def test_shared_turn_is_the_turn_every_camera_took_in_its_own_frame():
-    """Every camera turned by one T in its own frame, then jittered 0.3°: ``shared_turn``
-    gives T's part of it (scipy's quaternion mean of the same turns agrees); a similarity of
-    the whole set, once the gauge takes it out, is no shared turn; ``turned_in_place`` turns
-    a camera about its centre."""
+    """Every camera turned by one T in its own frame, then jittered 0.3°: ``shared_turn``'s
+    mean is scipy's quaternion mean of the same turns, and the turn it gives is T's part of
+    it (within the jitter's reach, barely shrunk); a similarity of the whole set, once the
+    gauge takes it out, is no shared turn; ``turned_in_place`` turns a camera about its centre."""
     from core.splat.poses import shared_turn, turned_in_place
 
     initial = hemisphere_cameras()
     T = Rotation.from_rotvec(np.deg2rad([0.2, -0.5, 0.3])).as_matrix()
     refined = perturb(turned_in_place(initial, T), 0.3, 0.0, seed=2)
-    rel = refined[:, :3, :3] @ np.swapaxes(initial[:, :3, :3], 1, 2)
-    mean = Rotation.from_matrix(rel).mean()
-    got = Rotation.from_matrix(shared_turn(refined, initial))
-    assert np.rad2deg((got * mean.inv()).magnitude()) < 1e-3
-    assert np.rad2deg((got * Rotation.from_matrix(T).inv()).magnitude()) < 0.15
     np.testing.assert_allclose(np.linalg.inv(refined)[:, :3, 3], np.linalg.inv(initial)[:, :3, 3], atol=1e-12)
+    rel = refined[:, :3, :3] @ np.swapaxes(initial[:, :3, :3], 1, 2)
+    turn, detail = shared_turn(refined, initial)
+    np.testing.assert_allclose(detail["mean_deg"], np.rad2deg(Rotation.from_matrix(rel).mean().as_rotvec()), atol=1e-3)
+    assert np.rad2deg((Rotation.from_matrix(turn) * Rotation.from_matrix(T).inv()).magnitude()) < 0.15
+    assert 0.95 < detail["shrink"] <= 1.0
+    np.testing.assert_allclose(np.rad2deg(Rotation.from_matrix(turn).as_rotvec()), detail["turn_deg"], atol=1e-9)
     S = np.eye(4)
     S[:3, :3] = Rotation.from_rotvec([0.3, -0.1, 0.2]).as_matrix()
     S[:3, 3] = [1.0, 2.0, -0.5]
     moved = gauge_to_initial(initial @ np.linalg.inv(S), initial)[0]
-    np.testing.assert_allclose(shared_turn(moved, initial), np.eye(3), atol=1e-9)
+    np.testing.assert_allclose(shared_turn(moved, initial)[0], np.eye(3), atol=1e-9)
+
+
+def test_shared_turn_of_cameras_that_share_nothing_is_shrunk():
+    """Each camera corrected by its own 3° (tier a's errors undone, nothing shared): the mean of
+    those corrections is noise, and over 20 draws the turn given is nearer none than the
+    mean is (James–Stein's shrinkage), while a shared 1° survives the same noise."""
+    from core.splat.poses import shared_turn, turned_in_place
+
+    truth = hemisphere_cameras(40)
+    sq = {"mean": [], "turn": []}
+    for seed in range(20):
+        noisy = perturb(truth, 3.0, 0.0, seed=seed)
+        turn, detail = shared_turn(truth, noisy)  # the refinement took every camera back to the truth
+        sq["mean"].append(np.sum(np.square(detail["mean_deg"])))
+        sq["turn"].append(np.sum(np.square(detail["turn_deg"])))
+    assert np.mean(sq["turn"]) < 0.7 * np.mean(sq["mean"]), sq  # 0.59 measured; 1 unshrunk
+    shared = Rotation.from_rotvec(np.deg2rad([0.0, 1.0, 0.0])).as_matrix()
+    turn, detail = shared_turn(turned_in_place(truth, shared), perturb(truth, 3.0, 0.0, seed=0))
+    assert detail["shrink"] > 0.8 and abs(detail["turn_deg"][1] - 1.0) < 0.4, detail
 
 
 @pytest.fixture(scope="module")
@@ -354,8 +374,8 @@ def test_held_out_views_follow_the_turn_every_training_camera_took(tmp_path):
     """Every camera of the capture (held-out ones too) off by one 2° turn in its own frame (a
     biased IMU), the training cameras corrected back to the truth, the Gaussians at the
     truth: the trainer scores the held-out views turned as the training cameras turned
-    (near the true cameras' score) and ``OUT/cameras`` gives them those poses (within 0.05°
-    of the truth); as they were given they score far lower."""
+    (near the true cameras' score) and ``OUT/cameras`` gives them those poses (within 0.03°
+    of the true ones seen in the written model's frame); as they were given they score far lower."""
     from core.splat.poses import turned_in_place
     from tests.helpers.splat_scene import ground_truth
 
@@ -368,15 +388,40 @@ def test_held_out_views_follow_the_turn_every_training_camera_took(tmp_path):
     t = Trainer(config(tmp_path / "biased", tmp_path / "b", steps=1), init=ground_truth())
     for i in range(len(t.train_views)):  # exp(δ) · (B V) = V: δ = (B⁻¹, 0) for every camera
         t.poses.rot[i].data = torch.tensor(bias.inv().as_rotvec(), dtype=torch.float32)
-    truth, given = plain.evaluate()["psnr"], t.evaluate(t.test_views)["psnr"]
+    truth, given = plain.evaluate()["psnr"], t.evaluate(held_out=False)["psnr"]
     followed = t.evaluate()["psnr"]
     assert followed > 40 and followed > given + 20, (followed, truth, given)  # truth: the same Gaussians, ~60 dB
     t.save_outputs()
+    report = json.loads((tmp_path / "b" / "poses.json").read_text())
+    # the gauge (nudged by the orientations) takes a little of it as a turn of the world
+    np.testing.assert_allclose(report["shared_turn"]["turn_deg"], -np.rad2deg(bias.as_rotvec()), atol=0.15)
+    S = np.array(report["gauge_initial_from_refined"])  # the written model is the trained one moved by S
     held_out = {f.name: f.camera.cam_from_world for f in read_scene(tmp_path / "b" / "cameras").split("test")}
-    want = {f.name: f.camera.cam_from_world for f in true.split("test")}
+    want = {f.name: f.camera.cam_from_world @ np.linalg.inv(S) * [[c], [c], [c], [1]]
+            for f in true.split("test") for c in [np.cbrt(np.linalg.det(S[:3, :3]))]}
     assert held_out.keys() == want.keys() and held_out
-    err = compare_poses(held_out, want)
-    assert max(err["rotation_deg"]) < 0.05 and max(err["center"]) < 1e-6, err
+    for n, V in held_out.items():  # no alignment: the poses themselves
+        assert np.rad2deg(Rotation.from_matrix(V[:3, :3] @ want[n][:3, :3].T).magnitude()) < 0.03, n
+        np.testing.assert_allclose(np.linalg.inv(V)[:3, 3], np.linalg.inv(want[n])[:3, 3], atol=0.01)  # gauge: 4e-3
+
+
+def test_refined_cameras_keep_the_principal_point_of_a_corrected_focal(tmp_path):
+    """``--pose-focal``: training scales fx and fy only (``CameraPoses.camera``); the cameras
+    written for the training and the held-out photos carry that same K."""
+    from core.splat.poses import CameraPoses
+    from core.splat.refined import write_refined
+
+    src = read_scene(make_scene(tmp_path / "s", n_views=6, size=32))
+    poses = CameraPoses(4, PoseConfig(solver="adam", focal=True), 2.0, 10)
+    poses.log_focal.data.fill_(float(np.log(1.1)))
+    train_f, test_f = src.frames[:4], src.frames[4:]
+    V = np.stack([f.camera.cam_from_world for f in train_f])
+    write_refined(tmp_path / "out", train_f, test_f, V, poses.focal_scale(), 2.0)
+    for f in read_scene(tmp_path / "out" / "cameras").frames:
+        K = torch.tensor(src.frames[0].camera.K, dtype=torch.float64)
+        want = poses.camera(0, K, torch.eye(4, dtype=torch.float64))[0].detach().numpy()
+        np.testing.assert_allclose(f.camera.K, want, rtol=1e-6)
+        assert abs(f.camera.K[0, 2] - src.frames[0].camera.K[0, 2]) < 1e-9
 
 
 @pytest.mark.parametrize("option, message", [(["--pose-focal"], "--pose-solver adam"),
