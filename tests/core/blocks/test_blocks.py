@@ -120,6 +120,23 @@ def test_block_pose_pixels(scene, tmp_path, given, expected):
     assert t.poses.min_alpha == expected and t.cfg.pose.min_alpha == expected
 
 
+@pytest.mark.parametrize("options, named", [(["--consensus-halo", "--consensus-rho", "0.05"], "--consensus-rho"),
+                                            (["--consensus-averaging", "--no-consensus-halo",
+                                              "--consensus-balance-mu", "5"], "--consensus-balance-mu"),
+                                            (["--no-consensus-halo", "--consensus-weighting", "views"],
+                                             "--consensus-weighting"),
+                                            (["--consensus-halo", "--consensus-lr-decay", "0.3"],
+                                             "--consensus-lr-decay")])
+def test_a_consensus_option_the_method_never_reads_is_a_clean_error(scene, tmp_path, capsys, options, named):
+    from core.cli import main
+
+    out = tmp_path / "o"
+    assert main(["train", "--scene", str(scene), "--out", str(out), "--steps", "20", "--blocks", "2"] + options) == 2
+    err = capsys.readouterr().err
+    assert named in err and "not read by" in err and err.count("\n") == 1, err
+    assert not out.exists()
+
+
 def test_blockwise_refinement_scores_the_held_out_photos_where_its_cameras_put_them(scene, tmp_path, capsys):
     # as the single trainer does: the held-out views at OUT/cameras' poses (turned as the
     # training cameras turned), not at the poses the scene gave
