@@ -176,7 +176,7 @@ def main():
     ap.add_argument("--herz-size", type=int, default=1024, help="larger side of the photos SfM maps")
     ap.add_argument("--herz-downscale", type=float, help="training downscale of those photos (default: to 192 px)")
     ap.add_argument("--herz-test", default="0004", help="the held-out photo (stem)")
-    ap.add_argument("--herz-prior-deg", type=float, default=0.1, help="the prior run's --pose-prior-deg")
+    ap.add_argument("--herz-prior-deg", type=float, default=0.1, help="the prior run's --pose-prior-deg (0 with --herz-prior-pct 0: no prior run)")
     ap.add_argument("--herz-prior-pct", type=float, default=0.1, help="the prior run's --pose-prior-pct")
     ap.add_argument("--herz-steps", type=int, default=2000)
     args = ap.parse_args()
@@ -272,8 +272,10 @@ def herz_rows(args) -> list[dict]:
     rows.append(dict(run="herz sfm", time_s=secs, before=at_sfm, after=at_sfm, **score(sfm, hargs)))
     print_row(rows[-1])
     with_prior = dict(prior_deg=args.herz_prior_deg, prior_pct=args.herz_prior_pct, solver="direct")  # its step's
-    for label, suffix, prior in (("", "", dict(prior_deg=None, prior_pct=None)),  # PoseConfig's: none
-                                 (" (prior)", "_prior", with_prior)):
+    runs = [("", "", dict(prior_deg=None, prior_pct=None))]  # PoseConfig's: none
+    if args.herz_prior_deg or args.herz_prior_pct:  # 0 and 0: no prior run
+        runs.append((f" (prior {args.herz_prior_deg:g}°, {args.herz_prior_pct:g} %)", "_prior", with_prior))
+    for label, suffix, prior in runs:
         pargs = argparse.Namespace(**{**vars(hargs), **prior})
         refined, secs = run(scene, out / f"refined{suffix}", pargs, refine=True)
         refined.save_outputs()  # OUT/cameras: the refined cameras as a scene
