@@ -176,7 +176,8 @@ def main():
     ap.add_argument("--herz-size", type=int, default=1024, help="larger side of the photos SfM maps")
     ap.add_argument("--herz-downscale", type=float, help="training downscale of those photos (default: to 192 px)")
     ap.add_argument("--herz-test", default="0004", help="the held-out photo (stem)")
-    ap.add_argument("--herz-prior-deg", type=float, default=0.1, help="the prior run's --pose-prior-deg (0 with --herz-prior-pct 0: no prior run)")
+    ap.add_argument("--herz-prior-deg", type=float, default=0.1,
+                    help="the prior run's --pose-prior-deg (0 with --herz-prior-pct 0: no prior run)")
     ap.add_argument("--herz-prior-pct", type=float, default=0.1, help="the prior run's --pose-prior-pct")
     ap.add_argument("--herz-steps", type=int, default=2000)
     args = ap.parse_args()
