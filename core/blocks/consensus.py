@@ -100,7 +100,8 @@ def resume_conflicts(state: dict, cfg: "ConsensusConfig", start_step: int) -> li
     """The consensus settings a checkpoint's consensus ``state`` was trained with that differ
     from ``cfg`` (and ``start_step``, the first round's step), as options; none where the plan
     shares no Gaussians. ``halo`` is compared first (with it only the interval matters); ``hold``
-    where the checkpoint averaged by owner (elsewhere it acted on nothing)."""
+    where the checkpoint averaged by owner, ``weighting`` where it averaged (elsewhere they
+    acted on nothing)."""
     was_halo = state.get("config", {}).get("halo", False)
     if was_halo:  # only the exchange's schedule carries over
         if not cfg.halo:
@@ -114,6 +115,8 @@ def resume_conflicts(state: dict, cfg: "ConsensusConfig", start_step: int) -> li
     now, saved = {**to_jsonable(cfg), "start": start_step}, _saved_settings(state)
     if "hold" in saved and not (saved["averaging"] and saved.get("weighting", "owner") == Weighting.OWNER.value):
         del saved["hold"]
+    if not saved.get("averaging", True):  # ADMM read no weighting, so its saved one binds nothing
+        saved.pop("weighting", None)
     out = []
     for k, was in saved.items():
         if was == now[k]:

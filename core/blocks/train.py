@@ -165,55 +165,71 @@ def resolve_consensus(cfg: BlockwiseConfig) -> BlockwiseConfig:
     on two scenes cut into 4 blocks.
     Says which on stderr (rank 0; not with ``--progress-json``, whose reader wants its lines);
     refuses consensus options the method never reads (``_refuse_inert_options``)."""
-    out, shares = _decide_consensus(cfg)
-    _refuse_inert_options(cfg.consensus, out.consensus)
+    out, shares, why = _decide_consensus(cfg)
+    _refuse_inert_options(cfg.consensus, out.consensus, why)
     launch = torchrun()
     if shares is not None and (launch is None or launch[0] == 0) and not cfg.train.progress_json:
         _say_consensus(out, shares)
     return out
 
 
-def _decide_consensus(cfg: BlockwiseConfig) -> tuple[BlockwiseConfig, np.ndarray | None]:
-    """``resolve_consensus``'s choice, and the blocks' shares when the photos made it."""
+def _decide_consensus(cfg: BlockwiseConfig) -> tuple[BlockwiseConfig, np.ndarray | None, str]:
+    """``resolve_consensus``'s choice, the blocks' shares when the photos made it, and who
+    made it: "asked", "one block", "checkpoint" or "photos"."""
     c = cfg.consensus
     if c.halo is not None:
-        return cfg, None
+        return cfg, None, "asked"
     if cfg.blocks == 1 or c.averaging or c.hold:  # hold refines averaging by owner: it asks for it
-        return dataclasses.replace(cfg, consensus=dataclasses.replace(c, halo=False,
-                                                                      averaging=c.averaging or c.hold)), None
+        chosen = dataclasses.replace(c, halo=False, averaging=c.averaging or c.hold)
+        return dataclasses.replace(cfg, consensus=chosen), None, "one block" if cfg.blocks == 1 else "asked"
     if (saved := _saved_method(cfg)) is not None:  # a resume continues the method it began with
-        return dataclasses.replace(cfg, consensus=dataclasses.replace(c, halo=saved[0], averaging=saved[1])), None
+        chosen = dataclasses.replace(c, halo=saved[0], averaging=saved[1])
+        return dataclasses.replace(cfg, consensus=chosen), None, "checkpoint"
     scene = read_scene(cfg.train.scene)
     train_frames, _ = split_train_test(scene, cfg.train.test_every)
     plan = make_plan(dataclasses.replace(cfg, consensus=dataclasses.replace(c, halo=False)), scene, train_frames)
     shares = halo.seen_beyond(plan.part, [f.camera for f in train_frames], scene.points)
     use_halo = float(np.median(shares)) >= AUTO_HALO_SHARE
     chosen = dataclasses.replace(c, halo=True) if use_halo else dataclasses.replace(c, halo=False, averaging=True)
-    return dataclasses.replace(cfg, consensus=chosen), shares
+    return dataclasses.replace(cfg, consensus=chosen), shares, "photos"
 
 
-ADMM_OPTIONS = ("rho", "over_relaxation", "balance_mu", "balance_tau")
+# why an option is not read, by the method that does not read it
 INERT_WHY = dict(admm="ADMM's, which runs only with --no-consensus-halo (without --consensus-averaging)",
-                 weighting="the averaging's weights, read only with --consensus-averaging",
-                 lr_decay="it decays the lrs from the consensus start, and a halo has no consensus rounds")
+                 weighting="the averaging's weights, read only where the copies are averaged",
+                 hold="it holds the owners' copies, only when averaging by owner",
+                 start="it starts the rounds of shared copies, which a halo does not have",
+                 lr_decay="it decays the lrs from the consensus start, which a halo does not have")
+CHOSEN_BY = {"asked": "", "one block": " (one block: nothing is shared)", "photos": " (chosen from the photos)",
+             "checkpoint": " (the method of the checkpoint --resume continues)"}
 
 
-def _refuse_inert_options(asked: ConsensusConfig, chosen: ConsensusConfig) -> None:
-    """``TesseraError`` for consensus options given (not their defaults) that the ``chosen``
-    method never reads: ADMM's under a halo or averaging, the averaging's weights without it,
-    the lr decay under a halo."""
+def _inert_options(chosen: ConsensusConfig) -> dict[str, str]:
+    """``{option field: INERT_WHY key}``: the consensus options ``chosen`` never reads."""
+    inert = {n: "admm" for n in ("rho", "over_relaxation", "balance_mu", "balance_tau")
+             if chosen.halo or chosen.averaging}
+    if not chosen.averaging:
+        inert["weighting"] = "weighting"
+    if chosen.hold and Weighting(chosen.weighting) is not Weighting.OWNER:
+        inert["hold"] = "hold"
+    if chosen.halo:
+        inert.update(start="start", lr_decay="lr_decay")
+    return inert
+
+
+def _refuse_inert_options(asked: ConsensusConfig, chosen: ConsensusConfig, why: str) -> None:
+    """``TesseraError`` naming the consensus options given (not their defaults) that the
+    ``chosen`` method (chosen as ``why`` says) never reads, and why."""
     default = ConsensusConfig()
-    inert = {n: "admm" for n in ADMM_OPTIONS if chosen.halo or chosen.averaging}
-    inert.update({"weighting": "weighting"} if not chosen.averaging else {})
-    inert.update({"lr_decay": "lr_decay"} if chosen.halo else {})
+    inert = _inert_options(chosen)
     given = [n for n in inert if getattr(asked, n) != getattr(default, n)]
     if not given:
         return
     method = "a halo" if chosen.halo else "averaging" if chosen.averaging else "ADMM"
-    how = " (chosen from the photos)" if asked.halo is None and not (asked.averaging or asked.hold) else ""
-    why = "; ".join(dict.fromkeys(INERT_WHY[inert[n]] for n in given))
+    reasons = "; ".join(dict.fromkeys(INERT_WHY[inert[n]] for n in given))
     names = ", ".join("--consensus-" + n.replace("_", "-") for n in given)
-    raise TesseraError(f"{names}: not read by {method}{how}: {why}; choose that method or leave it out")
+    fix = "leave it out" if why in ("checkpoint", "one block") else "leave it out or choose a method that reads it"
+    raise TesseraError(f"{names}: not read by {method}{CHOSEN_BY[why]}: {reasons}; {fix}")
 
 
 def _say_consensus(cfg: BlockwiseConfig, shares: np.ndarray) -> None:

@@ -311,17 +311,19 @@ def shared_turn(refined: np.ndarray, initial: np.ndarray) -> tuple[np.ndarray, d
     not agree on is mostly the mean of their own errors. The model turned or slid with the
     rest (cameras facing one wall yaw together while the model slides along it), so a photo
     the refinement did not see, from the same capture, needs the turn to see the model as
-    the others do. ``detail``: the applied ``turn_deg`` and the ``mean_deg`` (rotation vectors,
-    degrees; x right, y down, z forward), ``mean_sigma_deg`` (σ) and ``shrink``."""
+    the others do. One camera tells no spread: no turn. ``detail``: the applied ``turn_deg``
+    and the ``mean_deg`` (rotation vectors, degrees; x right, y down, z forward),
+    ``mean_sigma_deg`` (σ) and ``shrink``."""
     from scipy.spatial.transform import Rotation
 
     from ..sfm.align import mean_rotation
 
     rel = refined[:, :3, :3] @ np.swapaxes(initial[:, :3, :3], 1, 2)  # [C, 3, 3] cam-frame refined_from_initial
-    omega = Rotation.from_matrix(rel).as_rotvec()  # [C, 3] radians
-    mean = Rotation.from_matrix(mean_rotation(rel)).as_rotvec()
+    mean_R = mean_rotation(rel)
+    mean = Rotation.from_matrix(mean_R).as_rotvec()  # [3] radians
+    spread = Rotation.from_matrix(mean_R.T @ rel).as_rotvec()  # [C, 3]: each camera's turn about the mean
     n = len(rel)
-    var = float(((omega - mean) ** 2).sum() / (3 * (n - 1) * n)) if n > 1 else math.inf
+    var = float((spread ** 2).sum() / (3 * (n - 1) * n)) if n > 1 else math.inf
     shrink = max(0.0, 1.0 - var / max(float(mean @ mean), 1e-300))
     turn = Rotation.from_rotvec(shrink * mean).as_matrix()
     return turn, dict(turn_deg=np.rad2deg(shrink * mean).tolist(), mean_deg=np.rad2deg(mean).tolist(),

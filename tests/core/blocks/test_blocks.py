@@ -126,7 +126,10 @@ def test_block_pose_pixels(scene, tmp_path, given, expected):
                                             (["--no-consensus-halo", "--consensus-weighting", "views"],
                                              "--consensus-weighting"),
                                             (["--consensus-halo", "--consensus-lr-decay", "0.3"],
-                                             "--consensus-lr-decay")])
+                                             "--consensus-lr-decay"),
+                                            (["--consensus-halo", "--consensus-start", "50"], "--consensus-start"),
+                                            (["--consensus-hold", "--consensus-weighting", "views"],
+                                             "--consensus-hold")])
 def test_a_consensus_option_the_method_never_reads_is_a_clean_error(scene, tmp_path, capsys, options, named):
     from core.cli import main
 
@@ -135,6 +138,16 @@ def test_a_consensus_option_the_method_never_reads_is_a_clean_error(scene, tmp_p
     err = capsys.readouterr().err
     assert named in err and "not read by" in err and err.count("\n") == 1, err
     assert not out.exists()
+
+
+def test_the_consensus_options_each_method_reads_are_accepted(scene, tmp_path):
+    from core.blocks.train import resolve_consensus
+
+    for c in (ConsensusConfig(halo=False, averaging=True, weighting=Weighting.VIEWS, start=30, lr_decay=0.3),
+              ConsensusConfig(halo=False, averaging=True, hold=True, start=30, lr_decay=0.3),
+              ConsensusConfig(halo=False, rho=0.05, over_relaxation=1.2, balance_mu=5, start=30, lr_decay=0.3),
+              ConsensusConfig(halo=True, interval=7)):
+        assert resolve_consensus(config(scene, tmp_path, blocks=2, consensus=c)).consensus == c
 
 
 def test_blockwise_refinement_scores_the_held_out_photos_where_its_cameras_put_them(scene, tmp_path, capsys):

@@ -109,6 +109,9 @@ def test_a_resume_names_the_consensus_settings_that_changed():
     saved_views = Consensus(ConsensusConfig(averaging=True, weighting=Weighting.VIEWS, hold=True, halo=False),
                             n_shared=2, width=4, distributed=False, start_step=0).state_dict()
     assert resume_conflicts(saved_views, views, 0) == []  # hold acts on averaging by owner only
+    admm_views = Consensus(ConsensusConfig(averaging=False, weighting=Weighting.VIEWS, halo=False),
+                           n_shared=2, width=4, distributed=False, start_step=500).state_dict()
+    assert resume_conflicts(admm_views, admm, 500) == []  # ADMM read no weighting: it binds nothing
     assert resume_conflicts(rounds(0.01, []), now, 0) == []  # no round yet: nothing carries over
     assert resume_conflicts({**cons.state_dict(), "n_shared": 0}, admm, 500) == []  # nothing is shared
     # halo: nothing is shared, but its held rows are in the checkpoint: the method and the

@@ -145,13 +145,15 @@ def test_shared_turn_of_cameras_that_share_nothing_is_shrunk():
     from core.splat.poses import shared_turn, turned_in_place
 
     truth = hemisphere_cameras(40)
-    sq = {"mean": [], "turn": []}
+    sq, sigma = {"mean": [], "turn": []}, []
     for seed in range(20):
         noisy = perturb(truth, 3.0, 0.0, seed=seed)
         turn, detail = shared_turn(truth, noisy)  # the refinement took every camera back to the truth
         sq["mean"].append(np.sum(np.square(detail["mean_deg"])))
         sq["turn"].append(np.sum(np.square(detail["turn_deg"])))
+        sigma.append(detail["mean_sigma_deg"])
     assert np.mean(sq["turn"]) < 0.7 * np.mean(sq["mean"]), sq  # 0.59 measured; 1 unshrunk
+    assert abs(np.mean(sigma) - 3.0 / np.sqrt(3 * 40)) < 0.02, sigma  # per axis: 3° over three axes, 40 cameras
     shared = Rotation.from_rotvec(np.deg2rad([0.0, 1.0, 0.0])).as_matrix()
     turn, detail = shared_turn(turned_in_place(truth, shared), perturb(truth, 3.0, 0.0, seed=0))
     assert detail["shrink"] > 0.8 and abs(detail["turn_deg"][1] - 1.0) < 0.4, detail
@@ -407,7 +409,8 @@ def test_held_out_views_follow_the_turn_every_training_camera_took(tmp_path):
 
 def test_refined_cameras_keep_the_principal_point_of_a_corrected_focal(tmp_path):
     """``--pose-focal``: training scales fx and fy only (``CameraPoses.camera``); the cameras
-    written for the training and the held-out photos carry that same K."""
+    written for the training and the held-out photos, and those the trainer scores its
+    held-out views with, carry that same K."""
     from core.splat.poses import CameraPoses
     from core.splat.refined import write_refined
 
@@ -422,6 +425,13 @@ def test_refined_cameras_keep_the_principal_point_of_a_corrected_focal(tmp_path)
         want = poses.camera(0, K, torch.eye(4, dtype=torch.float64))[0].detach().numpy()
         np.testing.assert_allclose(f.camera.K, want, rtol=1e-6)
         assert abs(f.camera.K[0, 2] - src.frames[0].camera.K[0, 2]) < 1e-9
+    t = Trainer(config(tmp_path / "s", tmp_path / "t", steps=1, pose=PoseConfig(solver="adam", focal=True)))
+    t.poses.log_focal.data.fill_(float(np.log(1.1)))  # the trainer scores its held-out views with it too
+    assert t.test_views
+    for v, seen in zip(t.test_views, t.in_training_frame(t.test_views, held_out=True)):
+        K = torch.tensor(v.camera.K, dtype=torch.float64)
+        np.testing.assert_allclose(seen.camera.K, t.poses.camera(0, K, torch.eye(4, dtype=torch.float64))[0].detach(),
+                                   rtol=1e-6)
 
 
 @pytest.mark.parametrize("option, message", [(["--pose-focal"], "--pose-solver adam"),
