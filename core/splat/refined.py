@@ -38,12 +38,16 @@ def refined_frames(frames: list[Frame], refined: np.ndarray, focal_scale: float 
     return out, initial, gauge
 
 
+def held_out_camera(camera, turn: np.ndarray, focal_scale: float = 1.0):
+    """A held-out photo's ``Camera`` as the training cameras moved together: turned by
+    ``turn [3, 3]`` in its own frame (``poses.shared_turn``) and with the shared focal scale."""
+    return dataclasses.replace(camera, K=with_focal_scale(camera.K, focal_scale),
+                               cam_from_world=turned_in_place(camera.cam_from_world, turn))
+
+
 def held_out_frames(frames: list[Frame], turn: np.ndarray, focal_scale: float = 1.0) -> list[Frame]:
-    """The held-out ``frames`` (split "test") as the training cameras moved together: turned by
-    ``turn [3, 3]`` in their own frames (``poses.shared_turn``) and with the shared focal scale."""
-    return [dataclasses.replace(f, split="test", camera=dataclasses.replace(
-        f.camera, K=with_focal_scale(f.camera.K, focal_scale),
-        cam_from_world=turned_in_place(f.camera.cam_from_world, turn))) for f in frames]
+    """The held-out ``frames`` (split "test") with ``held_out_camera``'s cameras."""
+    return [dataclasses.replace(f, split="test", camera=held_out_camera(f.camera, turn, focal_scale)) for f in frames]
 
 
 def write_refined(out: Path, train_frames: list[Frame], test_frames: list[Frame], refined: np.ndarray,

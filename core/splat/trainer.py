@@ -379,7 +379,8 @@ class Trainer:
         and given their focal scale, the camera ``OUT/cameras`` gives it."""
         if self.poses is None:
             return views
-        from .poses import gauge_to_initial, shared_turn, turned_in_place, with_focal_scale
+        from .poses import gauge_to_initial, shared_turn
+        from .refined import held_out_camera
 
         initial = self.initial_cameras()
         cams, S = gauge_to_initial(self.refined_cameras(), initial)  # S: initial_from_trained
@@ -388,10 +389,10 @@ class Trainer:
         scale = np.cbrt(np.linalg.det(S[:3, :3]))
         out = []
         for v in views:
-            V = turned_in_place(v.camera.cam_from_world, turn) @ S
+            cam = held_out_camera(v.camera, turn, f)
+            V = cam.cam_from_world @ S
             V[:3] /= scale  # rigid again: the camera sees the trained frame's scale
-            K = with_focal_scale(v.camera.K, f)
-            out.append(replace(v, camera=replace(v.camera, K=K, cam_from_world=V)))
+            out.append(replace(v, camera=replace(cam, cam_from_world=V)))
         return out
 
     def frozen_render(self, sh_degree: int | None = None):
