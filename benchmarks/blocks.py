@@ -11,7 +11,10 @@ the same steps, and the blocks' total steps), and a projection to several machin
     .venv/bin/python -m benchmarks.blocks [--scene DIR] [--steps N] [--single-steps N] [--seed S]
         [--snapshot-every N] [--configs p1t2,p2t1,nocons,average,...] [--out DIR] [--report-only]
 
-``--scene`` takes a scene folder with a sparse model (e.g. a datagen ``scene`` render);
+``--scene`` takes a scene folder with a sparse model (e.g. a datagen ``scene`` render; the
+README's wide town, whose photos each see about 12 % of it, is ``python -m datagen scene
+--layout aerial --out TOWN --images 200 --resolution 256 --seed 0 --blocks 4 --altitude 45
+--oblique-deg 20 --samples 16``);
 without it a synthetic aerial strip (flat coloured splats on an 8 × 2 ground strip, 48
 nadir views at 64×64, rendered by core's rasterizer) is made in ``out/bench_blocks``.
 Prints wall time and held-out PSNR per configuration, PSNR on held-out views that straddle
