@@ -273,13 +273,29 @@ def worker(rank: int, world: int, cfg: BlockwiseConfig, init_method: str | None,
     """Train this rank's blocks (b ≡ rank mod world) with consensus; rank 0 merges.
     ``claim``: rank 0 claims the output folder (``claim_output``) before any rank writes."""
     distributed = world > 1
-    with peers_reported("blockwise training", lambda: _resume_hint(cfg, rank), cfg.train.out):
+    with peers_reported("blockwise training", lambda: _resume_hint(cfg, rank), cfg.train.out), \
+            _process_group(distributed, rank, world, init_method, cfg.timeout_s):
         if distributed:
-            dist.init_process_group("gloo", rank=rank, world_size=world, init_method=init_method,
-                                    timeout=timedelta(seconds=cfg.timeout_s))
             _refuse_other_commands(cfg)
         with _claimed(cfg, rank, distributed, claim):
             _work(rank, world, cfg, distributed)
+
+
+@contextlib.contextmanager
+def _process_group(distributed: bool, rank: int, world: int, init_method: str | None, timeout_s: float):
+    """gloo among the ranks while the block runs, destroyed when it ends, by an error too: a
+    group left to the interpreter's exit can abort the process (gloo's worker thread frees the
+    last collective's tensors after Python has shut down: SIGABRT in place of the one-line
+    error and exit 2; one resume refusal in four on two ranks did, 2026-12-25)."""
+    if not distributed:
+        yield
+        return
+    dist.init_process_group("gloo", rank=rank, world_size=world, init_method=init_method,
+                            timeout=timedelta(seconds=timeout_s))
+    try:
+        yield
+    finally:
+        dist.destroy_process_group()
 
 
 PER_MACHINE = ("scene", "out", "init", "threads", "workers", "progress_json", "progress_every")  # may differ
@@ -306,7 +322,6 @@ def _refuse_other_commands(cfg: BlockwiseConfig) -> None:
     dist.all_gather_object(every, mine)
     differ = sorted({k for e in every for k in {*e, *mine} if e.get(k) != mine.get(k)})
     if differ:
-        dist.destroy_process_group()
         shown = "; ".join(f"{k} " + ", ".join(f"{e.get(k)} on rank {r}" for r, e in enumerate(every))
                           for k in differ[:3])
         raise TesseraError(f"the ranks were given different settings ({shown}); start every launcher with the "
@@ -335,11 +350,8 @@ def _claimed(cfg: BlockwiseConfig, rank: int, distributed: bool, claim: bool):
         flag = torch.tensor([0 if error is None else 1])
         dist.broadcast(flag, 0)
         if flag.item() and error is None:
-            dist.destroy_process_group()
             raise TesseraError("rank 0 could not claim the output folder (its message says why)", cfg.train.out)
     if error is not None:
-        if distributed:
-            dist.destroy_process_group()
         raise error
     with held or contextlib.nullcontext():
         yield
@@ -393,8 +405,6 @@ def _work(rank: int, world: int, cfg: BlockwiseConfig, distributed: bool) -> Non
         dist.barrier()
     if rank == 0:
         merge(cfg, plan)
-    if distributed:
-        dist.destroy_process_group()
 
 
 def _refined_cameras(cfg, scene, train_frames, test_frames, agreement: PoseAgreement, rank: int) -> np.ndarray:
