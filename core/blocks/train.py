@@ -283,7 +283,7 @@ def worker(rank: int, world: int, cfg: BlockwiseConfig, init_method: str | None,
 
 @contextlib.contextmanager
 def _process_group(distributed: bool, rank: int, world: int, init_method: str | None, timeout_s: float):
-    """gloo among the ranks while the block runs, destroyed when it ends, by an error too: a
+    """gloo among the ranks for the body of the ``with``, destroyed when it ends, by an error too: a
     group left to the interpreter's exit can abort the process (gloo's worker thread frees the
     last collective's tensors after Python has shut down: SIGABRT in place of the one-line
     error and exit 2; one resume refusal in four on two ranks did, 2026-12-25)."""
