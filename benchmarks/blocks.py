@@ -9,7 +9,7 @@ the single trainer on the whole scene (DOGS's baseline:
 the same steps, and the blocks' total steps), and a projection to several machines.
 
     .venv/bin/python -m benchmarks.blocks [--scene DIR] [--steps N] [--single-steps N] [--seed S]
-        [--snapshot-every N] [--configs p1t2,p2t1,nocons,average,...] [--out DIR] [--report-only]
+        [--snapshot-every N] [--configs p1t2,p2t1,nocons,average,...] [--own-pixels] [--out DIR] [--report-only]
 
 ``--scene`` takes a scene folder with a sparse model (e.g. a datagen ``scene`` render; the
 README's wide town, whose photos each see about 12 % of it, is ``python -m datagen scene
@@ -210,6 +210,8 @@ def main():
                     help="score a snapshot every N steps of each run: time to the single trainer's PSNR − 0.3 dB")
     ap.add_argument("--sh-degree", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0, help="every run's seed")
+    ap.add_argument("--own-pixels", action="store_true",
+                    help="every blockwise run with --own-pixels (a block renders and learns its own tiles only)")
     ap.add_argument("--configs", default=",".join(CONFIGS), help=f"which runs, of {', '.join(CONFIGS)}")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_blocks")
     ap.add_argument("--report-only", action="store_true",
@@ -231,7 +233,7 @@ def main():
 
     def blockwise(out_dir, workers, threads, consensus=ConsensusConfig(), own_pixels=False):
         return BlockwiseConfig(TrainConfig(out=out_dir, threads=threads, **schedule(args.steps)), blocks=4,
-                               workers=workers, consensus=consensus, own_pixels=own_pixels)
+                               workers=workers, consensus=consensus, own_pixels=own_pixels or args.own_pixels)
 
     none = ConsensusConfig(start=10**9, halo=False)
     late = dict(interval=20, start=args.steps // 2)  # rounds from the end of densification (schedule above)

@@ -8,7 +8,9 @@ averaging the merged model lost 1.3-1.9 dB against no consensus, with ADMM 0.4 d
 16×16 tiles are labelled from the sparse points: a tile is the block's when one of the
 points nearest the camera in it (within ``DEPTH_BAND`` of the nearest) lies in the block's
 own box; a tile without points takes its neighbours' label (and is kept when none has
-points). Everything is still rendered, so the neighbours' Gaussians occlude as they should;
+points). A training step renders the block's tiles and one ring of tiles around them, which
+the SSIM windows of the edge pixels read (``rasterize(tiles=...)``: the rest of the photo
+costs nothing), and every Gaussian, so the neighbours' Gaussians occlude as they should;
 the loss reads the block's tiles only. Shapes: ``tiles [tiles_y, tiles_x]`` bool.
 """
 
@@ -17,7 +19,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+import dataclasses
+
 from ..cameras import Camera
+from ..splat.data import View
+from ..splat.loss import SSIM_SIZE
 
 TILE = 16  # pixels per tile side
 DEPTH_BAND = 0.2  # a point is "in front" in its tile within this fraction of the nearest depth
@@ -56,3 +62,19 @@ def pixel_mask(camera: Camera, tiles: np.ndarray, tile: int = TILE) -> torch.Ten
         return None
     pixels = np.repeat(np.repeat(tiles, tile, axis=0), tile, axis=1)[:camera.height, :camera.width]
     return torch.from_numpy(np.ascontiguousarray(pixels))
+
+
+def render_tiles(tiles: np.ndarray, tile: int = TILE) -> torch.Tensor:
+    """``[tiles_y, tiles_x]`` bool: what a loss over ``tiles`` must render, one ring more (the
+    pixels the SSIM windows of its edge pixels read: half a window, within a tile)."""
+    assert SSIM_SIZE // 2 <= tile, "an SSIM window reaches beyond the ring of tiles"
+    return torch.from_numpy(_dilate(tiles))
+
+
+def own_pixels(view: View, points: np.ndarray, in_block: np.ndarray) -> View:
+    """``view`` whose loss reads only the block's tiles (``block_tiles``) and whose training
+    steps render only those and their ring (unchanged where every tile is the block's)."""
+    tiles = block_tiles(view.camera, points, in_block)
+    if tiles.all():
+        return view
+    return dataclasses.replace(view, mask=pixel_mask(view.camera, tiles), tiles=render_tiles(tiles))

@@ -53,7 +53,7 @@ from .consensus import (BlockDual, Consensus, ConsensusConfig, Weighting, resume
                         unflatten)
 from .partition import Block, Partition, partition
 from .poses import PoseAgreement
-from .regions import block_tiles, pixel_mask
+from .regions import own_pixels
 
 
 @dataclass
@@ -96,8 +96,7 @@ def block_trainer(cfg: BlockwiseConfig, scene, train_frames, plan: Plan, b: int,
     views = load_views(scene, cfg.train.downscale, bg, [train_frames[i] for i in blk.cameras])
     if cfg.own_pixels and plan.part is not None:
         own = plan.part.inside(scene.points, b, enlarged=False)
-        views = [dataclasses.replace(v, mask=pixel_mask(v.camera, block_tiles(v.camera, scene.points, own)))
-                 for v in views]
+        views = [own_pixels(v, scene.points, own) for v in views]
     points = blk.points
     if plan.halo_boxes is not None:  # the points its photos see, its own trained, the rest held
         points = np.nonzero(halo.inside(plan.part, plan.halo_boxes[b], scene.points))[0]

@@ -21,6 +21,7 @@ class View:
     alpha: torch.Tensor | None  # [H, W] when the image had an alpha channel
     frame: Frame | None = None  # the scene's frame (full-resolution camera, image path)
     mask: torch.Tensor | None = None  # [H, W] bool: the pixels the loss reads (None: all)
+    tiles: torch.Tensor | None = None  # [tiles_y, tiles_x] bool: the 16-px tiles a training step renders
 
     @property
     def K(self) -> torch.Tensor:

@@ -241,11 +241,12 @@ BIN_BLOCK = 4096  # Gaussians per parallel work item of the binning
 
 
 @njit(parallel=True, cache=True)
-def bin_tiles(order, mx, my, rx, ry, width, height, tile):
+def bin_tiles(order, mx, my, rx, ry, width, height, tile, active):
     """Tile bins of the Gaussians ``order [V]`` (visible, front to back):
     (ids [M], offsets [T+1], starts [V+1], slots [M]).
 
-    A Gaussian is listed in every tile its box [μ − r, μ + r] touches; a counting sort by
+    A Gaussian is listed in every tile its box [μ − r, μ + r] touches whose ``active [T]``
+    (bool, tiles row-major) is set; the other tiles get empty lists. A counting sort by
     tile keeps the depth order inside each tile. ``slots[starts[j]:starts[j+1]]`` are the
     entries of Gaussian ``order[j]`` (for ``gather``). In parallel over blocks of ``order``:
     per-block tile counts, then each block writes after the blocks in front of it.
@@ -264,10 +265,13 @@ def bin_tiles(order, mx, my, rx, ry, width, height, tile):
             y0 = min(max(int(math.floor((my[i] - ry[i]) / tile)), 0), tiles_y)
             y1 = min(max(int(math.ceil((my[i] + ry[i]) / tile)), 0), tiles_y)
             rect[j, 0], rect[j, 1], rect[j, 2], rect[j, 3] = x0, x1, y0, y1
-            area[j + 1] = (x1 - x0) * (y1 - y0)
+            listed = 0
             for ty in range(y0, y1):
                 for tx in range(x0, x1):
-                    counts[b, ty * tiles_x + tx] += 1
+                    if active[ty * tiles_x + tx]:
+                        counts[b, ty * tiles_x + tx] += 1
+                        listed += 1
+            area[j + 1] = listed
     area[0] = 0
     starts = np.cumsum(area)
     offsets = np.zeros(n_tiles + 1, np.int64)
@@ -286,6 +290,8 @@ def bin_tiles(order, mx, my, rx, ry, width, height, tile):
             for ty in range(rect[j, 2], rect[j, 3]):
                 for tx in range(rect[j, 0], rect[j, 1]):
                     t = ty * tiles_x + tx
+                    if not active[t]:
+                        continue
                     ids[cursor[b, t]] = order[j]
                     slots[q] = cursor[b, t]
                     cursor[b, t] += 1

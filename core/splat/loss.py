@@ -9,7 +9,10 @@ import torch
 import torch.nn.functional as F
 
 
-def _window(size: int = 11, sigma: float = 1.5, dtype=torch.float32) -> torch.Tensor:
+SSIM_SIZE = 11  # side of the SSIM window in pixels
+
+
+def _window(size: int = SSIM_SIZE, sigma: float = 1.5, dtype=torch.float32) -> torch.Tensor:
     x = torch.arange(size, dtype=dtype) - (size - 1) / 2
     g = torch.exp(-(x**2) / (2 * sigma**2))
     g = g / g.sum()
@@ -59,7 +62,7 @@ def blur(maps: torch.Tensor, size: int = 11, sigma: float = 1.5, compiled: bool 
                     padding=(size // 2, 0), groups=c)[0]
 
 
-def ssim(a: torch.Tensor, b: torch.Tensor, size: int = 11, sigma: float = 1.5,
+def ssim(a: torch.Tensor, b: torch.Tensor, size: int = SSIM_SIZE, sigma: float = 1.5,
          compiled: bool | None = None, mask: torch.Tensor | None = None) -> torch.Tensor:
     """Mean SSIM of images ``[H, W, 3]`` in [0, 1] (zero padding, as the 3DGS reference);
     with ``mask [H, W]`` (bool) the mean over the masked pixels' SSIM map."""

@@ -54,15 +54,20 @@ def _sh_count(sh) -> int:
 def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: Tensor, sh: Tensor,
               K: Tensor, cam_from_world: Tensor, width: int, height: int,
               background: Tensor | None = None, sh_degree: int | None = None,
-              backend: Backend | str | None = None, tile: int = TILE) -> RenderOutput:
+              backend: Backend | str | None = None, tile: int = TILE,
+              tiles: Tensor | None = None) -> RenderOutput:
     """Render N Gaussians (``means [N, 3]``, wxyz ``quats [N, 4]``, ``log_scales [N, 3]``,
     ``opacity_logits [N]``, ``sh [N, K, 3]`` or the pair (DC ``[N, 1, 3]``, rest
     ``[N, K − 1, 3]``) as the trainer stores them) through one camera (``K [3, 3]``,
-    ``cam_from_world [4, 4]``) or a batch (``[C, 3, 3]``, ``[C, 4, 4]``)."""
+    ``cam_from_world [4, 4]``) or a batch (``[C, 3, 3]``, ``[C, 4, 4]``).
+
+    ``tiles [tiles_y, tiles_x]`` bool (``tile``-pixel tiles, row-major): composite only
+    these; the others show the background with alpha and depth 0 and take no time (a loss
+    that reads only some pixels need not pay for the rest). None: every tile."""
     _check(means, quats, log_scales, opacity_logits, sh)
     if K.ndim == 3:
         outs = [rasterize(means, quats, log_scales, opacity_logits, sh, k, v, width, height,
-                          background, sh_degree, backend, tile) for k, v in zip(K, cam_from_world)]
+                          background, sh_degree, backend, tile, tiles) for k, v in zip(K, cam_from_world)]
         return RenderOutput(*(torch.stack([getattr(o, f) for o in outs]) for f in RenderOutput.__dataclass_fields__))
     if background is None:
         background = torch.zeros(3, dtype=means.dtype)
@@ -71,14 +76,15 @@ def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: 
     if isinstance(sh, tuple) and backend is not Backend.NUMBA:
         sh = torch.cat(sh, dim=1)
     if backend is Backend.GSPLAT:
-        return _rasterize_gsplat(means, quats, log_scales, opacity_logits, sh, K, cam_from_world,
-                                 width, height, background, degree)
+        out = _rasterize_gsplat(means, quats, log_scales, opacity_logits, sh, K, cam_from_world,
+                                width, height, background, degree)
+        return out if tiles is None else _background_outside(out, tiles, tile, background)
     means2d, conics, colors, opacities, depths, radii = _screen_space(
         means, quats, log_scales, opacity_logits, sh, K, cam_from_world, width, height, degree, backend)
     if means2d.requires_grad:
         means2d.retain_grad()
     bins = bin_gaussians(means2d.detach(), radii, depths.detach(), width, height, tile,
-                         compiled=backend is Backend.NUMBA)
+                         compiled=backend is Backend.NUMBA, active=tiles)
     rgb, alpha, dsum = composite(means2d, conics, colors, opacities, depths, background,
                                  bins, width, height, backend)
     depth = torch.where(alpha > 0, dsum / alpha.clamp(min=1e-10), torch.zeros_like(dsum))
@@ -98,6 +104,17 @@ def _screen_space(means, quats, log_scales, opacity_logits, sh, K, cam_from_worl
     campos = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
     colors = torch.clamp_min(sh_to_color(degree, means - campos, sh) + 0.5, 0.0)
     return proj.means2d, proj.conics, colors, torch.sigmoid(opacity_logits), proj.depths, proj.radii
+
+
+def _background_outside(out: RenderOutput, tiles: Tensor, tile: int, background: Tensor) -> RenderOutput:
+    """``out`` with the pixels outside ``tiles [tiles_y, tiles_x]`` set as the CPU path leaves
+    them (gsplat renders every tile)."""
+    h, w = out.alpha.shape
+    on = tiles.bool().repeat_interleave(tile, 0).repeat_interleave(tile, 1)[:h, :w].to(out.alpha.device)
+    zero = torch.zeros((), dtype=out.alpha.dtype, device=out.alpha.device)
+    rgb = torch.where(on[..., None], out.rgb, background.to(out.rgb))
+    return RenderOutput(rgb, torch.where(on, out.alpha, zero), torch.where(on, out.depth, zero),
+                        out.means2d, out.radii, out.visible, out.depths)
 
 
 def _rasterize_gsplat(means, quats, log_scales, opacity_logits, sh, K, cam_from_world, width, height,

@@ -31,15 +31,26 @@ class TileBins:
 
 
 @torch.no_grad()
+def tile_grid(width: int, height: int, tile: int = TILE) -> tuple[int, int]:
+    """(tiles_y, tiles_x): the tiles of a ``width`` × ``height`` image."""
+    return (height + tile - 1) // tile, (width + tile - 1) // tile
+
+
 def bin_gaussians(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: int,
-                  tile: int = TILE, compiled: bool = True) -> TileBins:
+                  tile: int = TILE, compiled: bool = True, active: Tensor | None = None) -> TileBins:
     """Bin Gaussians with ``radii [N, 2] > 0`` into tiles; sort each tile's list by depth.
 
+    ``active [tiles_y, tiles_x]`` bool: only these tiles get lists (None: all), so the
+    others are composited as background and cost nothing.
     ``compiled`` uses the numba counting sort; otherwise plain torch (the reference).
     """
-    tiles_x, tiles_y = (width + tile - 1) // tile, (height + tile - 1) // tile
+    tiles_y, tiles_x = tile_grid(width, height, tile)
+    if active is not None and tuple(active.shape) != (tiles_y, tiles_x):
+        raise ValueError(f"active.shape={tuple(active.shape)}, expected {(tiles_y, tiles_x)} "
+                         f"({width}×{height} in tiles of {tile})")
+    on = torch.ones(tiles_y * tiles_x, dtype=torch.bool) if active is None else active.reshape(-1).bool().cpu()
     if compiled:
-        return _bin_compiled(means2d, radii, depths, width, height, tile, tiles_x, tiles_y)
+        return _bin_compiled(means2d, radii, depths, width, height, tile, tiles_x, tiles_y, on)
     vis = torch.nonzero((radii > 0).all(-1)).squeeze(1)
     vis = vis[torch.argsort(depths[vis], stable=True)]  # front to back
     m, r = means2d[vis].double(), radii[vis].double()
@@ -53,6 +64,8 @@ def bin_gaussians(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, he
     first = torch.cumsum(counts, 0) - counts
     local = torch.arange(len(entry_of)) - first[entry_of]
     tile_id = (y0[entry_of] + local // w[entry_of]) * tiles_x + x0[entry_of] + local % w[entry_of]
+    keep = on[tile_id]
+    entry_of, tile_id = entry_of[keep], tile_id[keep]
     order = torch.argsort(tile_id, stable=True)  # stable: keeps the depth order within a tile
     ids = vis[entry_of[order]]
     offsets = torch.zeros(tiles_x * tiles_y + 1, dtype=torch.long)
@@ -60,12 +73,13 @@ def bin_gaussians(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, he
     return TileBins(ids, offsets, tiles_x, tiles_y, tile)
 
 
-def _bin_compiled(means2d, radii, depths, width, height, tile, tiles_x, tiles_y) -> TileBins:
+def _bin_compiled(means2d, radii, depths, width, height, tile, tiles_x, tiles_y, on) -> TileBins:
     from .kernels import bin_tiles, depth_order
 
     d = np.ascontiguousarray(depths.numpy())
     bits, passes = (d.view(np.int32), 3) if d.dtype == np.float32 else (d.astype(np.float64).view(np.int64), 6)
     order = depth_order(radii.numpy(), bits, passes)  # stable, as the reference's argsort
     m, r = means2d.numpy(), radii.numpy()
-    ids, offsets, starts, slots = bin_tiles(order, m[:, 0], m[:, 1], r[:, 0], r[:, 1], width, height, tile)
+    ids, offsets, starts, slots = bin_tiles(order, m[:, 0], m[:, 1], r[:, 0], r[:, 1], width, height, tile,
+                                       on.numpy())
     return TileBins(torch.from_numpy(ids), torch.from_numpy(offsets), tiles_x, tiles_y, tile, order, starts, slots)

@@ -262,15 +262,16 @@ class Trainer:
         return K, V
 
     def render(self, view: View, sh_degree: int | None = None, index: int | None = None,
-               background: torch.Tensor | None = None):
+               background: torch.Tensor | None = None, tiles: torch.Tensor | None = None):
         """The view rendered (training view ``index`` at its refined pose) on ``background``
-        ``[3]`` (default: ``--background``)."""
+        ``[3]`` (default: ``--background``), only its ``tiles`` when given (``rasterize``)."""
         p = self.params
         degree = self.cfg.sh_degree if sh_degree is None else sh_degree
         K, V = self.camera(view, index)
         bg = self.bg if background is None else background
         return rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], (p["sh0"], p["shN"]),
-                         K, V, view.camera.width, view.camera.height, background=bg, sh_degree=degree)
+                         K, V, view.camera.width, view.camera.height, background=bg, sh_degree=degree,
+                         tiles=tiles)
 
     def step_background(self, step: int, view: View) -> tuple[torch.Tensor, torch.Tensor]:
         """(background ``[3]``, target ``[H, W, 3]``) of a training step: ``--background``
@@ -318,7 +319,7 @@ class Trainer:
             opt.zero_grad(set_to_none=True)
         self._set_lrs(s)
         bg, target = self.step_background(s, view)
-        out = self.render(view, self.sh_degree_at(s), index, bg)
+        out = self.render(view, self.sh_degree_at(s), index, bg, view.tiles)
         self.strategy.pre_backward(out)
         loss = self.loss(out.rgb, target, s, view.mask)
         loss.backward()

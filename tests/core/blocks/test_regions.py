@@ -65,3 +65,40 @@ def test_own_pixels_with_pose_refinement_is_refused(tmp_path):
     with pytest.raises(TesseraError, match="--own-pixels with --refine-poses"):
         train_blocks(cfg)
     assert not (tmp_path / "out").exists()
+
+
+def test_steps_that_render_the_blocks_tiles_and_their_ring_train_as_whole_renders_under_the_mask(tmp_path):
+    """``own_pixels``'s render (the block's tiles and one ring, ``render_tiles``) against the
+    whole photo rendered and the loss masked, the reference: the same Gaussians after steps
+    with densification. Without the ring the SSIM windows at the mask's edge read background
+    and the result differs (the ring is needed)."""
+    import dataclasses
+
+    import torch
+
+    from core.blocks.regions import render_tiles
+    from core.splat.strategy import DensifyConfig
+    from core.splat.trainer import TrainConfig, Trainer
+    from tests.helpers.splat_scene import make_scene
+
+    scene = make_scene(tmp_path / "scene", size=64)  # 4 × 4 tiles
+    cfg = TrainConfig(scene=scene, out=tmp_path / "out", init_points=400, sh_degree=0,
+                      densify=DensifyConfig(refine_start=3, refine_every=3, refine_stop=9, reset_every=1000))
+    tiles = np.zeros((4, 4), bool)
+    tiles[1:3, 0:2] = True
+
+    def params_after(render: torch.Tensor | None) -> dict:
+        trainer = Trainer(cfg)
+        trainer.train_views = [dataclasses.replace(v, mask=pixel_mask(v.camera, tiles), tiles=render)
+                               for v in trainer.train_views]
+        for _ in range(10):
+            trainer.step()
+        return {k: v.detach() for k, v in trainer.params.items()}
+
+    whole, ringed, bare = params_after(None), params_after(render_tiles(tiles)), params_after(torch.from_numpy(tiles))
+    assert render_tiles(tiles).sum() == 12
+    assert whole["means"].shape[0] > 400  # densification ran
+    for k in whole:
+        torch.testing.assert_close(ringed[k], whole[k], rtol=1e-5, atol=1e-6)
+    assert not all(v.shape == whole[k].shape and torch.allclose(v, whole[k], rtol=1e-5, atol=1e-6)
+                   for k, v in bare.items())

@@ -59,6 +59,23 @@ def test_compiled_binning_matches_torch(n):
     b = bin_gaussians(m2d, radii, depths, 70, 50, compiled=True)
     assert torch.equal(a.offsets, b.offsets) and torch.equal(a.ids, b.ids)
     assert a.num_tiles == 5 * 4 and len(a.ids) > n
+    # active tiles: both list exactly the full binning's entries of those tiles, the rest none
+    active = torch.zeros(4, 5, dtype=torch.bool)
+    active[1:3, 1:4] = True
+    active[0, 0] = True
+    a2 = bin_gaussians(m2d, radii, depths, 70, 50, compiled=False, active=active)
+    b2 = bin_gaussians(m2d, radii, depths, 70, 50, compiled=True, active=active)
+    assert torch.equal(a2.offsets, b2.offsets) and torch.equal(a2.ids, b2.ids)
+    counts, full_counts = a2.offsets.diff(), a.offsets.diff()
+    assert torch.equal(counts, torch.where(active.reshape(-1), full_counts, 0))
+    kept = [a.ids[a.offsets[t]:a.offsets[t + 1]] for t in range(20) if active.reshape(-1)[t]]
+    assert torch.equal(a2.ids, torch.cat(kept))
+    ids = b2.ids.numpy()  # the compiled entry index still points at each Gaussian's own entries
+    for j, g in enumerate(b2.order):
+        assert (ids[b2.slots[b2.starts[j]:b2.starts[j + 1]]] == g).all()
+    assert b2.starts[-1] == len(ids)
+    with pytest.raises(ValueError, match="expected \\(4, 5\\)"):
+        bin_gaussians(m2d, radii, depths, 70, 50, active=torch.ones(5, 4, dtype=torch.bool))
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

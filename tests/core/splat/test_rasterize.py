@@ -153,3 +153,31 @@ def test_backend_names_and_errors():
         rasterize(*params, *camera(), 24, 20, backend="cuda")
     with pytest.raises(ValueError, match="compositing has no gsplat backend"):
         composite(*[None] * 7, 24, 20, Backend.GSPLAT)
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch", "dense"])
+def test_rendering_some_tiles_equals_the_full_render_there_with_the_same_gradients(backend):
+    """``tiles``: those tiles as the full render has them (values and the gradient of a loss
+    that reads only them), the rest background at alpha 0, as the full render's reference."""
+    params = scene_tensors(n=200, degree=2)
+    w, h = 48, 40  # 3 × 3 tiles, the last row and column partial
+    K, V = camera(w, h)
+    tiles = torch.tensor([[True, False, False], [True, True, False], [False, False, True]])
+    on = tiles.repeat_interleave(16, 0).repeat_interleave(16, 1)[:h, :w]
+    weights = torch.rand(h, w, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    bg = torch.tensor([0.3, 0.6, 0.9], dtype=torch.float64)
+    results = []
+    for only in (None, tiles):
+        for p in params:
+            p.grad = None
+        out = rasterize(*params, K, V, w, h, background=bg, backend=backend, tiles=only)
+        ((out.rgb * weights)[on].sum() + out.alpha[on].sum() + 0.1 * out.depth[on].sum()).backward()
+        results.append((out, [out.means2d.grad] + [p.grad for p in params]))
+    (full, full_grads), (part, part_grads) = results
+    assert full.alpha[~on].max() > 0.5  # the tiles left out do show Gaussians in the full render
+    for a, b in ((full.rgb, part.rgb), (full.alpha, part.alpha), (full.depth, part.depth)):
+        torch.testing.assert_close(b[on], a[on], rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(part.rgb[~on], bg.expand(int((~on).sum()), 3))
+    assert (part.alpha[~on] == 0).all() and (part.depth[~on] == 0).all()
+    for a, b in zip(full_grads, part_grads):
+        torch.testing.assert_close(b, a, rtol=1e-9, atol=1e-12)
