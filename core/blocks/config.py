@@ -22,8 +22,9 @@ class BlockwiseConfig:
     view_share: float = field(0.2, "blockwise training: a photo trains every block holding this share of the "
                                     "sparse points it sees, and the block holding most", gt=0, le=1)
     own_pixels: bool = field(False, "blockwise training: a block's loss reads only the pixels of its photos that "
-                             "show its own box (from the sparse points; measured in core/blocks/consensus.py and "
-                             "the README: it cost a 200-photo town 0.53 dB)")
+                             "show its own box (16-px tiles, from the sparse points), and its steps render only "
+                             "those and one ring of tiles (measured in the README: it cost the oblique "
+                             "200-photo town 0.53 dB)")
     timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this", gt=0)
     consensus: ConsensusConfig = field(ConsensusConfig, "how blocks see each other: a halo, or consensus of shared "
                                        "Gaussians (ADMM, or weighted averaging); by default chosen from the photos")

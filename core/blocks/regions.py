@@ -16,16 +16,18 @@ the loss reads the block's tiles only. Shapes: ``tiles [tiles_y, tiles_x]`` bool
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
-
-import dataclasses
 
 from ..cameras import Camera
 from ..splat.data import View
 from ..splat.loss import SSIM_SIZE
+from ..splat.tiles import TILE  # pixels per tile side, the rasterizer's
 
-TILE = 16  # pixels per tile side
+# the ring of one tile holds what the SSIM windows of the block's edge pixels read
+assert SSIM_SIZE // 2 <= TILE
 DEPTH_BAND = 0.2  # a point is "in front" in its tile within this fraction of the nearest depth
 
 
@@ -64,10 +66,9 @@ def pixel_mask(camera: Camera, tiles: np.ndarray, tile: int = TILE) -> torch.Ten
     return torch.from_numpy(np.ascontiguousarray(pixels))
 
 
-def render_tiles(tiles: np.ndarray, tile: int = TILE) -> torch.Tensor:
+def render_tiles(tiles: np.ndarray) -> torch.Tensor:
     """``[tiles_y, tiles_x]`` bool: what a loss over ``tiles`` must render, one ring more (the
     pixels the SSIM windows of its edge pixels read: half a window, within a tile)."""
-    assert SSIM_SIZE // 2 <= tile, "an SSIM window reaches beyond the ring of tiles"
     return torch.from_numpy(_dilate(tiles))
 
 

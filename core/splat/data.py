@@ -21,7 +21,8 @@ class View:
     alpha: torch.Tensor | None  # [H, W] when the image had an alpha channel
     frame: Frame | None = None  # the scene's frame (full-resolution camera, image path)
     mask: torch.Tensor | None = None  # [H, W] bool: the pixels the loss reads (None: all)
-    tiles: torch.Tensor | None = None  # [tiles_y, tiles_x] bool: the 16-px tiles a training step renders
+    tiles: torch.Tensor | None = None  # [tiles_y, tiles_x] bool: the tiles (splat.tiles.TILE px) a training
+    # step renders (None: all); they must hold the mask and the pixels its loss reads (blocks.regions)
 
     @property
     def K(self) -> torch.Tensor:

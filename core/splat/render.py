@@ -16,7 +16,7 @@ from .choices import Backend, default_backend
 from .composite import composite
 from .project import project
 from .sh import sh_to_color
-from .tiles import TILE, bin_gaussians
+from .tiles import TILE, bin_gaussians, check_active
 
 NEAR, FAR = 0.01, 1e10  # camera-space depth range of visible Gaussians
 RADIUS_SIGMA = 3.0  # tile footprint: the box of the 3σ ellipse
@@ -62,9 +62,11 @@ def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: 
     ``cam_from_world [4, 4]``) or a batch (``[C, 3, 3]``, ``[C, 4, 4]``).
 
     ``tiles [tiles_y, tiles_x]`` bool (``tile``-pixel tiles, row-major): composite only
-    these; the others show the background with alpha and depth 0 and take no time (a loss
-    that reads only some pixels need not pay for the rest). None: every tile."""
+    these; the others show the background with alpha and depth 0 and cost no compositing
+    (a loss that reads only some pixels need not pay for the rest; projection and binning
+    still see every Gaussian). None: every tile."""
     _check(means, quats, log_scales, opacity_logits, sh)
+    check_active(tiles, width, height, tile)
     if K.ndim == 3:
         outs = [rasterize(means, quats, log_scales, opacity_logits, sh, k, v, width, height,
                           background, sh_degree, backend, tile, tiles) for k, v in zip(K, cam_from_world)]

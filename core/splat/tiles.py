@@ -1,5 +1,6 @@
-"""Tile binning: every visible Gaussian listed in each 16×16 tile its footprint box touches,
-each tile's list sorted front to back by depth."""
+"""Tile binning: every visible Gaussian listed in each 16×16 tile its footprint box touches
+(of the active tiles, when only some are rendered), each tile's list sorted front to back
+by depth."""
 
 from __future__ import annotations
 
@@ -30,12 +31,19 @@ class TileBins:
         return self.tiles_x * self.tiles_y
 
 
-@torch.no_grad()
 def tile_grid(width: int, height: int, tile: int = TILE) -> tuple[int, int]:
     """(tiles_y, tiles_x): the tiles of a ``width`` × ``height`` image."""
     return (height + tile - 1) // tile, (width + tile - 1) // tile
 
 
+def check_active(active, width: int, height: int, tile: int = TILE) -> None:
+    """``ValueError`` unless ``active`` is None or ``[tiles_y, tiles_x]`` of this image."""
+    expected = tile_grid(width, height, tile)
+    if active is not None and tuple(active.shape) != expected:
+        raise ValueError(f"tiles.shape={tuple(active.shape)}, expected {expected} ({width}×{height} in tiles of {tile})")
+
+
+@torch.no_grad()
 def bin_gaussians(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: int,
                   tile: int = TILE, compiled: bool = True, active: Tensor | None = None) -> TileBins:
     """Bin Gaussians with ``radii [N, 2] > 0`` into tiles; sort each tile's list by depth.
@@ -44,10 +52,8 @@ def bin_gaussians(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, he
     others are composited as background and cost nothing.
     ``compiled`` uses the numba counting sort; otherwise plain torch (the reference).
     """
+    check_active(active, width, height, tile)
     tiles_y, tiles_x = tile_grid(width, height, tile)
-    if active is not None and tuple(active.shape) != (tiles_y, tiles_x):
-        raise ValueError(f"active.shape={tuple(active.shape)}, expected {(tiles_y, tiles_x)} "
-                         f"({width}×{height} in tiles of {tile})")
     on = torch.ones(tiles_y * tiles_x, dtype=torch.bool) if active is None else active.reshape(-1).bool().cpu()
     if compiled:
         return _bin_compiled(means2d, radii, depths, width, height, tile, tiles_x, tiles_y, on)

@@ -201,6 +201,9 @@ class Trainer:
                 raise TesseraError(f"--refine-poses needs at least 2 training views, the scene has "
                                    f"{len(self.train_views)}", cfg.scene)
             cfg.pose.sweep_levels()  # a bad --pose-sweep-blur fails now, not after hours
+            if any(v.tiles is not None for v in self.train_views):
+                raise TesseraError("--refine-poses with views rendered in part (--own-pixels) is not supported: "
+                                   "the pose steps read whole photos")
             if cfg.pose.focal and self.pose_solver is not PoseSolver.ADAM:
                 raise TesseraError("--pose-focal needs --pose-solver adam (the direct solver moves poses only)")
             if (cfg.pose.prior_deg or cfg.pose.prior_pct) and self.pose_solver is PoseSolver.ADAM:
