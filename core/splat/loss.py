@@ -85,17 +85,11 @@ def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
 
 def photometric_loss(render: torch.Tensor, target: torch.Tensor, ssim_weight: float = 0.2,
                      mask: torch.Tensor | None = None) -> torch.Tensor:
-    """The reference loss: (1 − λ)·L1 + λ·(1 − SSIM), λ = 0.2, a mean over the pixels; with
-    ``mask [H, W]`` (bool) the masked pixels' terms only, each weighed as in the whole
-    image's loss (their sum over all H·W pixels: the masked mean × the mask's share; SSIM
-    windows still read the pixels around them). So a pixel pulls on the Gaussians as hard as
-    in the whole image, and the view-space gradients densification thresholds keep their
-    scale (a mean over the mask alone made them 1/share larger: more Gaussians)."""
-    if mask is None:
-        l1 = (render - target).abs().mean()
-        return (1 - ssim_weight) * l1 + ssim_weight * (1 - ssim(render, target))
-    if not bool(mask.any()):
+    """The reference loss: (1 − λ)·L1 + λ·(1 − SSIM), λ = 0.2; with ``mask [H, W]`` (bool)
+    both terms are means over the masked pixels only (SSIM windows still read the pixels
+    around them)."""
+    if mask is not None and not bool(mask.any()):
         return (render * 0).sum()  # nothing to learn from (keeps the graph)
-    l1 = (render - target).abs()[mask].mean()
-    share = mask.float().mean()
-    return share * ((1 - ssim_weight) * l1 + ssim_weight * (1 - ssim(render, target, mask=mask)))
+    diff = (render - target).abs()
+    l1 = diff.mean() if mask is None else diff[mask].mean()
+    return (1 - ssim_weight) * l1 + ssim_weight * (1 - ssim(render, target, mask=mask))

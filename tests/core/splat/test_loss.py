@@ -51,27 +51,19 @@ def test_masked_loss_reads_only_the_masked_pixels_and_the_ssim_windows_around_th
     target = torch.rand(40, 48, 3, generator=gen)
     render = torch.rand(40, 48, 3, generator=gen)
     mask = torch.zeros(40, 48, dtype=torch.bool)
-    y0, y1, x0, x1 = 5, 35, 6, 40
-    mask[y0:y1, x0:x1] = True
+    mask[8:24, 10:30] = True
     full = torch.ones_like(mask)
     assert float(photometric_loss(render, target, mask=full)) == pytest.approx(float(photometric_loss(render, target)))
-    # brute force: the masked pixels' L1 and 1 − SSIM (the map built here) summed, over all pixels
+    # brute force: L1 mean over the masked pixels; the SSIM map, built here, averaged there
     r = render.clone().requires_grad_(True)
     loss = photometric_loss(r, target, 0.2, mask)
-    n = 40 * 48 * 3
-    l1 = (render - target).abs()[mask].sum() / n
-    dssim = (1 - ssim_map(render, target))[:, mask].sum() / n
-    assert float(loss.detach()) == pytest.approx(float(0.8 * l1 + 0.2 * dssim), rel=1e-5)
+    l1 = (render - target).abs()[mask].mean()
+    s_masked = ssim_map(render, target)[:, mask].mean()
+    assert float(loss.detach()) == pytest.approx(float(0.8 * l1 + 0.2 * (1 - s_masked)), rel=1e-5)
     assert float(ssim(render, target)) == pytest.approx(float(ssim_map(render, target).mean()), rel=1e-5)
     loss.backward()
-    # a pixel whose every SSIM window lies in the mask pulls as in the whole image's loss
-    whole = render.clone().requires_grad_(True)
-    photometric_loss(whole, target, 0.2).backward()
-    inner = (slice(y0 + 10, y1 - 10), slice(x0 + 10, x1 - 10))  # 10 px in: windows (±5) of pixels ±5 away
-    assert r.grad[inner].numel() == 10 * 14 * 3
-    torch.testing.assert_close(r.grad[inner], whole.grad[inner], rtol=1e-5, atol=1e-9)
     far = torch.ones_like(mask)
-    far[y0 - 5:y1 + 5, x0 - 5:x1 + 5] = False  # beyond the 11 × 11 SSIM window of any masked pixel
+    far[8 - 5:24 + 5, 10 - 5:30 + 5] = False  # beyond the 11 × 11 SSIM window of any masked pixel
     assert r.grad[far].abs().max() == 0 and r.grad[mask].abs().min() > 0
     changed = render.clone()
     changed[far] = 0.5  # pixels the loss does not read
