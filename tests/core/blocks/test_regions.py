@@ -102,3 +102,22 @@ def test_steps_that_render_the_blocks_tiles_and_their_ring_train_as_whole_render
         torch.testing.assert_close(ringed[k], whole[k], rtol=1e-5, atol=1e-6)
     assert not all(v.shape == whole[k].shape and torch.allclose(v, whole[k], rtol=1e-5, atol=1e-6)
                    for k, v in bare.items())
+
+
+def test_a_trainer_refining_poses_refuses_views_rendered_in_part(tmp_path):
+    """The pose steps read whole photos: views with render tiles and --refine-poses is an error."""
+    import dataclasses
+
+    import pytest
+    import torch
+
+    from core.errors import TesseraError
+    from core.splat.trainer import TrainConfig, Trainer
+    from tests.helpers.splat_scene import make_scene
+
+    cfg = TrainConfig(scene=make_scene(tmp_path / "scene", size=32), out=tmp_path / "out", init_points=100)
+    views = Trainer(cfg).train_views
+    part = [dataclasses.replace(v, tiles=torch.tensor([[True, False], [False, False]])) for v in views]
+    Trainer(dataclasses.replace(cfg, refine_poses=True), train_views=views)  # whole views: fine
+    with pytest.raises(TesseraError, match="rendered in part"):
+        Trainer(dataclasses.replace(cfg, refine_poses=True), train_views=part)
