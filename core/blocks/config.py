@@ -23,8 +23,9 @@ class BlockwiseConfig:
                                     "sparse points it sees, and the block holding most", gt=0, le=1)
     own_pixels: bool = field(False, "blockwise training: a block's loss reads only the pixels of its photos that "
                              "show its own box (16-px tiles, from the sparse points), and its steps render only "
-                             "those and one ring of tiles (measured in the README: it cost the oblique "
-                             "200-photo town 0.53 dB)")
+                             "those and one ring of tiles (measured in the README: -0.53 dB on the oblique "
+                             "200-photo town; on the wide one +0.13 dB, and one trainer's quality - 0.3 dB "
+                             "in 0.72x its wall with 2 workers)")
     timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this", gt=0)
     consensus: ConsensusConfig = field(ConsensusConfig, "how blocks see each other: a halo, or consensus of shared "
                                        "Gaussians (ADMM, or weighted averaging); by default chosen from the photos")

@@ -14,8 +14,8 @@ costs nothing), and every Gaussian, so the neighbours' Gaussians occlude as they
 the loss reads the block's tiles only, a mean over them. (Weighing each pixel as in the
 whole photo's loss instead, the mean × the mask's share, keeps densification's view-space
 gradients on one trainer's scale; measured 2026-12-25 on the wide town of the README, 4
-blocks, 1500 steps: 32 % fewer Gaussians per block but steps only 8 % cheaper, since the
-per-pixel blend dominates, and 28.82 dB against the mean's 29.06: not kept.)
+blocks, 1500 steps: 28–32 % fewer Gaussians per block but steps 125–1500 only 11 % faster,
+since the per-pixel blend dominates, and 28.82 dB against the mean's 29.06: not kept.)
 Shapes: ``tiles [tiles_y, tiles_x]`` bool.
 """
 

@@ -62,9 +62,10 @@ def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: 
     ``cam_from_world [4, 4]``) or a batch (``[C, 3, 3]``, ``[C, 4, 4]``).
 
     ``tiles [tiles_y, tiles_x]`` bool (``tile``-pixel tiles, row-major): composite only
-    these; the others show the background with alpha and depth 0 and cost no compositing
-    (a loss that reads only some pixels need not pay for the rest; projection and binning
-    still see every Gaussian). None: every tile."""
+    these; the others show the background with alpha and depth 0 and, on the CPU backends,
+    cost no compositing (a loss that reads only some pixels need not pay for the rest;
+    projection and binning still see every Gaussian; gsplat renders every tile and blanks
+    the others). None: every tile."""
     _check(means, quats, log_scales, opacity_logits, sh)
     check_active(tiles, width, height, tile)
     if K.ndim == 3:

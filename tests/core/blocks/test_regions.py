@@ -81,7 +81,7 @@ def test_steps_that_render_the_blocks_tiles_and_their_ring_train_as_whole_render
     from core.splat.trainer import TrainConfig, Trainer
     from tests.helpers.splat_scene import make_scene
 
-    scene = make_scene(tmp_path / "scene", size=64)  # 4 × 4 tiles
+    scene = make_scene(tmp_path / "scene", size=56)  # 4 × 4 tiles, the last row and column 8 px
     cfg = TrainConfig(scene=scene, out=tmp_path / "out", init_points=400, sh_degree=0,
                       densify=DensifyConfig(refine_start=3, refine_every=3, refine_stop=9, reset_every=1000))
     tiles = np.zeros((4, 4), bool)
@@ -121,3 +121,23 @@ def test_a_trainer_refining_poses_refuses_views_rendered_in_part(tmp_path):
     Trainer(dataclasses.replace(cfg, refine_poses=True), train_views=views)  # whole views: fine
     with pytest.raises(TesseraError, match="rendered in part"):
         Trainer(dataclasses.replace(cfg, refine_poses=True), train_views=part)
+
+
+def test_own_pixels_masks_the_blocks_tiles_and_renders_them_with_their_ring():
+    import torch
+
+    from core.blocks.regions import own_pixels, render_tiles
+    from core.splat.data import View
+
+    cam = nadir_camera()  # 4 × 2 tiles
+    view = View("v", cam, torch.zeros(32, 64, 3), None)
+    ground = ground_points(cam, [0, 1, 2, 3])
+    mine = np.zeros(len(ground), bool)
+    mine[:2] = True  # tile column 0 is the block's
+    v = own_pixels(view, ground, mine)
+    expected = block_tiles(cam, ground, mine)
+    assert expected[:, 0].all() and not expected[:, 1:].any()
+    assert torch.equal(v.mask, pixel_mask(cam, expected))
+    assert torch.equal(v.tiles, render_tiles(expected))
+    assert v.tiles[:, :2].all() and not v.tiles[:, 2:].any()  # column 0 and its ring, column 1
+    assert own_pixels(view, ground, np.ones(len(ground), bool)) is view  # every tile the block's

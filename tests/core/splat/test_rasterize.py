@@ -181,3 +181,21 @@ def test_rendering_some_tiles_equals_the_full_render_there_with_the_same_gradien
     assert (part.alpha[~on] == 0).all() and (part.depth[~on] == 0).all()
     for a, b in zip(full_grads, part_grads):
         torch.testing.assert_close(b, a, rtol=1e-9, atol=1e-12)
+
+
+def test_gsplats_blanking_outside_the_tiles_equals_the_cpu_partial_render():
+    """gsplat renders every tile; ``_background_outside`` blanks the rest as the CPU path
+    leaves them (checked here on the CPU render, the only one this machine has)."""
+    from core.splat.render import _background_outside
+
+    params = scene_tensors(n=200, degree=2)
+    w, h = 48, 40
+    K, V = camera(w, h)
+    tiles = torch.tensor([[True, False, True], [False, True, False], [False, False, True]])
+    bg = torch.tensor([0.3, 0.6, 0.9], dtype=torch.float64)
+    full = rasterize(*params, K, V, w, h, background=bg)
+    part = rasterize(*params, K, V, w, h, background=bg, tiles=tiles)
+    blanked = _background_outside(full, tiles, 16, bg)
+    for f in ("rgb", "alpha", "depth"):
+        torch.testing.assert_close(getattr(blanked, f), getattr(part, f), rtol=1e-12, atol=1e-12)
+    assert not torch.allclose(full.rgb, part.rgb)
