@@ -46,8 +46,9 @@ Late, on the strip, residual balancing raised ρ a thousandfold (0.01 → 10.24)
 Adam's decaying steps could not close the copies' gap: the penalty (108 at step 500,
 against a photometric loss near 0.03) outweighs the photometric loss of the shared
 Gaussians. ``--own-pixels`` (a block's loss reads only the pixels that show its own box,
-its render only those and a ring) costs the town 0.53 dB against whole photos. All these runs train without opacity resets
-(the benchmark's schedule; with resets every block resets at the same step).
+its render only those and a ring) costs the town 0.53 dB against whole photos. All these
+runs train without opacity resets (the benchmark's schedule; with resets every block
+resets at the same step).
 
 The global step is one all-reduce of [S, P] sums and [S] counts over ``torch.distributed``
 (gloo on CPU, nccl on GPU); with one process the same code runs without it.

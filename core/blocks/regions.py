@@ -29,7 +29,7 @@ import torch
 from ..cameras import Camera
 from ..splat.data import View
 from ..splat.loss import SSIM_SIZE
-from ..splat.tiles import TILE  # pixels per tile side, the rasterizer's
+from ..splat.tiles import TILE, tile_grid, tile_pixels  # TILE: pixels per tile side, the rasterizer's
 
 # the ring of one tile holds what the SSIM windows of the block's edge pixels read
 assert SSIM_SIZE // 2 <= TILE
@@ -46,7 +46,7 @@ def _dilate(tiles: np.ndarray) -> np.ndarray:
 def block_tiles(camera: Camera, points: np.ndarray, in_block: np.ndarray, tile: int = TILE) -> np.ndarray:
     """``[tiles_y, tiles_x]`` bool: the tiles of ``camera`` that show the block's content
     (``points [P, 3]`` world, ``in_block [P]`` bool: inside the block's own box)."""
-    tiles_x, tiles_y = -(-camera.width // tile), -(-camera.height // tile)
+    tiles_y, tiles_x = tile_grid(camera.width, camera.height, tile)
     uv, z = camera.project(points)
     seen = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
     uv, z, mine = uv[seen], z[seen], in_block[seen]
@@ -67,8 +67,7 @@ def pixel_mask(camera: Camera, tiles: np.ndarray, tile: int = TILE) -> torch.Ten
     """``[H, W]`` bool of the block's ``tiles`` (None: every tile is the block's)."""
     if tiles.all():
         return None
-    pixels = np.repeat(np.repeat(tiles, tile, axis=0), tile, axis=1)[:camera.height, :camera.width]
-    return torch.from_numpy(np.ascontiguousarray(pixels))
+    return tile_pixels(torch.from_numpy(tiles), camera.width, camera.height, tile)
 
 
 def render_tiles(tiles: np.ndarray) -> torch.Tensor:

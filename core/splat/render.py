@@ -16,7 +16,7 @@ from .choices import Backend, default_backend
 from .composite import composite
 from .project import project
 from .sh import sh_to_color
-from .tiles import TILE, bin_gaussians, check_active
+from .tiles import TILE, bin_gaussians, check_active, tile_pixels
 
 NEAR, FAR = 0.01, 1e10  # camera-space depth range of visible Gaussians
 RADIUS_SIGMA = 3.0  # tile footprint: the box of the 3σ ellipse
@@ -113,7 +113,7 @@ def _background_outside(out: RenderOutput, tiles: Tensor, tile: int, background:
     """``out`` with the pixels outside ``tiles [tiles_y, tiles_x]`` set as the CPU path leaves
     them (gsplat renders every tile)."""
     h, w = out.alpha.shape
-    on = tiles.bool().repeat_interleave(tile, 0).repeat_interleave(tile, 1)[:h, :w].to(out.alpha.device)
+    on = tile_pixels(tiles, w, h, tile).to(out.alpha.device)
     zero = torch.zeros((), dtype=out.alpha.dtype, device=out.alpha.device)
     rgb = torch.where(on[..., None], out.rgb, background.to(out.rgb))
     return RenderOutput(rgb, torch.where(on, out.alpha, zero), torch.where(on, out.depth, zero),

@@ -36,6 +36,11 @@ def tile_grid(width: int, height: int, tile: int = TILE) -> tuple[int, int]:
     return (height + tile - 1) // tile, (width + tile - 1) // tile
 
 
+def tile_pixels(tiles: Tensor, width: int, height: int, tile: int = TILE) -> Tensor:
+    """``[H, W]`` bool: the pixels of ``tiles [tiles_y, tiles_x]`` (bool)."""
+    return tiles.bool().repeat_interleave(tile, 0).repeat_interleave(tile, 1)[:height, :width]
+
+
 def check_active(active, width: int, height: int, tile: int = TILE) -> None:
     """``ValueError`` unless ``active`` is None or ``[tiles_y, tiles_x]`` of this image."""
     expected = tile_grid(width, height, tile)
