@@ -51,3 +51,21 @@ def _reason(e: BaseException) -> str:
     text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
     text = re.sub(r"^\[[^\]]*\.(cc|cpp|h):\d+\]\s*", "", text)
     return text.split(". ")[0].rstrip(".")
+
+
+def init_gloo(rank: int, world: int, init_method: str | None, timeout_s: float) -> None:
+    """``torch.distributed``'s default group over gloo, with ``torch._dynamo`` imported first.
+
+    Imported after the group exists (the first ``torch.optim.Adam`` imports it), dynamo keeps
+    ten references to the default group that ``destroy_process_group`` does not drop (torch
+    2.13), so gloo's worker threads are never joined: one of them may free the last
+    collective's tensors while Python shuts down, which aborts the process (SIGABRT in place
+    of the one-line error and exit 2: 2 of 8 two-rank resume refusals, 2026-12-25). Imported
+    first, it holds none and ``destroy_process_group`` joins the threads. Costs ~1.4 s."""
+    from datetime import timedelta
+
+    import torch._dynamo  # noqa: F401  (before the group: see above)
+    import torch.distributed as dist
+
+    dist.init_process_group("gloo", init_method=init_method, rank=rank, world_size=world,
+                            timeout=timedelta(seconds=timeout_s))

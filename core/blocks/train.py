@@ -26,7 +26,6 @@ import re
 import socket
 import sys
 from dataclasses import dataclass
-from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +35,7 @@ import torch.distributed as dist
 from ..config import to_jsonable, validate
 from ..errors import Interrupted, TesseraError
 from ..interrupt import stop_requests
-from ..launch import peers_reported, torchrun
+from ..launch import init_gloo, peers_reported, torchrun
 from ..gaussians import Gaussians
 from ..io.atomic import atomic_write
 from ..io.outdir import claim_output
@@ -285,12 +284,11 @@ def _process_group(distributed: bool, rank: int, world: int, init_method: str | 
     """gloo among the ranks for the body of the ``with``, destroyed when it ends, by an error too: a
     group left to the interpreter's exit can abort the process (gloo's worker thread frees the
     last collective's tensors after Python has shut down: SIGABRT in place of the one-line
-    error and exit 2; one resume refusal in four on two ranks did, 2026-12-25)."""
+    error and exit 2; see ``launch.init_gloo``, which makes the destroy join those threads)."""
     if not distributed:
         yield
         return
-    dist.init_process_group("gloo", rank=rank, world_size=world, init_method=init_method,
-                            timeout=timedelta(seconds=timeout_s))
+    init_gloo(rank, world, init_method, timeout_s)
     try:
         yield
     finally:

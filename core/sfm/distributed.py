@@ -11,9 +11,8 @@ rank 0 fails, so no rank is left waiting.
 from __future__ import annotations
 
 import dataclasses
-from datetime import timedelta
 
-from ..launch import torchrun
+from ..launch import init_gloo, torchrun
 from .clusters import ClusterResult, ClusterTask, map_clusters
 
 
@@ -30,8 +29,7 @@ class ClusterGroup:
         import torch.distributed as dist
 
         self.dist, self.rank, self.world, self.workers = dist, rank, world, workers
-        dist.init_process_group("gloo", init_method="env://", rank=rank, world_size=world,
-                                timeout=timedelta(seconds=timeout_s))
+        init_gloo(rank, world, "env://", timeout_s)
 
     def _round(self, tasks: list[ClusterTask]) -> list[list[ClusterResult]] | None:
         mine = map_clusters(tasks[self.rank::self.world], self.workers)

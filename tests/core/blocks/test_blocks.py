@@ -447,7 +447,7 @@ def test_resume_after_a_checkpoint_cut_midway_takes_the_step_every_block_holds(s
                                ({0: changed}, "--consensus-averaging False on rank 0, True on rank 1")):
             procs = ranks(same, 2, per_rank=per_rank)
             errs = [p.communicate(timeout=600)[1] for p in procs]
-            assert [p.returncode for p in procs] == [2, 2], errs
+            assert [p.returncode for p in procs] == [2, 2], "\n---\n".join(errs)  # a str: pytest shows it whole
             for err in errs:
                 assert says in err and "lost contact" not in err and "Traceback" not in err, err
         assert files() == before
