@@ -219,11 +219,33 @@ def backward(means, quats, log_scales, sh0, shr, degree, R, t, campos, fx, fy, c
         basis, coef = np.empty(16, np.float64), np.empty(16, np.float64)
         acc = np.zeros(POSE_TERMS, np.float64)
         for i in range(blk * BLOCK, min(n, (blk + 1) * BLOCK)):
+            if _no_gradient(i, g_m2d, g_conic, g_col, g_op, g_dep):  # not in the picture: every gradient 0
+                _zero_rows(i, gr_means, gr_quats, gr_logs, gr_logits, gr_sh0, gr_shr)
+                continue
             _backward_one(i, means, quats, log_scales, sh0, shr, degree, Rt, t, campos, fx, fy, lims, col, op,
                           radii, g_m2d, g_conic, g_col, g_op, g_dep, gr_means, gr_quats, gr_logs,
                           gr_logits, gr_sh0, gr_shr, basis, coef, pose, acc)
         if pose:
             gr_pose[blk, :] = acc
+
+
+@njit(cache=True)
+def _no_gradient(i, g_m2d, g_conic, g_col, g_op, g_dep):
+    """Whether every gradient reaching Gaussian i is 0 (most of the Gaussians a photo does not
+    show): the backward is linear in them, so all of its gradients, pose terms too, are 0."""
+    return (g_m2d[i, 0] == 0.0 and g_m2d[i, 1] == 0.0 and g_conic[i, 0] == 0.0 and g_conic[i, 1] == 0.0
+            and g_conic[i, 2] == 0.0 and g_col[i, 0] == 0.0 and g_col[i, 1] == 0.0 and g_col[i, 2] == 0.0
+            and g_op[i] == 0.0 and g_dep[i] == 0.0)
+
+
+@njit(cache=True)
+def _zero_rows(i, gr_means, gr_quats, gr_logs, gr_logits, gr_sh0, gr_shr):
+    gr_means[i, :] = 0.0
+    gr_quats[i, :] = 0.0
+    gr_logs[i, :] = 0.0
+    gr_logits[i] = 0.0
+    gr_sh0[i, :, :] = 0.0
+    gr_shr[i, :, :] = 0.0
 
 
 @njit(cache=True)

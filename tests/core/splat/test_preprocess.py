@@ -19,9 +19,12 @@ def torch_twin(params, K, V, w, h, degree):
     return [pr.means2d, pr.conics, colors, torch.sigmoid(logits), pr.depths], pr.radii
 
 
-@pytest.mark.parametrize("degree, stored", [(0, 0), (1, 1), (2, 2), (3, 3), (1, 3)])
-def test_preprocess_matches_torch(degree, stored):
-    """(1, 3): degree-3 coefficients stored, degree 1 active, as while the trainer ramps up."""
+@pytest.mark.parametrize("degree, stored, unseen", [(0, 0, False), (1, 1, False), (2, 2, False), (3, 3, False),
+                                                   (1, 3, False), (2, 2, True)])
+def test_preprocess_matches_torch(degree, stored, unseen):
+    """(1, 3): degree-3 coefficients stored, degree 1 active, as while the trainer ramps up.
+    ``unseen``: no gradient reaches a third of the Gaussians (as those a photo does not show),
+    which the numba backward skips; their gradients must still be the twin's zeros."""
     params = scene_tensors(n=300, degree=stored, seed=degree, extent=2.0)  # some culled, some clamped
     K, V = camera(40, 32)
     gen = torch.Generator().manual_seed(5)
@@ -37,6 +40,8 @@ def test_preprocess_matches_torch(degree, stored):
         vis = (radii > 0).all(-1)
         gen.manual_seed(5)
         ups = [torch.randn(o.shape, generator=gen, dtype=o.dtype) for o in outs]
+        if unseen:
+            ups = [u * (torch.arange(len(u)) % 3 != 0).reshape(-1, *[1] * (u.ndim - 1)) for u in ups]
         # means2d and conics are only defined (and used) for visible Gaussians
         loss = sum((o * u)[vis].sum() for o, u in zip(outs[:2], ups[:2]))
         loss = loss + sum((o * u).sum() for o, u in zip(outs[2:], ups[2:]))
@@ -45,6 +50,8 @@ def test_preprocess_matches_torch(degree, stored):
                         [p.grad.clone() for p in params]))
     (o_t, r_t, g_t), (o_n, r_n, g_n) = results
     assert torch.equal(r_t, r_n) and (r_t == 0).any() and (r_t > 0).any()
+    if unseen:
+        assert all((g[::3] == 0).all() and (g[1::3] != 0).any() for g in g_t)
     for a, b in zip(o_t + g_t, o_n + g_n):
         torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-12)
 

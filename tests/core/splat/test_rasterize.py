@@ -199,3 +199,45 @@ def test_gsplats_blanking_outside_the_tiles_equals_the_cpu_partial_render():
     for f in ("rgb", "alpha", "depth"):
         torch.testing.assert_close(getattr(blanked, f), getattr(part, f), rtol=1e-12, atol=1e-12)
     assert not torch.allclose(full.rgb, part.rgb)
+
+
+def _needles(dtype, n=300, w=64, h=48, seed=5):
+    """Screen-space Gaussians as thin as the 0.3 px² filter allows (σ 0.55–1.5 px across, 5–60 px
+    along, any angle), opacities from just above 1/255: the ellipses cover little of their
+    boxes, the case where the kernels' per-row spans skip the most."""
+    rng = np.random.default_rng(seed)
+    angle = rng.uniform(0, np.pi, n)
+    s_long, s_thin = rng.uniform(5, 60, n), rng.uniform(0.55, 1.5, n)
+    rot = np.stack([np.cos(angle), -np.sin(angle), np.sin(angle), np.cos(angle)], 1).reshape(n, 2, 2)
+    cov = rot @ (np.stack([s_long ** 2, s_thin ** 2], 1)[:, :, None] * rot.transpose(0, 2, 1))
+    inv = np.linalg.inv(cov)
+    t = lambda a: torch.tensor(a, dtype=dtype)  # noqa: E731
+    return dict(means2d=t(rng.uniform([-10, -10], [w + 10, h + 10], (n, 2))).requires_grad_(),
+                conics=t(np.stack([inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 1]], 1)).requires_grad_(),
+                colors=t(rng.uniform(0, 1, (n, 3))).requires_grad_(),
+                opac=t(np.where(rng.random(n) < 0.3, rng.uniform(0.004, 0.01, n), rng.uniform(0.01, 1, n))).requires_grad_(),
+                depths=t(rng.uniform(1, 5, n)).requires_grad_(),
+                radii=torch.tensor(np.ceil(3 * np.sqrt(np.stack([cov[:, 0, 0], cov[:, 1, 1]], 1))).astype(np.int32)))
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_thin_rotated_gaussians_composite_as_the_per_pixel_reference(dtype):
+    """The numba kernels visit only each row's span of the α ≥ 1/255 ellipse; the torch twin
+    tests every pixel of every tile. A pixel left out would differ by ≥ α·T ≈ 1/255."""
+    w, h = 64, 48
+    g = _needles(dtype, w=w, h=h)
+    bg = torch.tensor([0.2, 0.5, 0.9], dtype=dtype)
+    bins = bin_gaussians(g["means2d"].detach(), g["radii"], g["depths"].detach(), w, h)
+    weights = torch.rand(h, w, 3, generator=torch.Generator().manual_seed(2), dtype=dtype)
+    out = {}
+    for backend in ("numba", "torch"):
+        for k in ("means2d", "conics", "colors", "opac", "depths"):
+            g[k].grad = None
+        rgb, alpha, depth = composite(g["means2d"], g["conics"], g["colors"], g["opac"], g["depths"], bg, bins, w, h,
+                                      backend)
+        ((rgb * weights).sum() + alpha.sum() + 0.1 * depth.sum()).backward()
+        out[backend] = [rgb, alpha, depth] + [g[k].grad for k in ("means2d", "conics", "colors", "opac", "depths")]
+    assert 0.3 < float(out["torch"][1].detach().mean()) < 0.99  # layered, not saturated
+    tol = dict(atol=1e-10, rtol=1e-8) if dtype == torch.float64 else dict(atol=2e-4, rtol=1e-3)
+    for a, b in zip(out["numba"], out["torch"]):
+        np.testing.assert_allclose(a.detach().numpy(), b.detach().numpy(), **tol)
