@@ -60,8 +60,9 @@ def init_gloo(rank: int, world: int, init_method: str | None, timeout_s: float) 
     ten references to the default group that ``destroy_process_group`` does not drop (torch
     2.13), so gloo's worker threads are never joined: one of them may free the last
     collective's tensors while Python shuts down, which aborts the process (SIGABRT in place
-    of the one-line error and exit 2: 2 of 8 two-rank resume refusals, 2026-12-25). Imported
-    first, it holds none and ``destroy_process_group`` joins the threads. Costs ~1.4 s."""
+    of the one-line error and exit 2: 1 of 10 two-rank resume refusals, 2026-12-25). Imported
+    first, it holds none and ``destroy_process_group`` joins the threads. The import took 1.4 s
+    here (SfM's ranks create no optimizer: for them it is only a guard)."""
     from datetime import timedelta
 
     import torch._dynamo  # noqa: F401  (before the group: see above)

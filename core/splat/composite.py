@@ -46,10 +46,9 @@ class _NumbaComposite(torch.autograd.Function):
         from . import kernels
 
         m, c = means2d.detach().numpy(), conics.detach().numpy()
-        gauss = (m[:, 0].copy(), m[:, 1].copy(), c[:, 0].copy(), c[:, 1].copy(), c[:, 2].copy(),
-                 opacities.detach().contiguous().numpy())
-        args = (bins.offsets.numpy(), bins.ids.numpy(), *gauss, colors.detach().contiguous().numpy(),
-                depths.detach().contiguous().numpy(), bg.detach().to(means2d.dtype).numpy(), width, height,
+        same = lambda x: x.detach().to(means2d.dtype).contiguous().numpy()  # noqa: E731  (the kernels' one dtype)
+        gauss = (m[:, 0].copy(), m[:, 1].copy(), c[:, 0].copy(), c[:, 1].copy(), c[:, 2].copy(), same(opacities))
+        args = (bins.offsets.numpy(), bins.ids.numpy(), *gauss, same(colors), same(depths), same(bg), width, height,
                 bins.tile, bins.tiles_x, *kernels.constants(width, height, m.dtype.type))
         rgb, T, last, dsum = kernels.empty_outputs(height, width, m.dtype)
         kernels.forward(*args, rgb, T, last, dsum)

@@ -57,11 +57,13 @@ def _footprint(k, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end):
 def _span_setup(o, a, b, c):
     """Per Gaussian, for ``_row_span``: (2·a·L, det) in float64, α ≥ 1/255 holding only where
     ½ dᵀ·conic·d ≤ L. L is ln(255·o) widened by a bound on the rounding of the kernels' float32
-    power inside the footprint (its terms a·dx², c·dy², b·dx·dy are each ≤ 2·ln(255·o)·ac/det
-    there; products, sums and the dx = pₓ − μₓ difference each round by 2⁻²⁴ of a term:
-    30·2⁻²⁴ < 2e-6, doubled) and of exp: every pixel whose computed α passes is in the span,
-    and the exact test still runs on each. (-1, det): no span, the whole box (a conic not
-    positive definite)."""
+    power and of exp, so every pixel whose computed α passes is in the span (the exact test
+    still runs on each). The power's terms a·dx², c·dy², |b·dx·dy| are each about
+    ≤ 2·ln(255·o)·ac/det inside the footprint box (up to its margins), and its products, sums
+    and the difference dx = pₓ − μₓ round by ≈ 20·2⁻²⁴ ≈ 1.2e-6 of them; the slack taken,
+    8e-6·ln(255·o)·ac/det + 1e-3, holds that about 6 times over (it would fall short only
+    past ac/det ≈ 7e6, where the float32 det of ``_footprint`` itself breaks down).
+    (-1, det): no restriction, the whole box (a conic not positive definite)."""
     a64, b64, c64 = np.float64(a), np.float64(b), np.float64(c)
     det = a64 * c64 - b64 * b64
     if not (det > 0.0 and a64 > 0.0):
@@ -120,7 +122,7 @@ def forward(offsets, ids, mx, my, ca, cb, cc, op, col, dep, bg, width, height, t
             g = ids[e]
             px0, px1, py0, py1 = _footprint(g, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end)
             gx, gy, a, b, c, o = mx[g], my[g], ca[g], cb[g], cc[g], op[g]
-            r, gr, bl, z = col[g, 0], col[g, 1], col[g, 2], dep[g]
+            c_r, c_g, c_b, z = col[g, 0], col[g, 1], col[g, 2], dep[g]
             two_a_lim, det = _span_setup(o, a, b, c)
             for py in range(py0, py1):
                 ly = py - y0
@@ -145,9 +147,9 @@ def forward(offsets, ids, mx, my, ca, cb, cc, op, col, dep, bg, width, height, t
                         n_live -= 1
                         continue
                     w = alpha * T
-                    out_rgb[py, px, 0] += r * w
-                    out_rgb[py, px, 1] += gr * w
-                    out_rgb[py, px, 2] += bl * w
+                    out_rgb[py, px, 0] += c_r * w
+                    out_rgb[py, px, 1] += c_g * w
+                    out_rgb[py, px, 2] += c_b * w
                     out_depth[py, px] += z * w
                     out_T[py, px] = test_T
                     out_last[py, px] = e + 1
@@ -192,10 +194,10 @@ def backward(offsets, ids, mx, my, ca, cb, cc, op, col, dep, bg, width, height, 
             g = ids[e]
             px0, px1, py0, py1 = _footprint(g, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end)
             gx, gy, a, b, c, o = mx[g], my[g], ca[g], cb[g], cc[g], op[g]
-            r, gr_, bl, z = col[g, 0], col[g, 1], col[g, 2], dep[g]
+            c_r, c_g, c_b, z = col[g, 0], col[g, 1], col[g, 2], dep[g]
             # this entry's sums, in registers (zeros of the arrays' dtype), stored once at the end
-            s_mx, s_my, s_a, s_b, s_c = g_mean[e, 0], g_mean[e, 1], g_conic[e, 0], g_conic[e, 1], g_conic[e, 2]
-            s_o, s_r, s_g, s_bl, s_z = g_op[e], g_col[e, 0], g_col[e, 1], g_col[e, 2], g_dep[e]
+            s_mx, s_my, s_ca, s_cb, s_cc = g_mean[e, 0], g_mean[e, 1], g_conic[e, 0], g_conic[e, 1], g_conic[e, 2]
+            s_o, s_r, s_g, s_b, s_z = g_op[e], g_col[e, 0], g_col[e, 1], g_col[e, 2], g_dep[e]
             two_a_lim, det = _span_setup(o, a, b, c)
             for py in range(py0, py1):
                 ly = py - y0
@@ -221,9 +223,9 @@ def backward(offsets, ids, mx, my, ca, cb, cc, op, col, dep, bg, width, height, 
                     gR, gG, gB, gD = g_rgb[py, px, 0], g_rgb[py, px, 1], g_rgb[py, px, 2], g_depth[py, px]
                     s_r += w * gR
                     s_g += w * gG
-                    s_bl += w * gB
+                    s_b += w * gB
                     s_z += w * gD
-                    own = r * gR + gr_ * gG + bl * gB + z * gD
+                    own = c_r * gR + c_g * gG + c_b * gB + z * gD
                     dL_dalpha = Tk * (own - acc[ly, lx]) + tail[ly, lx] / one_minus
                     acc[ly, lx] = alpha * own + one_minus * acc[ly, lx]
                     if o * G > ALPHA_MAX:
@@ -232,11 +234,11 @@ def backward(offsets, ids, mx, my, ca, cb, cc, op, col, dep, bg, width, height, 
                     dL_dpower = alpha * dL_dalpha
                     s_mx += dL_dpower * (a * dx + b * dy)
                     s_my += dL_dpower * (b * dx + c * dy)
-                    s_a += -half * dL_dpower * dx * dx
-                    s_b += -dL_dpower * dx * dy
-                    s_c += -half * dL_dpower * dy * dy
-            g_mean[e, 0], g_mean[e, 1], g_conic[e, 0], g_conic[e, 1], g_conic[e, 2] = s_mx, s_my, s_a, s_b, s_c
-            g_op[e], g_col[e, 0], g_col[e, 1], g_col[e, 2], g_dep[e] = s_o, s_r, s_g, s_bl, s_z
+                    s_ca += -half * dL_dpower * dx * dx
+                    s_cb += -dL_dpower * dx * dy
+                    s_cc += -half * dL_dpower * dy * dy
+            g_mean[e, 0], g_mean[e, 1], g_conic[e, 0], g_conic[e, 1], g_conic[e, 2] = s_mx, s_my, s_ca, s_cb, s_cc
+            g_op[e], g_col[e, 0], g_col[e, 1], g_col[e, 2], g_dep[e] = s_o, s_r, s_g, s_b, s_z
 
 
 @njit(parallel=True, cache=True)

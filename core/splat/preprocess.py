@@ -6,6 +6,10 @@ Forward, per Gaussian (camera ``cam_from_world = [R | t]``, intrinsics fx, fy, c
     p = R μ + t;  J = [[fx/z, 0, −fx u/z²], [0, fy/z, −fy v/z²]] (u, v = clamped x, y)
     Σ = (R_q S)(R_q S)ᵀ;  Σ₂ = (J R) Σ (J R)ᵀ + 0.3 I;  conic = Σ₂⁻¹
     μ₂ = (fx x/z + cx, fy y/z + cy);  colour = max(SH(dir) + 0.5, 0);  o = sigmoid(logit)
+A Gaussian whose box surely misses the picture (``_surely_outside``, a bound from its largest
+scale) gets no covariance and no colour: its conic and colour are 0 (the compositor never
+reads them; radii are exactly the twin's). The per-Gaussian work sits in the parallel loop
+itself: called as a function of some 30 arguments per Gaussian it cost about 3× as much.
 """
 
 from __future__ import annotations
@@ -160,45 +164,56 @@ def forward(means, quats, log_scales, logits, sh0, shr, degree, R, t, campos, fx
     for blk in prange((n + BLOCK - 1) // BLOCK):
         basis = np.empty(16, np.float64)  # one scratch buffer per block, not per Gaussian
         for i in range(blk * BLOCK, min(n, (blk + 1) * BLOCK)):
-            _forward_one(i, means, quats, log_scales, logits, sh0, shr, degree, Rt, t, campos, fx, fy, cx, cy,
-                         width, height, near, far, radius_sigma, lxp, lxn, lyp, lyn, nk, basis,
-                         out_m2d, out_conic, out_col, out_op, out_dep, out_radii)
+            out_op[i] = 1.0 / (1.0 + math.exp(-logits[i]))
+            mx, my, mz = means[i, 0], means[i, 1], means[i, 2]
+            px = Rt[0] * mx + Rt[1] * my + Rt[2] * mz + t[0]
+            py = Rt[3] * mx + Rt[4] * my + Rt[5] * mz + t[1]
+            z = Rt[6] * mx + Rt[7] * my + Rt[8] * mz + t[2]
+            out_dep[i] = z
+            out_radii[i, 0] = out_radii[i, 1] = 0
+            if not (z > near and z < far):
+                out_m2d[i, 0] = out_m2d[i, 1] = out_conic[i, 0] = out_conic[i, 1] = out_conic[i, 2] = 0.0
+                out_col[i, 0] = out_col[i, 1] = out_col[i, 2] = 0.0
+                continue
+            u = z * min(max(px / z, -lxn), lxp)
+            v = z * min(max(py / z, -lyn), lyp)
+            u2, v2 = fx * px / z + cx, fy * py / z + cy
+            if _surely_outside(i, log_scales, fx, fy, z, u, v, u2, v2, width, height, radius_sigma):
+                out_m2d[i, 0], out_m2d[i, 1] = u2, v2
+                out_conic[i, 0] = out_conic[i, 1] = out_conic[i, 2] = 0.0
+                out_col[i, 0] = out_col[i, 1] = out_col[i, 2] = 0.0
+                continue
+            _color(i, means, degree, campos, basis)
+            for ch in range(3):
+                acc = 0.5 + basis[0] * sh0[i, 0, ch]
+                for k in range(1, nk):
+                    acc += basis[k] * shr[i, k - 1, ch]
+                out_col[i, ch] = max(acc, 0.0)
+            Sigma = _covariance(quats, log_scales, i)[0]
+            T0, T1 = _jw(Rt, fx, fy, z, u, v)
+            a = _quad(T0, Sigma, T0) + EPS2D
+            b = _quad(T0, Sigma, T1)
+            c = _quad(T1, Sigma, T1) + EPS2D
+            det = max(a * c - b * b, 1e-10)
+            out_conic[i, 0], out_conic[i, 1], out_conic[i, 2] = c / det, -b / det, a / det
+            out_m2d[i, 0], out_m2d[i, 1] = u2, v2
+            rx, ry = math.ceil(radius_sigma * math.sqrt(a)), math.ceil(radius_sigma * math.sqrt(c))
+            if u2 + rx > 0 and u2 - rx < width and v2 + ry > 0 and v2 - ry < height:
+                out_radii[i, 0], out_radii[i, 1] = rx, ry
 
 
-@njit(cache=True)
-def _forward_one(i, means, quats, log_scales, logits, sh0, shr, degree, Rt, t, campos, fx, fy, cx, cy,
-                 width, height, near, far, radius_sigma, lxp, lxn, lyp, lyn, nk, basis,
-                 out_m2d, out_conic, out_col, out_op, out_dep, out_radii):
-    out_op[i] = 1.0 / (1.0 + math.exp(-logits[i]))
-    _color(i, means, degree, campos, basis)
-    for ch in range(3):
-        acc = 0.5 + basis[0] * sh0[i, 0, ch]
-        for k in range(1, nk):
-            acc += basis[k] * shr[i, k - 1, ch]
-        out_col[i, ch] = max(acc, 0.0)
-    mx, my, mz = means[i, 0], means[i, 1], means[i, 2]
-    px = Rt[0] * mx + Rt[1] * my + Rt[2] * mz + t[0]
-    py = Rt[3] * mx + Rt[4] * my + Rt[5] * mz + t[1]
-    z = Rt[6] * mx + Rt[7] * my + Rt[8] * mz + t[2]
-    out_dep[i] = z
-    out_radii[i, 0] = out_radii[i, 1] = 0
-    if not (z > near and z < far):
-        out_m2d[i, 0] = out_m2d[i, 1] = out_conic[i, 0] = out_conic[i, 1] = out_conic[i, 2] = 0.0
-        return
-    u = z * min(max(px / z, -lxn), lxp)
-    v = z * min(max(py / z, -lyn), lyp)
-    Sigma = _covariance(quats, log_scales, i)[0]
-    T0, T1 = _jw(Rt, fx, fy, z, u, v)
-    a = _quad(T0, Sigma, T0) + EPS2D
-    b = _quad(T0, Sigma, T1)
-    c = _quad(T1, Sigma, T1) + EPS2D
-    det = max(a * c - b * b, 1e-10)
-    out_conic[i, 0], out_conic[i, 1], out_conic[i, 2] = c / det, -b / det, a / det
-    u2, v2 = fx * px / z + cx, fy * py / z + cy
-    out_m2d[i, 0], out_m2d[i, 1] = u2, v2
-    rx, ry = math.ceil(radius_sigma * math.sqrt(a)), math.ceil(radius_sigma * math.sqrt(c))
-    if u2 + rx > 0 and u2 - rx < width and v2 + ry > 0 and v2 - ry < height:
-        out_radii[i, 0], out_radii[i, 1] = rx, ry
+@njit(inline="always")
+def _surely_outside(i, log_scales, fx, fy, z, u, v, u2, v2, width, height, radius_sigma):
+    """Whether Gaussian i's box (radius_sigma·σ of its 2D covariance) misses the image by a
+    bound that needs no covariance: Σ₂ = T Σ Tᵀ + 0.3 I with T = J R, |T row| = |J row| and
+    Σ's largest eigenvalue exp(2·max log-scale), so Σ₂'s diagonal is ≤ |J row|²·s²_max + 0.3;
+    one pixel more for rounding. Most of a scene's Gaussians are outside a given photo."""
+    s = math.exp(2.0 * max(log_scales[i, 0], log_scales[i, 1], log_scales[i, 2]))
+    jx, jy = fx / z, fy / z
+    a_max = (jx * jx + (jx * u / z) ** 2) * s + EPS2D
+    c_max = (jy * jy + (jy * v / z) ** 2) * s + EPS2D
+    rx, ry = radius_sigma * math.sqrt(a_max) + 1.0, radius_sigma * math.sqrt(c_max) + 1.0
+    return not (u2 + rx > 0 and u2 - rx < width and v2 + ry > 0 and v2 - ry < height)
 
 
 POSE_TERMS = 15  # per block: dL/dR through p and T (9), dL/dp summed (3), dL/dcampos summed (3)
@@ -232,7 +247,8 @@ def backward(means, quats, log_scales, sh0, shr, degree, R, t, campos, fx, fy, c
 @njit(cache=True)
 def _no_gradient(i, g_m2d, g_conic, g_col, g_op, g_dep):
     """Whether every gradient reaching Gaussian i is 0 (most of the Gaussians a photo does not
-    show): the backward is linear in them, so all of its gradients, pose terms too, are 0."""
+    show): the backward is linear in them, so all of its gradients, pose terms too, are 0
+    (for finite parameters; the full backward would give NaN where its Jacobian is not)."""
     return (g_m2d[i, 0] == 0.0 and g_m2d[i, 1] == 0.0 and g_conic[i, 0] == 0.0 and g_conic[i, 1] == 0.0
             and g_conic[i, 2] == 0.0 and g_col[i, 0] == 0.0 and g_col[i, 1] == 0.0 and g_col[i, 2] == 0.0
             and g_op[i] == 0.0 and g_dep[i] == 0.0)
@@ -240,6 +256,7 @@ def _no_gradient(i, g_m2d, g_conic, g_col, g_op, g_dep):
 
 @njit(cache=True)
 def _zero_rows(i, gr_means, gr_quats, gr_logs, gr_logits, gr_sh0, gr_shr):
+    """Gaussian i's rows of every parameter gradient set to 0."""
     gr_means[i, :] = 0.0
     gr_quats[i, :] = 0.0
     gr_logs[i, :] = 0.0

@@ -42,11 +42,11 @@ def test_preprocess_matches_torch(degree, stored, unseen):
         ups = [torch.randn(o.shape, generator=gen, dtype=o.dtype) for o in outs]
         if unseen:
             ups = [u * (torch.arange(len(u)) % 3 != 0).reshape(-1, *[1] * (u.ndim - 1)) for u in ups]
-        # means2d and conics are only defined (and used) for visible Gaussians
-        loss = sum((o * u)[vis].sum() for o, u in zip(outs[:2], ups[:2]))
-        loss = loss + sum((o * u).sum() for o, u in zip(outs[2:], ups[2:]))
+        # means2d, conics and colours are only defined (and used) for visible Gaussians
+        loss = sum((o * u)[vis].sum() for o, u in zip(outs[:3], ups[:3]))
+        loss = loss + sum((o * u).sum() for o, u in zip(outs[3:], ups[3:]))
         loss.backward()
-        results.append(([o.detach()[vis] for o in outs[:2]] + [o.detach() for o in outs[2:]], radii,
+        results.append(([o.detach()[vis] for o in outs[:3]] + [o.detach() for o in outs[3:]], radii,
                         [p.grad.clone() for p in params]))
     (o_t, r_t, g_t), (o_n, r_n, g_n) = results
     assert torch.equal(r_t, r_n) and (r_t == 0).any() and (r_t > 0).any()
@@ -54,6 +54,30 @@ def test_preprocess_matches_torch(degree, stored, unseen):
         assert all((g[::3] == 0).all() and (g[1::3] != 0).any() for g in g_t)
     for a, b in zip(o_t + g_t, o_n + g_n):
         torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-12)
+
+
+def test_gaussians_just_outside_the_picture_are_kept_when_their_footprint_reaches_in():
+    """The numba forward skips the covariance of Gaussians whose box surely misses the image
+    (a bound from the largest scale); centres off the picture whose 3σ reach into it must keep
+    the twin's radii, and the far ones be culled by both."""
+    K, V = camera(40, 32)
+    R, t = V[:3, :3], V[:3, 3]
+    rng = np.random.default_rng(7)
+    n = 400
+    # camera-frame points at depths 2-3 whose centres land up to a picture's size off each edge
+    z = rng.uniform(2.0, 3.0, n)
+    uv = rng.uniform([-40, -32], [80, 64], (n, 2))
+    (fx, fy), (cx, cy) = K.diagonal()[:2].tolist(), K[:2, 2].tolist()
+    cam = np.stack([(uv[:, 0] - cx) * z / fx, (uv[:, 1] - cy) * z / fy, z], 1)
+    world = (torch.tensor(cam) - t) @ R  # R^T (p - t), row-wise
+    params = scene_tensors(n=n, degree=1, seed=7, log_scale=(-3.5, -1.0))
+    with torch.no_grad():
+        params[0].copy_(world)
+    *_, r_n = Preprocess.apply(*params[:4], params[4][:, :1], params[4][:, 1:], K, V, 40, 32, 1, 0.01, 1e10, 3.0)
+    _, r_t = torch_twin(params, K, V, 40, 32, 1)
+    outside = (uv[:, 0] < 0) | (uv[:, 0] >= 40) | (uv[:, 1] < 0) | (uv[:, 1] >= 32)
+    kept = torch.tensor(outside) & (r_t > 0).all(-1)
+    assert torch.equal(r_n, r_t) and kept.sum() >= 20 and (r_t[torch.tensor(outside)] == 0).any()
 
 
 @pytest.mark.parametrize("n", [400, 9000])  # one and three parallel blocks (BIN_BLOCK = 4096)

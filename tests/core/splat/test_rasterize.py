@@ -212,10 +212,11 @@ def _needles(dtype, n=300, w=64, h=48, seed=5):
     cov = rot @ (np.stack([s_long ** 2, s_thin ** 2], 1)[:, :, None] * rot.transpose(0, 2, 1))
     inv = np.linalg.inv(cov)
     t = lambda a: torch.tensor(a, dtype=dtype)  # noqa: E731
+    faint = np.where(rng.random(n) < 0.3, rng.uniform(0.004, 0.01, n), rng.uniform(0.01, 1, n))
     return dict(means2d=t(rng.uniform([-10, -10], [w + 10, h + 10], (n, 2))).requires_grad_(),
                 conics=t(np.stack([inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 1]], 1)).requires_grad_(),
                 colors=t(rng.uniform(0, 1, (n, 3))).requires_grad_(),
-                opac=t(np.where(rng.random(n) < 0.3, rng.uniform(0.004, 0.01, n), rng.uniform(0.01, 1, n))).requires_grad_(),
+                opac=t(faint).requires_grad_(),
                 depths=t(rng.uniform(1, 5, n)).requires_grad_(),
                 radii=torch.tensor(np.ceil(3 * np.sqrt(np.stack([cov[:, 0, 0], cov[:, 1, 1]], 1))).astype(np.int32)))
 
