@@ -6,10 +6,12 @@ Forward, per Gaussian (camera ``cam_from_world = [R | t]``, intrinsics fx, fy, c
     p = R μ + t;  J = [[fx/z, 0, −fx u/z²], [0, fy/z, −fy v/z²]] (u, v = clamped x, y)
     Σ = (R_q S)(R_q S)ᵀ;  Σ₂ = (J R) Σ (J R)ᵀ + 0.3 I;  conic = Σ₂⁻¹
     μ₂ = (fx x/z + cx, fy y/z + cy);  colour = max(SH(dir) + 0.5, 0);  o = sigmoid(logit)
-A Gaussian whose box surely misses the picture (``_surely_outside``, a bound from its largest
-scale) gets no covariance and no colour: its conic and colour are 0 (the compositor never
-reads them; radii are exactly the twin's). The per-Gaussian work sits in the parallel loop
-itself: called as a function of some 30 arguments per Gaussian it cost about 3× as much.
+A Gaussian outside the depth range, or whose box surely misses the picture (``_surely_outside``,
+a bound from its largest scale), gets no covariance and no colour: conics and colours are
+defined only where radii > 0 (the compositor reads no others; the cull changes no radius).
+The per-Gaussian work sits in the parallel loop itself: on a block of the wide town (248k
+Gaussians, a fifth to a half of them in the picture) the cull alone took the forward to 0.87×,
+the cull with the former 30-argument call per Gaussian inlined to 0.31×.
 """
 
 from __future__ import annotations
@@ -205,10 +207,12 @@ def forward(means, quats, log_scales, logits, sh0, shr, degree, R, t, campos, fx
 @njit(inline="always")
 def _surely_outside(i, log_scales, fx, fy, z, u, v, u2, v2, width, height, radius_sigma):
     """Whether Gaussian i's box (radius_sigma·σ of its 2D covariance) misses the image by a
-    bound that needs no covariance: Σ₂ = T Σ Tᵀ + 0.3 I with T = J R, |T row| = |J row| and
-    Σ's largest eigenvalue exp(2·max log-scale), so Σ₂'s diagonal is ≤ |J row|²·s²_max + 0.3;
-    one pixel more for rounding. Most of a scene's Gaussians are outside a given photo."""
-    s = math.exp(2.0 * max(log_scales[i, 0], log_scales[i, 1], log_scales[i, 2]))
+    bound that needs no covariance: Σ₂ = T Σ Tᵀ + 0.3 I with T = J R (R a rotation), |T row| =
+    |J row| and Σ's largest eigenvalue exp(2·max log-scale), so Σ₂'s diagonal is at most
+    |J row|²·s²_max + 0.3, here widened by 1e-4 for the float32 rounding of Σ and T (tight for
+    isotropic Gaussians); the exact radius is the ceiling of radius_sigma·σ: one pixel more.
+    Most of a scene's Gaussians are outside a given photo."""
+    s = math.exp(2.0 * max(log_scales[i, 0], log_scales[i, 1], log_scales[i, 2])) * (1.0 + 1e-4)
     jx, jy = fx / z, fy / z
     a_max = (jx * jx + (jx * u / z) ** 2) * s + EPS2D
     c_max = (jy * jy + (jy * v / z) ** 2) * s + EPS2D
@@ -411,7 +415,8 @@ def _backward_quat(i, q, qn, g, gr_quats):
 class Preprocess(torch.autograd.Function):
     """(means, quats, log_scales, logits, sh0, sh_rest) → (means2d, conics, colors, opacities,
     depths), radii. ``sh0 [N, 1, 3]`` is the DC term and ``sh_rest [N, K − 1, 3]`` the others,
-    kept apart as the trainer stores them (no concatenation per step)."""
+    kept apart as the trainer stores them (no concatenation per step). Conics and colours are
+    defined (and differentiated) only for Gaussians with radii > 0; ``cam_from_world`` rigid."""
 
     @staticmethod
     def forward(ctx, means, quats, log_scales, logits, sh0, sh_rest, K, cam_from_world, width, height,

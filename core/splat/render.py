@@ -96,7 +96,8 @@ def rasterize(means: Tensor, quats: Tensor, log_scales: Tensor, opacity_logits: 
 
 def _screen_space(means, quats, log_scales, opacity_logits, sh, K, cam_from_world, width, height,
                   degree, backend):
-    """(means2d, conics, colors, opacities, depths, radii): fused numba kernel, or torch."""
+    """(means2d, conics, colors, opacities, depths, radii): fused numba kernel, or torch (the
+    numba kernel leaves conics and colours 0 where radii are 0: the compositor reads none)."""
     if backend is Backend.NUMBA:
         from .preprocess import Preprocess
 

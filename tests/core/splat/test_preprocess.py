@@ -56,28 +56,36 @@ def test_preprocess_matches_torch(degree, stored, unseen):
         torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-12)
 
 
-def test_gaussians_just_outside_the_picture_are_kept_when_their_footprint_reaches_in():
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_gaussians_just_outside_the_picture_are_kept_when_their_footprint_reaches_in(dtype):
     """The numba forward skips the covariance of Gaussians whose box surely misses the image
-    (a bound from the largest scale); centres off the picture whose 3σ reach into it must keep
-    the twin's radii, and the far ones be culled by both."""
-    K, V = camera(40, 32)
-    R, t = V[:3, :3], V[:3, 3]
+    (a bound from the largest scale, tight for isotropic ones); centres off the picture whose
+    3σ reach into it must keep the twin's radii, many of them within a pixel of the edge, and
+    the cull must fire for most of those that miss."""
+    K, V = camera(40, 32, dtype=dtype)
+    R, t = V[:3, :3].double(), V[:3, 3].double()
     rng = np.random.default_rng(7)
-    n = 400
-    # camera-frame points at depths 2-3 whose centres land up to a picture's size off each edge
-    z = rng.uniform(2.0, 3.0, n)
+    n = 20000
+    z = rng.uniform(2.0, 3.0, n)  # camera-frame centres up to a picture's size off each edge
     uv = rng.uniform([-40, -32], [80, 64], (n, 2))
     (fx, fy), (cx, cy) = K.diagonal()[:2].tolist(), K[:2, 2].tolist()
     cam = np.stack([(uv[:, 0] - cx) * z / fx, (uv[:, 1] - cy) * z / fy, z], 1)
-    world = (torch.tensor(cam) - t) @ R  # R^T (p - t), row-wise
-    params = scene_tensors(n=n, degree=1, seed=7, log_scale=(-3.5, -1.0))
+    params = scene_tensors(n=n, degree=1, seed=7, dtype=dtype, log_scale=(-4.0, -1.0))
     with torch.no_grad():
-        params[0].copy_(world)
-    *_, r_n = Preprocess.apply(*params[:4], params[4][:, :1], params[4][:, 1:], K, V, 40, 32, 1, 0.01, 1e10, 3.0)
+        params[0].copy_((torch.tensor(cam) - t) @ R)  # world = Rᵀ (p − t), row-wise
+        iso = torch.arange(n) % 2 == 0  # half isotropic: the bound is exact for them
+        params[2][iso] = params[2][iso, :1].expand(-1, 3)
+    m2d, conics, *_, r_n = Preprocess.apply(*params[:4], params[4][:, :1], params[4][:, 1:], K, V, 40, 32, 1,
+                                            0.01, 1e10, 3.0)
     _, r_t = torch_twin(params, K, V, 40, 32, 1)
-    outside = (uv[:, 0] < 0) | (uv[:, 0] >= 40) | (uv[:, 1] < 0) | (uv[:, 1] >= 32)
-    kept = torch.tensor(outside) & (r_t > 0).all(-1)
-    assert torch.equal(r_n, r_t) and kept.sum() >= 20 and (r_t[torch.tensor(outside)] == 0).any()
+    assert torch.equal(r_n, r_t)
+    seen = (r_t > 0).all(-1)
+    u, v, (rx, ry) = m2d[:, 0].detach().double(), m2d[:, 1].detach().double(), r_t.T.double()
+    reach = torch.minimum(torch.minimum(u + rx, 40 - u + rx), torch.minimum(v + ry, 32 - v + ry))
+    off = torch.tensor((uv[:, 0] < 0) | (uv[:, 0] >= 40) | (uv[:, 1] < 0) | (uv[:, 1] >= 32))
+    assert (seen & off & iso & (reach < 1)).sum() >= 20  # isotropic, off the picture, in by under a pixel
+    culled = (conics.detach() == 0).all(-1) & ~seen
+    assert culled.sum() > 0.8 * (~seen).sum()
 
 
 @pytest.mark.parametrize("n", [400, 9000])  # one and three parallel blocks (BIN_BLOCK = 4096)
