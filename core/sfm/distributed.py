@@ -45,19 +45,25 @@ class ClusterGroup:
         return [by_index[t.index] for t in tasks]
 
     def serve(self) -> int:
-        """Ranks > 0: map shares of cluster rounds until rank 0 ends; the clusters mapped."""
+        """Ranks > 0: map shares of cluster rounds until rank 0 ends; the clusters mapped. The
+        group is destroyed however this ends (a lost peer too), not left to the interpreter's
+        exit, where gloo's threads can abort the process (``launch.init_gloo``)."""
         done = 0
-        while True:
-            box = [None]
-            self.dist.broadcast_object_list(box, src=0)
-            if box[0] is None:
-                break
-            done += len(box[0][self.rank::self.world])
-            self._round(box[0])
-        self.dist.destroy_process_group()
+        try:
+            while True:
+                box = [None]
+                self.dist.broadcast_object_list(box, src=0)
+                if box[0] is None:
+                    break
+                done += len(box[0][self.rank::self.world])
+                self._round(box[0])
+        finally:
+            self.dist.destroy_process_group()
         return done
 
     def close(self) -> None:
-        """Rank 0: release the other ranks."""
-        self.dist.broadcast_object_list([None], src=0)
-        self.dist.destroy_process_group()
+        """Rank 0: release the other ranks; the group is destroyed even if they are gone."""
+        try:
+            self.dist.broadcast_object_list([None], src=0)
+        finally:
+            self.dist.destroy_process_group()
