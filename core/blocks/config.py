@@ -25,7 +25,7 @@ class BlockwiseConfig:
                              "show its own box (16-px tiles, from the sparse points), and its steps render only "
                              "those and one ring of tiles (measured in the README: -0.53 dB on the oblique "
                              "200-photo town; on the wide one +0.13 dB, and one trainer's quality - 0.3 dB "
-                             "in 0.72x its wall with 2 workers)")
+                             "in 1.12x its wall with 2 workers, 2026-12-25)")
     timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this", gt=0)
     consensus: ConsensusConfig = field(ConsensusConfig, "how blocks see each other: a halo, or consensus of shared "
                                        "Gaussians (ADMM, or weighted averaging); by default chosen from the photos")

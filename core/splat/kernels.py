@@ -31,8 +31,9 @@ T_MIN = 1e-4
 
 
 @njit(inline="always")
-def _footprint(k, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end):
-    """Pixel box [px0, px1) × [py0, py1) inside the tile where Gaussian k can reach α ≥ 1/255.
+def _footprint(k, mx, my, ca, cb, cc, op, lim, x0, y0, x_end, y_end):
+    """Pixel box [px0, px1) × [py0, py1) inside the tile where Gaussian k can reach α ≥ 1/255
+    (``lim`` = ln(255·o) in float64, shared with ``_span_setup``).
 
     α ≥ 1/255 needs dᵀ·conic·d ≤ 2 ln(255·o): an ellipse whose bounding box has half-sizes
     sqrt(2 ln(255·o)·Σ_xx), sqrt(2 ln(255·o)·Σ_yy). Visiting only those pixels is exactly
@@ -43,7 +44,7 @@ def _footprint(k, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end):
     if o < ALPHA_MIN:
         return 0, 0, 0, 0
     det = ca[k] * cc[k] - cb[k] * cb[k]
-    ext = 2.0 * math.log(o / ALPHA_MIN) * (1.0 + 1e-4)  # margin for rounding
+    ext = 2.0 * lim * (1.0 + 1e-4)  # margin for rounding
     hx = math.sqrt(ext * cc[k] / det) + 1e-3
     hy = math.sqrt(ext * ca[k] / det) + 1e-3
     px0 = max(x0, int(math.ceil(mx[k] - hx - 0.5)))
@@ -54,7 +55,7 @@ def _footprint(k, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end):
 
 
 @njit(inline="always")
-def _span_setup(o, a, b, c):
+def _span_setup(a, b, c, lim):
     """Per Gaussian, for ``_row_span``: (2·a·L, det) in float64, α ≥ 1/255 holding only where
     ½ dᵀ·conic·d ≤ L. L is ln(255·o) widened by a bound on the rounding of the kernels' float32
     power and of exp, so every pixel whose computed α passes is in the span (the exact test
@@ -68,7 +69,6 @@ def _span_setup(o, a, b, c):
     det = a64 * c64 - b64 * b64
     if not (det > 0.0 and a64 > 0.0):
         return -1.0, det
-    lim = math.log(np.float64(o) / ALPHA_MIN)
     return 2.0 * a64 * (lim + 1e-3 + 8e-6 * lim * a64 * c64 / det), det
 
 
@@ -120,10 +120,11 @@ def forward(offsets, ids, mx, my, ca, cb, cc, op, col, dep, bg, width, height, t
         n_live = (x_end - x0) * (y_end - y0)
         for e in range(start, end):
             g = ids[e]
-            px0, px1, py0, py1 = _footprint(g, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end)
             gx, gy, a, b, c, o = mx[g], my[g], ca[g], cb[g], cc[g], op[g]
+            lim = math.log(o / ALPHA_MIN)  # float64: ln(255·o)
+            px0, px1, py0, py1 = _footprint(g, mx, my, ca, cb, cc, op, lim, x0, y0, x_end, y_end)
             c_r, c_g, c_b, z = col[g, 0], col[g, 1], col[g, 2], dep[g]
-            two_a_lim, det = _span_setup(o, a, b, c)
+            two_a_lim, det = _span_setup(a, b, c, lim)
             for py in range(py0, py1):
                 ly = py - y0
                 dy = centres[py] - gy
@@ -192,13 +193,14 @@ def backward(offsets, ids, mx, my, ca, cb, cc, op, col, dep, bg, width, height, 
                 last_k = max(last_k, out_last[py, px])
         for e in range(last_k - 1, start - 1, -1):
             g = ids[e]
-            px0, px1, py0, py1 = _footprint(g, mx, my, ca, cb, cc, op, x0, y0, x_end, y_end)
             gx, gy, a, b, c, o = mx[g], my[g], ca[g], cb[g], cc[g], op[g]
+            lim = math.log(o / ALPHA_MIN)  # float64: ln(255·o)
+            px0, px1, py0, py1 = _footprint(g, mx, my, ca, cb, cc, op, lim, x0, y0, x_end, y_end)
             c_r, c_g, c_b, z = col[g, 0], col[g, 1], col[g, 2], dep[g]
             # this entry's sums, in registers (zeros of the arrays' dtype), stored once at the end
             s_mx, s_my, s_ca, s_cb, s_cc = g_mean[e, 0], g_mean[e, 1], g_conic[e, 0], g_conic[e, 1], g_conic[e, 2]
             s_o, s_r, s_g, s_b, s_z = g_op[e], g_col[e, 0], g_col[e, 1], g_col[e, 2], g_dep[e]
-            two_a_lim, det = _span_setup(o, a, b, c)
+            two_a_lim, det = _span_setup(a, b, c, lim)
             for py in range(py0, py1):
                 ly = py - y0
                 dy = centres[py] - gy
