@@ -36,7 +36,7 @@ import torch
 
 from core.blocks.config import BlockwiseConfig
 from core.blocks.consensus import ConsensusConfig, Weighting
-from core.blocks.train import make_plan, train_blocks
+from core.blocks.train import make_plan, train_blocks, visibility_lr_scale
 from core.cameras import Camera, intrinsics, rigid_inverse
 from core.gaussians import Gaussians
 from core.io.colmap import SparseModel, write_colmap
@@ -170,8 +170,9 @@ def block_stats(cfg: BlockwiseConfig, scene) -> list[dict]:
     for b, blk in enumerate(plan.blocks):
         log = torch.load(Path(cfg.train.out) / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False,
                          map_location="cpu")["log"]
+        lr = visibility_lr_scale([f.camera for f in train_f], scene.points, blk) if cfg.visibility_lr else 1.0
         out.append(dict(views=len(blk.cameras), gaussians=log[-1]["gaussians"], steps=len(log),
-                        step_s=float(np.mean([r["seconds"] for r in log]))))
+                        step_s=float(np.mean([r["seconds"] for r in log])), lr=lr))
     return out
 
 
@@ -296,7 +297,7 @@ def report(args, scene_dir: Path, configs: dict, results: dict) -> None:
         print(f"  blocks of '{configs[key][0]}':")
         for b, st in enumerate(per_block):
             print(f"    block {b}: {st['views']} views, {st['gaussians']} Gaussians, {st['steps']} steps, "
-                  f"{st['step_s'] * 1000:.1f} ms per step")
+                  f"{st['step_s'] * 1000:.1f} ms per step, lrs x {st['lr']:.2f}")
     base = results.get("single4")
     if base and base["curve"]:
         target = base["psnr"] - 0.3

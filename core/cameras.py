@@ -116,6 +116,11 @@ class Camera:
         """Project world points ``[N, 3]`` to pixels ``[N, 2]`` and camera-space depth ``[N]``."""
         return project(self.K, self.cam_from_world, points_world, self.dist)
 
+    def sees(self, points_world: np.ndarray) -> np.ndarray:
+        """``[N]`` bool: the world points ``[N, 3]`` lie in front of the camera and inside its image."""
+        uv, z = self.project(points_world)
+        return (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < self.width) & (uv[:, 1] >= 0) & (uv[:, 1] < self.height)
+
 
 def rigid_inverse(T: np.ndarray) -> np.ndarray:
     """Inverse of rigid (or similarity-free) transforms ``[..., 4, 4]``."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import re
 import socket
@@ -41,7 +42,7 @@ from ..io.atomic import atomic_write
 from ..io.outdir import claim_output
 from ..io.ply import read_ply, write_ply
 from ..io.scene import read_scene
-from ..splat.data import load_views, split_train_test
+from ..splat.data import load_views, scene_extent, split_train_test
 from ..splat.model import PARAM_NAMES, gaussians_from_params, init_from_points
 from ..splat.choices import Device
 from ..splat.snapshots import Snapshots
@@ -106,7 +107,33 @@ def block_trainer(cfg: BlockwiseConfig, scene, train_frames, plan: Plan, b: int,
     pose = cfg.train.pose  # a block's render ends where its (halo) box does, an edge the photo lacks
     pose = dataclasses.replace(pose, min_alpha=BLOCK_POSE_MIN_ALPHA) if pose.min_alpha is None else pose
     bcfg = dataclasses.replace(cfg.train, out=Path(cfg.train.out) / "blocks" / f"block_{b}", pose=pose)
-    return Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags, hooks=hooks)
+    cameras = [f.camera for f in train_frames]
+    scale = visibility_lr_scale(cameras, scene.points, blk) if cfg.visibility_lr and plan.part is not None else 1.0
+    return Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags, hooks=hooks,
+                   extent=scene_extent(cameras), lr_scale=scale)
+
+
+def seen_share(cameras, points: np.ndarray) -> float:
+    """The mean over ``cameras`` of the share of ``points [P, 3]`` each sees (0 for none)."""
+    return float(np.mean([c.sees(points).mean() for c in cameras])) if len(cameras) and len(points) else 0.0
+
+
+def visibility_lr_scale(cameras, points: np.ndarray, blk: Block) -> float:
+    """√(p_block / p_scene): p_scene the share of the scene's sparse ``points`` a training
+    photo (``cameras``, all of them) sees, p_block the share of the block's points its own
+    photos see.
+
+    Adam divides a step by the root of the mean squared gradient over recent steps, the
+    steps a Gaussian is not seen in (zero gradient) included: a Gaussian seen in a share p
+    of the steps moves about lr / √p per step that sees it. One trainer's photos each show
+    a small part of a large scene (p ≈ 0.12 on the README's wide town), a block's photos a
+    larger part of the block (0.26–0.28 there), so with the same lrs a block moves its
+    Gaussians about 1.5× less per photo (the root of the batch-size rule for lrs in batched
+    3DGS training, Grendel, has the same cause). × this, a block steps as one trainer would.
+    1 where either share is 0."""
+    p_scene = seen_share(cameras, points)
+    p_block = seen_share([cameras[i] for i in blk.cameras], points[blk.points])
+    return math.sqrt(p_block / p_scene) if p_scene > 0 and p_block > 0 else 1.0
 
 
 # direct pose steps in a block use only the pixels its Gaussians cover (alpha above this):

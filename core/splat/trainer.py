@@ -154,7 +154,10 @@ def check_random_background(cfg: TrainConfig) -> None:
 class Trainer:
     def __init__(self, cfg: TrainConfig, train_views: list[View] | None = None,
                  test_views: list[View] | None = None, init=None, tags: torch.Tensor | None = None,
-                 hooks: TrainHooks | None = None):
+                 hooks: TrainHooks | None = None, extent: float | None = None, lr_scale: float = 1.0):
+        """``extent``: the scene scale (position lr, densification's size thresholds, pose
+        steps), by default from the training cameras; ``lr_scale``: every Gaussian lr × this
+        (a block's, ``blocks.train.visibility_lr_scale``)."""
         background = background_of(cfg.background)
         self.cfg = cfg
         self.device = training_device(cfg)
@@ -172,7 +175,8 @@ class Trainer:
             _require_alpha(train_views)
         self.train_views = [_view_on(v, self.device) for v in train_views]
         self.test_views = [_view_on(v, self.device) for v in test_views or []]
-        self.extent = scene_extent([v.camera for v in train_views])
+        self.extent = scene_extent([v.camera for v in train_views]) if extent is None else float(extent)
+        self.lr_scale = float(lr_scale)
         self.scene_points = None if scene is None or scene.points is None else (scene.points, scene.colors)
         if init is not None:
             g = init
@@ -225,6 +229,7 @@ class Trainer:
         c = self.cfg
         lrs = dict(means=c.lr_means * self.extent, quats=c.lr_quats, log_scales=c.lr_scales,
                    opacity_logits=c.lr_opacity, sh0=c.lr_sh0, shN=c.lr_shN)
+        lrs = {n: lr * self.lr_scale for n, lr in lrs.items()}
         fused = all(p.device.type == "cpu" for p in self.params.values())  # one kernel per step
         self.base_lrs = lrs
         return {n: torch.optim.Adam([p], lr=lrs[n], eps=1e-15, fused=fused) for n, p in self.params.items()}
@@ -242,10 +247,11 @@ class Trainer:
             opt.param_groups[0]["lr"] = lr * scale
 
     def means_lr(self, step: int) -> float:
-        """Exponential decay from lr_means to lr_means_final over the run (× extent)."""
+        """Exponential decay from lr_means to lr_means_final over the run (× extent × lr_scale)."""
         t = min(step / max(self.cfg.steps, 1), 1.0)
         c = self.cfg
-        return math.exp((1 - t) * math.log(c.lr_means) + t * math.log(c.lr_means_final)) * self.extent
+        lr = math.exp((1 - t) * math.log(c.lr_means) + t * math.log(c.lr_means_final))
+        return lr * self.extent * self.lr_scale
 
     def index_at(self, step: int) -> int:
         """Deterministic shuffled order: a permutation per epoch, seeded by (seed, epoch)."""

@@ -107,6 +107,45 @@ def shared_copies(out: Path, blocks: int) -> list[torch.Tensor]:
     return copies
 
 
+def _seen_share(cameras, points) -> float:
+    """Brute force: each point through each camera's K [R | t], counted inside its image."""
+    shares = []
+    for c in cameras:
+        inside = 0
+        for p in points:
+            x, y, z = c.cam_from_world[:3, :3] @ p + c.cam_from_world[:3, 3]
+            u, v = c.K[0, 0] * x / z + c.K[0, 2], c.K[1, 1] * y / z + c.K[1, 2]
+            inside += z > 0 and 0 <= u < c.width and 0 <= v < c.height
+        shares.append(inside / len(points))
+    return float(np.mean(shares))
+
+
+def test_a_block_steps_its_gaussians_as_far_per_photo_as_one_trainer(scene, tmp_path):
+    # Adam moves a Gaussian seen in a share p of the steps about lr / sqrt(p) per step that sees
+    # it; a block's photos see a larger share of its points than one trainer's of the scene, so
+    # its Gaussian lrs are x sqrt(p_block / p_scene); its extent (position lr, densification's
+    # sizes) is the scene's, as one trainer's
+    import dataclasses
+
+    cfg = config(scene, tmp_path, blocks=2)
+    sc = read_scene(scene)
+    train_f = split_train_test(sc, cfg.train.test_every)[0]
+    plan = make_plan(cfg, sc, train_f)
+    cams = [f.camera for f in train_f]
+    centres = np.array([-c.cam_from_world[:3, :3].T @ c.cam_from_world[:3, 3] for c in cams])
+    extent = 1.1 * np.linalg.norm(centres - centres.mean(0), axis=1).max()
+    p_scene = _seen_share(cams, sc.points)
+    for b, blk in enumerate(plan.blocks):
+        expected = np.sqrt(_seen_share([cams[i] for i in blk.cameras], sc.points[blk.points]) / p_scene)
+        assert expected > 1.1  # the strip: a camera sees a third of it, more of a block
+        t = block_trainer(cfg, sc, train_f, plan, b)
+        assert t.lr_scale == pytest.approx(expected) and t.extent == pytest.approx(extent)
+        assert t.optimizers["opacity_logits"].param_groups[0]["lr"] == pytest.approx(cfg.train.lr_opacity * expected)
+        assert t.means_lr(0) == pytest.approx(cfg.train.lr_means * extent * expected)
+    off = block_trainer(dataclasses.replace(cfg, visibility_lr=False), sc, train_f, plan, 0)
+    assert off.lr_scale == 1 and off.optimizers["sh0"].param_groups[0]["lr"] == cfg.train.lr_sh0
+
+
 @pytest.mark.parametrize("given, expected", [(None, 0.9), (0.2, 0.2)])
 def test_block_pose_pixels(scene, tmp_path, given, expected):
     # a block's direct pose steps leave out what its render leaves transparent (its box's
