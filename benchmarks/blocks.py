@@ -36,7 +36,7 @@ import torch
 
 from core.blocks.config import BlockwiseConfig
 from core.blocks.consensus import ConsensusConfig, Weighting
-from core.blocks.train import make_plan, train_blocks, visibility_lr_scale
+from core.blocks.train import make_plan, train_blocks
 from core.cameras import Camera, intrinsics, rigid_inverse
 from core.gaussians import Gaussians
 from core.io.colmap import SparseModel, write_colmap
@@ -168,11 +168,11 @@ def block_stats(cfg: BlockwiseConfig, scene) -> list[dict]:
     plan = make_plan(cfg, scene, train_f)
     out = []
     for b, blk in enumerate(plan.blocks):
-        log = torch.load(Path(cfg.train.out) / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False,
-                         map_location="cpu")["log"]
-        lr = visibility_lr_scale([f.camera for f in train_f], scene.points, blk) if cfg.visibility_lr else 1.0
+        state = torch.load(Path(cfg.train.out) / "blocks" / f"block_{b}" / "checkpoint.pt", weights_only=False,
+                           map_location="cpu")
+        log = state["log"]
         out.append(dict(views=len(blk.cameras), gaussians=log[-1]["gaussians"], steps=len(log),
-                        step_s=float(np.mean([r["seconds"] for r in log])), lr=lr))
+                        step_s=float(np.mean([r["seconds"] for r in log])), lr=state.get("lr_scale", 1.0)))
     return out
 
 

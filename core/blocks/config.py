@@ -27,9 +27,9 @@ class BlockwiseConfig:
                              "200-photo town; on the wide one +0.13 dB, and one trainer's quality - 0.3 dB "
                              "in 1.12x its wall with 2 workers, 2026-12-25)")
     visibility_lr: bool = field(True, "blockwise training: a block's Gaussian lrs x sqrt(share of its sparse points "
-                                "its photos see / share of the scene's one trainer's photos see), so that Adam "
-                                "moves a Gaussian as far per photo that shows it as one trainer would "
-                                "(blocks.train.visibility_lr_scale)")
+                                "its photos see / share of the scene's sparse points one trainer's photos see), "
+                                "so that Adam moves a Gaussian as far per photo that shows it as one trainer "
+                                "would, and the position lr in the scene's units (blocks.train.block_lr_scales)")
     timeout_s: float = field(120.0, "blockwise training: a silent worker stops the run after this", gt=0)
     consensus: ConsensusConfig = field(ConsensusConfig, "how blocks see each other: a halo, or consensus of shared "
                                        "Gaussians (ADMM, or weighted averaging); by default chosen from the photos")

@@ -1,7 +1,7 @@
 """Pose refinement in blockwise training (``--blocks K --refine-poses``).
 
 Each block refines its own cameras (``splat.poses.CameraPoses``, one correction
-δ = (ω, ν) per camera in that camera's frame, ν in units of the scene's extent, every block's). A camera
+δ = (ω, ν) per camera in that camera's frame, ν in units of the block's extent). A camera
 seen by two or more blocks has one copy of δ per block; every ``--consensus-interval``
 steps, and at the last step, the copies are replaced by their mean (in world units), so
 the cameras shared by blocks agree when training ends — and through them the blocks'

@@ -107,10 +107,21 @@ def block_trainer(cfg: BlockwiseConfig, scene, train_frames, plan: Plan, b: int,
     pose = cfg.train.pose  # a block's render ends where its (halo) box does, an edge the photo lacks
     pose = dataclasses.replace(pose, min_alpha=BLOCK_POSE_MIN_ALPHA) if pose.min_alpha is None else pose
     bcfg = dataclasses.replace(cfg.train, out=Path(cfg.train.out) / "blocks" / f"block_{b}", pose=pose)
-    cameras = [f.camera for f in train_frames]
-    scale = visibility_lr_scale(cameras, scene.points, blk) if cfg.visibility_lr and plan.part is not None else 1.0
-    return Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags, hooks=hooks,
-                   extent=scene_extent(cameras), lr_scale=scale)
+    scale, means = block_lr_scales(cfg, [f.camera for f in train_frames], scene.points, plan, blk)
+    return Trainer(bcfg, train_views=views, test_views=[], init=g, tags=tags, hooks=hooks, lr_scale=scale,
+                   means_lr_scale=means)
+
+
+def block_lr_scales(cfg: BlockwiseConfig, cameras, points: np.ndarray, plan: Plan, blk: Block) -> tuple[float, float]:
+    """(× every Gaussian lr, × the position lr) of a block (``cameras``: every training
+    photo's): with ``--visibility-lr`` the visibility scale, and the position lr also × the
+    scene's extent / the block's, so that it is one trainer's in world units (the trainer
+    scales it by its own photos' extent; densification's size thresholds and the pose
+    steps keep the block's). (1, 1) for one block or without the option."""
+    if not cfg.visibility_lr or plan.part is None:
+        return 1.0, 1.0
+    s = visibility_lr_scale(cameras, points, blk)
+    return s, s * scene_extent(cameras) / scene_extent([cameras[i] for i in blk.cameras])
 
 
 def seen_share(cameras, points: np.ndarray) -> float:

@@ -154,10 +154,9 @@ def check_random_background(cfg: TrainConfig) -> None:
 class Trainer:
     def __init__(self, cfg: TrainConfig, train_views: list[View] | None = None,
                  test_views: list[View] | None = None, init=None, tags: torch.Tensor | None = None,
-                 hooks: TrainHooks | None = None, extent: float | None = None, lr_scale: float = 1.0):
-        """``extent``: the scene scale (position lr, densification's size thresholds, pose
-        steps), by default from the training cameras; ``lr_scale``: every Gaussian lr × this
-        (a block's, ``blocks.train.visibility_lr_scale``)."""
+                 hooks: TrainHooks | None = None, lr_scale: float = 1.0, means_lr_scale: float | None = None):
+        """``lr_scale``: every Gaussian lr × this, ``means_lr_scale`` (by default the same)
+        the position lr's instead (a block's: ``blocks.train.block_lr_scales``)."""
         background = background_of(cfg.background)
         self.cfg = cfg
         self.device = training_device(cfg)
@@ -175,8 +174,9 @@ class Trainer:
             _require_alpha(train_views)
         self.train_views = [_view_on(v, self.device) for v in train_views]
         self.test_views = [_view_on(v, self.device) for v in test_views or []]
-        self.extent = scene_extent([v.camera for v in train_views]) if extent is None else float(extent)
+        self.extent = scene_extent([v.camera for v in train_views])
         self.lr_scale = float(lr_scale)
+        self.means_lr_scale = self.lr_scale if means_lr_scale is None else float(means_lr_scale)
         self.scene_points = None if scene is None or scene.points is None else (scene.points, scene.colors)
         if init is not None:
             g = init
@@ -229,7 +229,7 @@ class Trainer:
         c = self.cfg
         lrs = dict(means=c.lr_means * self.extent, quats=c.lr_quats, log_scales=c.lr_scales,
                    opacity_logits=c.lr_opacity, sh0=c.lr_sh0, shN=c.lr_shN)
-        lrs = {n: lr * self.lr_scale for n, lr in lrs.items()}
+        lrs = {n: lr * (self.means_lr_scale if n == "means" else self.lr_scale) for n, lr in lrs.items()}
         fused = all(p.device.type == "cpu" for p in self.params.values())  # one kernel per step
         self.base_lrs = lrs
         return {n: torch.optim.Adam([p], lr=lrs[n], eps=1e-15, fused=fused) for n, p in self.params.items()}
@@ -247,11 +247,11 @@ class Trainer:
             opt.param_groups[0]["lr"] = lr * scale
 
     def means_lr(self, step: int) -> float:
-        """Exponential decay from lr_means to lr_means_final over the run (× extent × lr_scale)."""
+        """Exponential decay from lr_means to lr_means_final over the run (× extent × means_lr_scale)."""
         t = min(step / max(self.cfg.steps, 1), 1.0)
         c = self.cfg
         lr = math.exp((1 - t) * math.log(c.lr_means) + t * math.log(c.lr_means_final))
-        return lr * self.extent * self.lr_scale
+        return lr * self.extent * self.means_lr_scale
 
     def index_at(self, step: int) -> int:
         """Deterministic shuffled order: a permutation per epoch, seeded by (seed, epoch)."""
@@ -460,7 +460,8 @@ class Trainer:
                     optimizers={n: o.state_dict() for n, o in self.optimizers.items()},
                     strategy=self.strategy.state.state_dict(), tags=self.strategy.tags,
                     log=[asdict(r) for r in self.log], config=to_jsonable(self.cfg),
-                    poses=None if self.poses is None else self.poses.state_dict(), sh_start=self.sh_start)
+                    poses=None if self.poses is None else self.poses.state_dict(), sh_start=self.sh_start,
+                    lr_scale=self.lr_scale, means_lr_scale=self.means_lr_scale)
 
     def checkpoint(self, path: Path) -> None:
         with atomic_write(path) as f:
@@ -498,6 +499,11 @@ class Trainer:
         if diff:
             raise TesseraError("cannot resume: the checkpoint was trained with " + ", ".join(diff)
                                + "; use the same settings or a new --out", path)
+        saved = [float(state.get(k, 1.0)) for k in ("lr_scale", "means_lr_scale")]  # × 1 before 2026-12-25
+        if not all(math.isclose(a, b, rel_tol=1e-9) for a, b in zip(saved, (self.lr_scale, self.means_lr_scale))):
+            raise TesseraError(f"cannot resume: the checkpoint was trained with lrs x {saved[0]:.4g} (position "
+                               f"x {saved[1]:.4g}), now x {self.lr_scale:.4g} ({self.means_lr_scale:.4g}; blockwise: "
+                               "--visibility-lr, since 2026-12-25); use the same settings or a new --out", path)
         if state["step"] > self.cfg.steps:
             raise TesseraError(f"cannot resume: the checkpoint is at step {state['step']}, beyond "
                                f"--steps {self.cfg.steps}", path)

@@ -56,9 +56,9 @@ def _block_deltas(cfg: BlockwiseConfig, scene) -> dict[int, dict[int, np.ndarray
     train_frames, _ = split_train_test(scene, cfg.train.test_every)
     plan = make_plan(cfg, scene, train_frames)
     out = {}
-    extent = scene_extent([f.camera for f in train_frames])  # every block's: the scene's
     for blk in plan.blocks:
         state = torch.load(cfg.train.out / "blocks" / f"block_{blk.index}" / "checkpoint.pt", weights_only=False)
+        extent = scene_extent([train_frames[i].camera for i in blk.cameras])
         d = torch.cat([state["poses"]["rot"], state["poses"]["trans"] * extent], 1).double().numpy()
         out[blk.index] = dict(zip(blk.cameras.tolist(), d))
     return out

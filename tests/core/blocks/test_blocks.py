@@ -123,27 +123,53 @@ def _seen_share(cameras, points) -> float:
 def test_a_block_steps_its_gaussians_as_far_per_photo_as_one_trainer(scene, tmp_path):
     # Adam moves a Gaussian seen in a share p of the steps about lr / sqrt(p) per step that sees
     # it; a block's photos see a larger share of its points than one trainer's of the scene, so
-    # its Gaussian lrs are x sqrt(p_block / p_scene); its extent (position lr, densification's
-    # sizes) is the scene's, as one trainer's
+    # its Gaussian lrs are x sqrt(p_block / p_scene), and its position lr is in the scene's
+    # units (x scene extent / block extent); densification and the pose steps keep the block's
     import dataclasses
+
+    def extent(cams):
+        centres = np.array([-c.cam_from_world[:3, :3].T @ c.cam_from_world[:3, 3] for c in cams])
+        return 1.1 * np.linalg.norm(centres - centres.mean(0), axis=1).max()
 
     cfg = config(scene, tmp_path, blocks=2)
     sc = read_scene(scene)
     train_f = split_train_test(sc, cfg.train.test_every)[0]
     plan = make_plan(cfg, sc, train_f)
     cams = [f.camera for f in train_f]
-    centres = np.array([-c.cam_from_world[:3, :3].T @ c.cam_from_world[:3, 3] for c in cams])
-    extent = 1.1 * np.linalg.norm(centres - centres.mean(0), axis=1).max()
     p_scene = _seen_share(cams, sc.points)
+    c = cfg.train
     for b, blk in enumerate(plan.blocks):
-        expected = np.sqrt(_seen_share([cams[i] for i in blk.cameras], sc.points[blk.points]) / p_scene)
-        assert expected > 1.1  # the strip: a camera sees a third of it, more of a block
+        own = [cams[i] for i in blk.cameras]
+        s = np.sqrt(_seen_share(own, sc.points[blk.points]) / p_scene)
+        assert s > 1.1  # the strip: a camera sees a third of it, more of a block
         t = block_trainer(cfg, sc, train_f, plan, b)
-        assert t.lr_scale == pytest.approx(expected) and t.extent == pytest.approx(extent)
-        assert t.optimizers["opacity_logits"].param_groups[0]["lr"] == pytest.approx(cfg.train.lr_opacity * expected)
-        assert t.means_lr(0) == pytest.approx(cfg.train.lr_means * extent * expected)
+        assert t.lr_scale == pytest.approx(s) and t.extent == pytest.approx(extent(own))
+        lrs = dict(means=c.lr_means * extent(cams) * s, quats=c.lr_quats * s, log_scales=c.lr_scales * s,
+                   opacity_logits=c.lr_opacity * s, sh0=c.lr_sh0 * s, shN=c.lr_shN * s)
+        assert set(t.optimizers) == set(lrs)
+        for name, lr in lrs.items():  # every Gaussian group, and the position lr's schedule
+            assert t.optimizers[name].param_groups[0]["lr"] == pytest.approx(lr), name
+        assert t.means_lr(c.steps) == pytest.approx(c.lr_means_final * extent(cams) * s)
+        assert t.strategy.extent == pytest.approx(extent(own))
     off = block_trainer(dataclasses.replace(cfg, visibility_lr=False), sc, train_f, plan, 0)
-    assert off.lr_scale == 1 and off.optimizers["sh0"].param_groups[0]["lr"] == cfg.train.lr_sh0
+    assert off.lr_scale == 1 and off.means_lr_scale == 1 and off.optimizers["sh0"].param_groups[0]["lr"] == c.lr_sh0
+    # the cameras' own steps are not the Gaussians': their lrs are those of the option off
+    posed = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, refine_poses=True))
+    scaled, plain = (block_trainer(dataclasses.replace(posed, visibility_lr=v), sc, train_f, plan, 0)
+                     for v in (True, False))
+    assert scaled.poses.base_lrs == plain.poses.base_lrs and scaled.lr_scale > 1.1
+
+
+def test_adam_moves_a_parameter_seen_in_a_share_p_of_the_steps_about_lr_over_sqrt_p_per_sighting():
+    # the premise of visibility_lr_scale, with the trainer's Adam settings (eps 1e-15, fused)
+    def per_sighting(every: int, steps: int = 4000) -> float:
+        x = torch.nn.Parameter(torch.zeros(1))
+        opt = torch.optim.Adam([x], lr=1e-3, eps=1e-15, fused=True)
+        for t in range(steps):
+            x.grad = torch.ones(1) if t % every == 0 else torch.zeros(1)
+            opt.step()
+        return -x.item() / (steps / every)
+    assert per_sighting(8) / per_sighting(3) == pytest.approx(np.sqrt(8 / 3), rel=0.1)
 
 
 @pytest.mark.parametrize("given, expected", [(None, 0.9), (0.2, 0.2)])

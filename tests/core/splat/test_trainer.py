@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from core.errors import TesseraError
 from core.io.ply import read_ply
 from core.splat.evaluate import EvalConfig, background_haze, evaluate_file
 from core.splat.strategy import DefaultStrategy, DensifyConfig
@@ -107,6 +108,28 @@ def test_resume_is_exact(scene, alpha_scene, tmp_path, random_background):
     g = read_ply(tmp_path / "a" / "gaussians.ply")
     np.testing.assert_array_equal(g.means, straight.params["means"].detach().numpy())
     assert g.sh_degree == 1
+
+
+def test_a_checkpoint_resumes_only_at_its_lr_scales(scene, tmp_path):
+    # a block's trainer steps at lrs x its visibility scale (position lr: x scene / block
+    # extent too): a resume with other values (--no-visibility-lr) would change every lr midway
+    cfg = config(scene, tmp_path / "a")
+    t = Trainer(cfg, lr_scale=1.5, means_lr_scale=2.0)
+    assert t.optimizers["means"].param_groups[0]["lr"] == pytest.approx(cfg.lr_means * t.extent * 2.0)
+    assert t.optimizers["sh0"].param_groups[0]["lr"] == pytest.approx(cfg.lr_sh0 * 1.5)
+    t.step()
+    t.checkpoint(tmp_path / "scaled.pt")
+    with pytest.raises(TesseraError, match=r"lrs x 1\.5 \(position x 2\), now x 1 \(1;"):
+        Trainer(cfg).restore(tmp_path / "scaled.pt")
+    with pytest.raises(TesseraError, match="cannot resume"):
+        Trainer(cfg, lr_scale=1.5).restore(tmp_path / "scaled.pt")
+    Trainer(cfg, lr_scale=1.5, means_lr_scale=2.0).restore(tmp_path / "scaled.pt")  # the same values resume
+    old = torch.load(tmp_path / "scaled.pt", weights_only=False)
+    del old["lr_scale"], old["means_lr_scale"]
+    torch.save(old, tmp_path / "old.pt")
+    Trainer(cfg).restore(tmp_path / "old.pt")  # a checkpoint from before the scales: x 1
+    with pytest.raises(TesseraError, match="cannot resume"):
+        Trainer(cfg, lr_scale=1.5, means_lr_scale=2.0).restore(tmp_path / "old.pt")
 
 
 def test_cli_resume_continues_to_the_same_step_count(scene, tmp_path):
