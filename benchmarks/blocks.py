@@ -163,7 +163,8 @@ def time_to(curve: list, target: float) -> tuple[int, float] | None:
 
 
 def block_stats(cfg: BlockwiseConfig, scene) -> list[dict]:
-    """Per block of a finished run: views, Gaussians at the end, steps, mean step time."""
+    """Per block of a finished run: views, Gaussians at the end, steps, mean step time, lr
+    scales (as saved since 2026-12-25: 1 for runs before)."""
     train_f, _ = split_train_test(scene, cfg.train.test_every)
     plan = make_plan(cfg, scene, train_f)
     out = []
@@ -172,7 +173,8 @@ def block_stats(cfg: BlockwiseConfig, scene) -> list[dict]:
                            map_location="cpu")
         log = state["log"]
         out.append(dict(views=len(blk.cameras), gaussians=log[-1]["gaussians"], steps=len(log),
-                        step_s=float(np.mean([r["seconds"] for r in log])), lr=state.get("lr_scale", 1.0)))
+                        step_s=float(np.mean([r["seconds"] for r in log])), lr=state.get("lr_scale", 1.0),
+                        means_lr=state.get("means_lr_scale", 1.0)))
     return out
 
 
@@ -209,6 +211,8 @@ def main():
                                                      "blocks' total)")
     ap.add_argument("--snapshot-every", type=int, default=0,
                     help="score a snapshot every N steps of each run: time to the single trainer's PSNR − 0.3 dB")
+    ap.add_argument("--no-visibility-lr", action="store_true",
+                    help="blocks with one trainer's lrs (the runs before 2026-12-25 evening)")
     ap.add_argument("--sh-degree", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0, help="every run's seed")
     ap.add_argument("--own-pixels", action="store_true",
@@ -234,7 +238,8 @@ def main():
 
     def blockwise(out_dir, workers, threads, consensus=ConsensusConfig(), own_pixels=False):
         return BlockwiseConfig(TrainConfig(out=out_dir, threads=threads, **schedule(args.steps)), blocks=4,
-                               workers=workers, consensus=consensus, own_pixels=own_pixels or args.own_pixels)
+                               workers=workers, consensus=consensus, own_pixels=own_pixels or args.own_pixels,
+                               visibility_lr=not args.no_visibility_lr)
 
     none = ConsensusConfig(start=10**9, halo=False)
     late = dict(interval=20, start=args.steps // 2)  # rounds from the end of densification (schedule above)
@@ -297,7 +302,7 @@ def report(args, scene_dir: Path, configs: dict, results: dict) -> None:
         print(f"  blocks of '{configs[key][0]}':")
         for b, st in enumerate(per_block):
             print(f"    block {b}: {st['views']} views, {st['gaussians']} Gaussians, {st['steps']} steps, "
-                  f"{st['step_s'] * 1000:.1f} ms per step, lrs x {st['lr']:.2f}")
+                  f"{st['step_s'] * 1000:.1f} ms per step, lrs x {st['lr']:.2f} (position x {st['means_lr']:.2f})")
     base = results.get("single4")
     if base and base["curve"]:
         target = base["psnr"] - 0.3

@@ -118,7 +118,8 @@ class Camera:
 
     def sees(self, points_world: np.ndarray) -> np.ndarray:
         """``[N]`` bool: the world points ``[N, 3]`` lie in front of the camera and inside its image."""
-        uv, z = self.project(points_world)
+        with np.errstate(divide="ignore", invalid="ignore"):  # a point at depth 0 is not seen
+            uv, z = self.project(points_world)
         return (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < self.width) & (uv[:, 1] >= 0) & (uv[:, 1] < self.height)
 
 

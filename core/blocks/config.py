@@ -25,7 +25,8 @@ class BlockwiseConfig:
                              "show its own box (16-px tiles, from the sparse points), and its steps render only "
                              "those and one ring of tiles (measured in the README: -0.53 dB on the oblique "
                              "200-photo town; on the wide one +0.13 dB, and one trainer's quality - 0.3 dB "
-                             "in 0.56x its wall with 2 workers and --visibility-lr, 2026-12-25)")
+                             "in 0.56x its wall with 2 workers and --visibility-lr, 0.66x against a faster run "
+                             "of the same trainer, 2026-12-25)")
     visibility_lr: bool = field(True, "blockwise training: a block's Gaussian lrs x sqrt(share of its sparse points "
                                 "its photos see / share of the scene's sparse points one trainer's photos see), "
                                 "so that Adam moves a Gaussian as far per photo that shows it as one trainer "
