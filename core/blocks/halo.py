@@ -53,9 +53,7 @@ def seen_points(part, cameras, points: np.ndarray) -> list[np.ndarray]:
     for blk in part.blocks:
         seen = np.zeros(len(points), bool)
         for i in blk.cameras:
-            c = cameras[i]
-            uv, z = c.project(points)
-            seen |= (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height)
+            seen |= cameras[i].sees(points)
         out.append(seen)
     return out
 

@@ -141,9 +141,7 @@ def _assign_cameras(cameras: list[Camera], points: np.ndarray, owner: np.ndarray
     −1 for none), and always the block owning most of them; a camera seeing none trains none."""
     counts = np.zeros((len(cameras), k), np.int64)  # [C, K] points each camera sees, by owner block
     for i, c in enumerate(cameras):
-        uv, z = c.project(points)
-        seen = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height)
-        counts[i] = np.bincount(owner[seen & (owner >= 0)], minlength=k)
+        counts[i] = np.bincount(owner[c.sees(points) & (owner >= 0)], minlength=k)
     total = counts.sum(1, keepdims=True)
     assign = (counts >= min_view_share * total) & (total > 0)
     seeing = np.nonzero(total[:, 0] > 0)[0]

@@ -558,8 +558,7 @@ def _views_seeing(trainer: Trainer, rows: torch.Tensor) -> torch.Tensor:
     means = trainer.params["means"].detach()[rows].double().cpu().numpy()
     seen = np.full(len(rows), 0.1)
     for v in trainer.train_views:
-        uv, z = v.camera.project(means)
-        seen += (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < v.camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < v.camera.height)
+        seen += v.camera.sees(means)
     return torch.from_numpy(seen)
 
 
